@@ -1,0 +1,54 @@
+//! Running a dataset (WildNav's `photo_metadata.csv` + images) through the localizer, photo by
+//! photo, optionally tracking along the sequence.
+
+use std::path::Path;
+
+use crate::localizer::{Localizer, PhotoRequest};
+use crate::outcome::{NoFixReason, Outcome};
+use crate::photo::{read_bytes, PhotoMeta, Prior};
+use crate::report::ResultRow;
+use crate::tracking::{Tracker, TrackerParams};
+
+/// How to run a dataset.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct BatchOptions {
+    /// Field of view for every photo, overriding metadata and EXIF.
+    pub hfov_deg: Option<f64>,
+    /// A prior for every photo (rows may carry their own, which win).
+    pub prior: Option<Prior>,
+    /// Use the previous fix as the prior for the next photo.
+    pub track: bool,
+}
+
+/// Localizes every photo of `photos` (files under `images`), calling `progress` after each.
+/// Truth is copied into the rows for evaluation and never shown to the localizer.
+pub fn run(
+    localizer: &Localizer,
+    photos: &[PhotoMeta],
+    images: &Path,
+    options: BatchOptions,
+    mut progress: impl FnMut(&ResultRow),
+) -> Vec<ResultRow> {
+    let mut tracker = Tracker::new(TrackerParams::default());
+    let mut rows = Vec::with_capacity(photos.len());
+    for (i, meta) in photos.iter().enumerate() {
+        let outcome = match read_bytes(&images.join(&meta.filename)) {
+            Err(e) => Outcome { result: Err(NoFixReason::UnreadableImage(e.to_string())), times: Default::default() },
+            Ok(bytes) => {
+                let mut request = PhotoRequest::from_meta(meta, bytes);
+                request.hfov_deg = options.hfov_deg.or(request.hfov_deg);
+                request.prior = request.prior.or(options.prior);
+                if options.track {
+                    // Without capture times, assume the 1 Hz of a typical survey replay.
+                    tracker.localize(localizer, &request, meta.timestamp_s.unwrap_or(i as f64))
+                } else {
+                    localizer.localize(&request)
+                }
+            }
+        };
+        let row = ResultRow { filename: meta.filename.clone(), outcome, truth: meta.truth };
+        progress(&row);
+        rows.push(row);
+    }
+    rows
+}

@@ -1,0 +1,136 @@
+//! Assembling a ready [`Localizer`] from a map path and a choice of method: the one place the
+//! command line, the benchmark, the tests and the network service get their engine from.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use crate::features::aliked::Aliked;
+use crate::features::xfeat::XFeat;
+use crate::features::Extractor;
+use crate::localizer::{Localizer, LocalizerParams};
+use crate::map::Map;
+use crate::map_index::{IndexParams, MapIndex};
+use crate::matching::lightglue::LightGlue;
+use crate::matching::mnn::MutualNearest;
+use crate::matching::Matcher;
+use crate::method::{DeepFeatures, Method};
+use crate::template::TemplateMatching;
+use crate::EngineError;
+
+/// Which keypoint extractor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum ExtractorKind {
+    /// XFeat on ONNX Runtime (the CPU default).
+    #[default]
+    Xfeat,
+    /// ALIKED-n16 on ONNX Runtime (slower; a GPU path).
+    Aliked,
+}
+
+/// Which descriptor matcher.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum MatcherKind {
+    /// Mutual nearest neighbour (the cheap CPU path).
+    #[default]
+    Mnn,
+    /// The learned LightGlue matcher of the chosen extractor (LighterGlue for XFeat).
+    Lightglue,
+}
+
+/// Which registration method.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum MethodKind {
+    /// Deep local features (default).
+    #[default]
+    Deep,
+    /// Normalised cross-correlation of photo patches (the thesis' template-matching baseline).
+    Template,
+}
+
+/// Everything needed to build an engine.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EngineConfig {
+    /// `map.csv` (features are extracted now) or a cache written by `build-map`.
+    pub map: PathBuf,
+    /// Registration method.
+    pub method: MethodKind,
+    /// Extractor for the deep method.
+    pub extractor: ExtractorKind,
+    /// Matcher for the deep method.
+    pub matcher: MatcherKind,
+    /// Map resolution and keypoint density when the index is built here.
+    pub index: IndexParams,
+    /// Keypoints extracted per photo.
+    pub max_keypoints: usize,
+}
+
+impl EngineConfig {
+    /// Defaults for a map path.
+    pub fn new(map: impl Into<PathBuf>) -> Self {
+        Self {
+            map: map.into(),
+            method: MethodKind::Deep,
+            extractor: ExtractorKind::Xfeat,
+            matcher: MatcherKind::Mnn,
+            index: IndexParams::default(),
+            max_keypoints: 1024,
+        }
+    }
+}
+
+/// Loads the extractor's model (verifying its checksum).
+pub fn extractor(kind: ExtractorKind) -> Result<Box<dyn Extractor>, EngineError> {
+    Ok(match kind {
+        ExtractorKind::Xfeat => Box::new(XFeat::load_default()?),
+        ExtractorKind::Aliked => Box::new(Aliked::load_default()?),
+    })
+}
+
+fn matcher(kind: MatcherKind, extractor: ExtractorKind) -> Result<Box<dyn Matcher>, EngineError> {
+    Ok(match (kind, extractor) {
+        (MatcherKind::Mnn, _) => Box::new(MutualNearest { min_similarity: 0.75, ..MutualNearest::default() }),
+        (MatcherKind::Lightglue, ExtractorKind::Xfeat) => Box::new(LightGlue::load_lighterglue()?),
+        (MatcherKind::Lightglue, ExtractorKind::Aliked) => Box::new(LightGlue::load_aliked()?),
+    })
+}
+
+fn is_csv(path: &Path) -> bool {
+    path.extension().is_some_and(|e| e.eq_ignore_ascii_case("csv"))
+}
+
+/// Builds the map index of `map_csv` with `extractor`, reporting `(done, total)` windows.
+pub fn build_index(
+    map_csv: &Path,
+    extractor: &dyn Extractor,
+    params: IndexParams,
+    progress: impl FnMut(usize, usize),
+) -> Result<MapIndex, EngineError> {
+    let map = Map::from_csv(map_csv)?;
+    let mosaic = map.mosaic(params.gsd, |_| {})?;
+    MapIndex::build(&map, &mosaic, extractor, params, progress)
+}
+
+/// Builds the localizer described by `config`; `progress` reports index building when the
+/// map is a `map.csv`.
+pub fn build(config: &EngineConfig, progress: impl FnMut(usize, usize)) -> Result<Localizer, EngineError> {
+    let extractor = extractor(config.extractor)?;
+    let index = if is_csv(&config.map) {
+        build_index(&config.map, extractor.as_ref(), config.index, progress)?
+    } else {
+        MapIndex::load(&config.map, extractor.model_id())?
+    };
+    let index = Arc::new(index);
+    let (method, params): (Box<dyn Method>, LocalizerParams) = match config.method {
+        MethodKind::Deep => {
+            let matcher = matcher(config.matcher, config.extractor)?;
+            let deep = DeepFeatures::new(extractor, matcher, index.clone(), config.max_keypoints)?;
+            (Box::new(deep), LocalizerParams::default())
+        }
+        MethodKind::Template => {
+            let template = TemplateMatching::new(&index.map, index.georef.gsd(), 4.0)?;
+            let params = template.params();
+            (Box::new(template), params)
+        }
+    };
+    Ok(Localizer::new(index, method, params))
+}

@@ -1,0 +1,177 @@
+//! Geodetic value types: latitude/longitude, metres, headings, and local east/north offsets.
+//!
+//! Newtypes keep latitude and longitude, metres and pixels from being swapped by accident.
+//! Distances over the few kilometres a map covers use a local tangent plane; the error of
+//! that approximation is millimetres at this scale.
+
+use serde::{Deserialize, Serialize};
+
+/// Mean Earth radius (IUGG), metres.
+pub const EARTH_RADIUS_M: f64 = 6_371_008.8;
+
+/// A distance or length in metres.
+#[derive(Debug, Clone, Copy, PartialEq, PartialOrd, Default, Serialize, Deserialize)]
+pub struct Metres(pub f64);
+
+/// A heading in degrees clockwise from true north, normalised to `[0, 360)`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Heading(f64);
+
+impl Heading {
+    /// A heading from any angle in degrees (wrapped into `[0, 360)`); `None` when not finite.
+    pub fn from_degrees(deg: f64) -> Option<Self> {
+        deg.is_finite().then(|| Self(deg.rem_euclid(360.0)))
+    }
+
+    /// Degrees clockwise from north in `[0, 360)`.
+    pub fn degrees(self) -> f64 {
+        self.0
+    }
+
+    /// Signed smallest difference `self - other` in degrees, in `(-180, 180]`.
+    pub fn difference(self, other: Heading) -> f64 {
+        let d = (self.0 - other.0).rem_euclid(360.0);
+        if d > 180.0 {
+            d - 360.0
+        } else {
+            d
+        }
+    }
+}
+
+/// An offset on the local tangent plane.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct EastNorth {
+    /// Metres towards east.
+    pub east: Metres,
+    /// Metres towards north.
+    pub north: Metres,
+}
+
+impl EastNorth {
+    /// Length of the offset.
+    pub fn norm(self) -> Metres {
+        Metres(self.east.0.hypot(self.north.0))
+    }
+}
+
+/// A WGS-84 position in degrees. Construction validates range and finiteness.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LatLon {
+    lat: f64,
+    lon: f64,
+}
+
+/// Why a latitude/longitude pair was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("invalid position lat={lat} lon={lon}: latitude must be in [-90, 90] and longitude in [-180, 180]")]
+pub struct InvalidLatLon {
+    /// The latitude given.
+    pub lat: f64,
+    /// The longitude given.
+    pub lon: f64,
+}
+
+impl LatLon {
+    /// A position from latitude and longitude in degrees.
+    pub fn new(lat_deg: f64, lon_deg: f64) -> Result<Self, InvalidLatLon> {
+        if lat_deg.is_finite()
+            && lon_deg.is_finite()
+            && (-90.0..=90.0).contains(&lat_deg)
+            && (-180.0..=180.0).contains(&lon_deg)
+        {
+            Ok(Self { lat: lat_deg, lon: lon_deg })
+        } else {
+            Err(InvalidLatLon { lat: lat_deg, lon: lon_deg })
+        }
+    }
+
+    /// Latitude in degrees, north positive.
+    pub fn lat_deg(self) -> f64 {
+        self.lat
+    }
+
+    /// Longitude in degrees, east positive.
+    pub fn lon_deg(self) -> f64 {
+        self.lon
+    }
+
+    /// Great-circle distance to `other` (haversine).
+    pub fn haversine(self, other: LatLon) -> Metres {
+        let (p1, p2) = (self.lat.to_radians(), other.lat.to_radians());
+        let dp = p2 - p1;
+        let dl = (other.lon - self.lon).to_radians();
+        let a = (dp / 2.0).sin().powi(2) + p1.cos() * p2.cos() * (dl / 2.0).sin().powi(2);
+        Metres(2.0 * EARTH_RADIUS_M * a.sqrt().min(1.0).asin())
+    }
+
+    /// Metres per degree of latitude and of longitude around this position.
+    pub fn metres_per_degree(self) -> (f64, f64) {
+        let per_deg = EARTH_RADIUS_M * std::f64::consts::PI / 180.0;
+        (per_deg, per_deg * self.lat.to_radians().cos())
+    }
+
+    /// The offset from `self` to `other` on the local tangent plane at `self`.
+    pub fn offset_to(self, other: LatLon) -> EastNorth {
+        let (m_lat, m_lon) = self.metres_per_degree();
+        EastNorth {
+            east: Metres((other.lon - self.lon) * m_lon),
+            north: Metres((other.lat - self.lat) * m_lat),
+        }
+    }
+
+    /// The position `offset` away from `self` on the local tangent plane.
+    pub fn moved_by(self, offset: EastNorth) -> Result<LatLon, InvalidLatLon> {
+        let (m_lat, m_lon) = self.metres_per_degree();
+        LatLon::new(self.lat + offset.north.0 / m_lat, self.lon + offset.east.0 / m_lon)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rejects_out_of_range_and_nan() {
+        assert!(LatLon::new(91.0, 0.0).is_err());
+        assert!(LatLon::new(0.0, -180.5).is_err());
+        assert!(LatLon::new(f64::NAN, 0.0).is_err());
+        assert!(LatLon::new(0.0, f64::INFINITY).is_err());
+        assert!(LatLon::new(60.4, 22.46).is_ok());
+    }
+
+    #[test]
+    fn haversine_known_distances() {
+        // One degree of latitude along a meridian is ~111.195 km on the mean sphere.
+        let a = LatLon::new(60.0, 22.0).unwrap();
+        let b = LatLon::new(61.0, 22.0).unwrap();
+        assert!((a.haversine(b).0 - 111_195.0).abs() < 5.0);
+        // Helsinki-Turku, about 150 km.
+        let hel = LatLon::new(60.1699, 24.9384).unwrap();
+        let tku = LatLon::new(60.4518, 22.2666).unwrap();
+        assert!((a.haversine(a).0).abs() < 1e-9);
+        let d = hel.haversine(tku).0;
+        assert!((149_000.0..152_000.0).contains(&d), "{d}");
+    }
+
+    #[test]
+    fn tangent_plane_round_trip_matches_haversine() {
+        let a = LatLon::new(60.403, 22.462).unwrap();
+        let off = EastNorth { east: Metres(120.0), north: Metres(-75.0) };
+        let b = a.moved_by(off).unwrap();
+        let back = a.offset_to(b);
+        assert!((back.east.0 - 120.0).abs() < 1e-6 && (back.north.0 + 75.0).abs() < 1e-6);
+        assert!((a.haversine(b).0 - off.norm().0).abs() < 0.05);
+    }
+
+    #[test]
+    fn heading_wraps_and_differences() {
+        let h = Heading::from_degrees(-92.6).unwrap();
+        assert!((h.degrees() - 267.4).abs() < 1e-9);
+        let n = Heading::from_degrees(350.0).unwrap();
+        let e = Heading::from_degrees(10.0).unwrap();
+        assert!((e.difference(n) - 20.0).abs() < 1e-9);
+        assert!((n.difference(e) + 20.0).abs() < 1e-9);
+        assert!(Heading::from_degrees(f64::NAN).is_none());
+    }
+}

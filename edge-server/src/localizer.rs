@@ -1,0 +1,422 @@
+//! One photo in, one [`Outcome`] out: the pipeline that ties the modules together.
+//!
+//! decode -> normalise (north-up by the compass heading, map resolution by altitude and
+//! field of view) -> correspond (a [`Method`]) -> RANSAC homography -> sanity checks ->
+//! point below the drone -> lat/lon, error estimate and confidence. When the compass heading
+//! gives a weak answer, nearby headings are tried: the thesis' compass was off by ~15 deg.
+
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Instant;
+
+use nalgebra::Point2;
+
+use crate::camera::PhotoPx;
+use crate::geo::{Heading, Metres};
+use crate::geometry::{
+    ransac_homography, refit_affine, shape_at, Homography, HomographyFit, PointPair, RansacParams, PERSPECTIVE_REFERENCE_PX,
+};
+use crate::map_index::MapIndex;
+use crate::method::{Correspondences, Method, Region};
+use crate::outcome::{Fix, NoFixReason, Outcome, StageTimes};
+use crate::photo::{self, NormalisedPhoto, PhotoGeometry, PhotoMeta, Prior, DEFAULT_HFOV_DEG};
+use crate::EngineError;
+
+/// What the localizer is told about a photo: its pixels and the drone's own estimates.
+/// There is deliberately no ground truth in here.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct PhotoRequest {
+    /// Encoded image (JPEG or PNG).
+    pub bytes: Vec<u8>,
+    /// Altitude above ground, metres.
+    pub altitude: Option<f64>,
+    /// Compass heading of the image top, degrees clockwise from north; `None` when unknown.
+    pub yaw_deg: Option<f64>,
+    /// Gimbal pitch (-90 = nadir).
+    pub pitch_deg: Option<f64>,
+    /// Gimbal roll.
+    pub roll_deg: Option<f64>,
+    /// Horizontal field of view; `None` to read it from EXIF or use the localizer's default.
+    pub hfov_deg: Option<f64>,
+    /// Where the drone is believed to be, if anywhere.
+    pub prior: Option<Prior>,
+}
+
+impl PhotoRequest {
+    /// A request from a metadata row and the image bytes; the truth columns are dropped here.
+    pub fn from_meta(meta: &PhotoMeta, bytes: Vec<u8>) -> Self {
+        Self {
+            bytes,
+            altitude: meta.altitude,
+            yaw_deg: meta.gimbal_yaw,
+            pitch_deg: meta.gimbal_pitch,
+            roll_deg: meta.gimbal_roll,
+            hfov_deg: meta.hfov_deg,
+            prior: meta.prior,
+        }
+    }
+}
+
+/// Tuning of the pipeline and of the bar a fix must clear.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LocalizerParams {
+    /// Field of view used when neither the request nor EXIF give one.
+    pub default_hfov_deg: f64,
+    /// Offsets from the compass heading tried in order while the answer is weak.
+    pub heading_offsets_deg: Vec<f64>,
+    /// Headings tried when the compass heading is unknown.
+    pub unknown_heading_step_deg: f64,
+    /// Inliers at which an attempt is accepted without trying further headings.
+    pub strong_inliers: usize,
+    /// Fewer inliers than this is a no-fix.
+    pub min_inliers: usize,
+    /// Inliers at which the inlier part of the confidence reaches 0.5.
+    pub half_confidence_inliers: f64,
+    /// Fixes below this confidence are reported as no-fix.
+    pub min_confidence: f64,
+    /// A runner-up place with more than this share of the best inliers makes the answer ambiguous.
+    pub ambiguity_ratio: f64,
+    /// Accepted range of the homography's scale relative to the expected one.
+    pub scale_range: (f64, f64),
+    /// Largest accepted ratio of the local affine's singular values.
+    pub max_anisotropy: f64,
+    /// Largest accepted projective distortion (see [`crate::geometry::HomographyShape`]).
+    pub max_perspective: f64,
+    /// Largest accepted difference between the recovered and the compass heading, degrees.
+    pub max_heading_error_deg: f64,
+    /// Uncertainty of the gimbal attitude, degrees, for the error estimate.
+    pub attitude_sigma_deg: f64,
+    /// Accuracy of the map's georeference against GNSS, metres, for the error estimate
+    /// (satellite mosaics are typically registered to a few metres).
+    pub map_sigma_m: f64,
+    /// Below this many inliers the model is affine: a full homography's perspective terms
+    /// would be fitted to noise.
+    pub homography_min_inliers: usize,
+    /// RANSAC settings.
+    pub ransac: RansacParams,
+}
+
+impl Default for LocalizerParams {
+    fn default() -> Self {
+        Self {
+            default_hfov_deg: DEFAULT_HFOV_DEG,
+            heading_offsets_deg: vec![0.0, 20.0, -20.0, 40.0, -40.0],
+            unknown_heading_step_deg: 30.0,
+            strong_inliers: 60,
+            min_inliers: 20,
+            half_confidence_inliers: 28.0,
+            min_confidence: 0.5,
+            ambiguity_ratio: 0.5,
+            scale_range: (0.7, 1.45),
+            max_anisotropy: 1.35,
+            max_perspective: 0.35,
+            max_heading_error_deg: 75.0,
+            attitude_sigma_deg: 0.5,
+            map_sigma_m: 3.0,
+            homography_min_inliers: 100,
+            ransac: RansacParams::default(),
+        }
+    }
+}
+
+/// The localization engine for one map and one method.
+pub struct Localizer {
+    index: Arc<MapIndex>,
+    method: Box<dyn Method>,
+    params: LocalizerParams,
+}
+
+/// One heading tried: the normalised photo, its correspondences and the best model.
+struct Attempt {
+    photo: NormalisedPhoto,
+    corr: Correspondences,
+    fit: Option<HomographyFit>,
+}
+
+impl Attempt {
+    fn inliers(&self) -> usize {
+        self.fit.as_ref().map_or(0, |f| f.inliers.len())
+    }
+}
+
+impl Localizer {
+    /// A localizer over `index` registering photos with `method`.
+    pub fn new(index: Arc<MapIndex>, method: Box<dyn Method>, params: LocalizerParams) -> Self {
+        Self { index, method, params }
+    }
+
+    /// The map index in use.
+    pub fn index(&self) -> &MapIndex {
+        &self.index
+    }
+
+    /// Name of the registration method.
+    pub fn method_name(&self) -> String {
+        self.method.name()
+    }
+
+    /// Localizes one photo. Never fails: problems with the input end as a no-fix with a reason.
+    pub fn localize(&self, request: &PhotoRequest) -> Outcome {
+        let start = Instant::now();
+        let mut times = StageTimes::default();
+        let result = self.run(request, &mut times);
+        times.total = start.elapsed();
+        Outcome { result, times }
+    }
+
+    fn run(&self, req: &PhotoRequest, times: &mut StageTimes) -> Result<Fix, NoFixReason> {
+        let t = Instant::now();
+        let gray = photo::decode_gray(&req.bytes, Path::new("photo"))
+            .map_err(|e| NoFixReason::UnreadableImage(e.to_string().trim_start_matches("image photo: ").to_string()))?;
+        let hfov = req.hfov_deg.or_else(|| photo::exif_hfov_deg(&req.bytes)).unwrap_or(self.params.default_hfov_deg);
+        let (geom, yaw_known) =
+            PhotoGeometry::new(gray.dimensions(), hfov, req.altitude, req.yaw_deg, req.pitch_deg, req.roll_deg)
+                .map_err(NoFixReason::InvalidMetadata)?;
+        times.decode += t.elapsed();
+
+        let gsd = self.index.georef.gsd();
+        let scale = geom.camera.nadir_gsd(geom.altitude).0 / gsd.0;
+        let (w, h) = gray.dimensions();
+        // Half the photo's diagonal on the ground, in map pixels: how far the photo reaches.
+        let reach_px = scale * f64::from(w).hypot(f64::from(h)) / 2.0;
+        let region = match req.prior {
+            None => None,
+            Some(prior) => Some(self.prior_region(prior, reach_px)?),
+        };
+
+        let headings: Vec<Heading> = if yaw_known {
+            self.params
+                .heading_offsets_deg
+                .iter()
+                .filter_map(|o| Heading::from_degrees(geom.attitude.yaw.degrees() + o))
+                .collect()
+        } else {
+            let step = self.params.unknown_heading_step_deg.max(5.0);
+            (0..(360.0 / step).ceil() as usize).filter_map(|i| Heading::from_degrees(i as f64 * step)).collect()
+        };
+
+        let mut attempts: Vec<Attempt> = Vec::new();
+        for heading in headings {
+            let attempt = self.attempt(&gray, heading, scale, region, times).map_err(|e| match e {
+                EngineError::Image { reason, .. } => NoFixReason::UnreadableImage(reason),
+                other => NoFixReason::DegenerateGeometry(other.to_string()),
+            })?;
+            if attempt.corr.photo_points < self.params.min_inliers {
+                return Err(NoFixReason::NoFeatures { found: attempt.corr.photo_points });
+            }
+            let strong = attempt.inliers() >= self.params.strong_inliers;
+            attempts.push(attempt);
+            if strong {
+                break;
+            }
+        }
+        let best_i = (0..attempts.len()).max_by_key(|&i| attempts[i].inliers()).expect("at least one heading");
+        let found = attempts[best_i].inliers();
+        if found < self.params.min_inliers {
+            return Err(NoFixReason::TooFewInliers { found, needed: self.params.min_inliers });
+        }
+
+        // Distinctiveness is judged on the global attempts, where every place had the same chance.
+        let t = Instant::now();
+        let (w, h) = (f64::from(geom.camera.width), f64::from(geom.camera.height));
+        let photo_centre = Point2::new(w / 2.0, h / 2.0);
+        let global = photo_to_map(&attempts[best_i]);
+        let centre_map = global
+            .apply(photo_centre)
+            .ok_or_else(|| NoFixReason::DegenerateGeometry("photo centre maps to infinity".into()))?;
+        let second = self.runner_up(&attempts, centre_map, reach_px);
+        times.ransac += t.elapsed();
+        if second as f64 > self.params.ambiguity_ratio * found as f64 {
+            return Err(NoFixReason::Ambiguous { best: found, second });
+        }
+
+        // Refine: re-normalise with the heading and scale the match revealed and match only
+        // around the place found, so descriptors compare at their best.
+        let refined = self.refine(&gray, &attempts[best_i], &global, scale, centre_map, reach_px, times)?;
+        let chosen = match &refined {
+            Some(r) if r.inliers() >= found => r,
+            _ => &attempts[best_i],
+        };
+        let t = Instant::now();
+        let verdict = self.judge(&geom, yaw_known, chosen, found, second);
+        times.ransac += t.elapsed();
+        verdict
+    }
+
+    /// Inliers of the best model among pairs away from `centre_map`, over every attempt.
+    fn runner_up(&self, attempts: &[Attempt], centre_map: Point2<f64>, reach_px: f64) -> usize {
+        attempts
+            .iter()
+            .map(|a| {
+                let away: Vec<PointPair> =
+                    a.corr.pairs.iter().filter(|q| (q.map - centre_map).norm() > reach_px).copied().collect();
+                ransac_homography(&away, &self.params.ransac).map_or(0, |f| f.inliers.len())
+            })
+            .max()
+            .unwrap_or(0)
+    }
+
+    /// A second attempt at the heading and scale recovered by `best`, within the photo's
+    /// reach of where it was found.
+    #[allow(clippy::too_many_arguments)]
+    fn refine(
+        &self,
+        gray: &image::GrayImage,
+        best: &Attempt,
+        global: &Homography,
+        scale: f64,
+        centre_map: Point2<f64>,
+        reach_px: f64,
+        times: &mut StageTimes,
+    ) -> Result<Option<Attempt>, NoFixReason> {
+        let Some(fit) = &best.fit else { return Ok(None) };
+        let (w, h) = gray.dimensions();
+        let centre = Point2::new(f64::from(w) / 2.0, f64::from(h) / 2.0);
+        let Some(heading) = recovered_heading(global, centre) else { return Ok(None) };
+        let norm_centre = best.photo.to_normalised(PhotoPx { x: centre.x, y: centre.y });
+        let shape = shape_at(&fit.homography, norm_centre);
+        if !shape.scale.is_finite() || !(0.5..2.0).contains(&shape.scale) {
+            return Ok(None);
+        }
+        let region = Region { centre: crate::map::MapPx { x: centre_map.x, y: centre_map.y }, radius_px: reach_px * 1.1 };
+        self.attempt(gray, heading, scale * shape.scale, Some(region), times)
+            .map(Some)
+            .map_err(|e| NoFixReason::DegenerateGeometry(e.to_string()))
+    }
+
+    /// The search region for a prior: the prior circle widened by the photo's reach.
+    fn prior_region(&self, prior: Prior, reach_px: f64) -> Result<Region, NoFixReason> {
+        let georef = &self.index.georef;
+        let centre = georef.to_px(prior.centre);
+        let radius_px = prior.radius.0 / georef.gsd().0 + reach_px;
+        let (w, h) = (f64::from(georef.width), f64::from(georef.height));
+        let dx = (centre.x.clamp(0.0, w) - centre.x).abs();
+        let dy = (centre.y.clamp(0.0, h) - centre.y).abs();
+        if dx.hypot(dy) > radius_px {
+            return Err(NoFixReason::OutOfMap);
+        }
+        Ok(Region { centre, radius_px })
+    }
+
+    fn attempt(
+        &self,
+        gray: &image::GrayImage,
+        heading: Heading,
+        scale: f64,
+        region: Option<Region>,
+        times: &mut StageTimes,
+    ) -> Result<Attempt, EngineError> {
+        let t = Instant::now();
+        let photo = NormalisedPhoto::new(gray, heading, scale);
+        times.decode += t.elapsed();
+        let corr = self.method.correspond(&photo, region)?;
+        times.extract += corr.extract;
+        times.matching += corr.matching;
+        let t = Instant::now();
+        let fit = ransac_homography(&corr.pairs, &self.params.ransac).and_then(|f| {
+            if f.inliers.len() >= self.params.homography_min_inliers {
+                Some(f)
+            } else {
+                refit_affine(&corr.pairs, &f, self.params.ransac.threshold_px)
+            }
+        });
+        times.ransac += t.elapsed();
+        tracing::debug!(
+            heading = heading.degrees(),
+            photo_points = corr.photo_points,
+            pairs = corr.pairs.len(),
+            inliers = fit.as_ref().map_or(0, |f| f.inliers.len()),
+            "attempt"
+        );
+        Ok(Attempt { photo, corr, fit })
+    }
+
+    /// Sanity checks and the position below the drone. `found` and `second` are the global
+    /// search's best and runner-up inlier counts.
+    fn judge(
+        &self,
+        geom: &PhotoGeometry,
+        yaw_known: bool,
+        best: &Attempt,
+        found: usize,
+        second: usize,
+    ) -> Result<Fix, NoFixReason> {
+        let p = &self.params;
+        let Some(fit) = &best.fit else {
+            return Err(NoFixReason::TooFewInliers { found: 0, needed: p.min_inliers });
+        };
+        let n = fit.inliers.len();
+        let (w, h) = (f64::from(geom.camera.width), f64::from(geom.camera.height));
+        let centre_norm = best.photo.to_normalised(PhotoPx { x: w / 2.0, y: h / 2.0 });
+        let shape = shape_at(&fit.homography, centre_norm);
+        tracing::debug!(?shape, inliers = n, rms = fit.rms_residual_px, "chosen model");
+        let degenerate = |why: String| Err(NoFixReason::DegenerateGeometry(why));
+        if shape.reflected {
+            return degenerate("mirrored homography".into());
+        }
+        if !(p.scale_range.0..=p.scale_range.1).contains(&shape.scale) {
+            return degenerate(format!("scale {:.2} inconsistent with altitude and field of view", shape.scale));
+        }
+        if shape.anisotropy > p.max_anisotropy {
+            return degenerate(format!("shear/anisotropy {:.2}", shape.anisotropy));
+        }
+        // Relative change of scale across the photo's diagonal.
+        let (nw, nh) = best.photo.image.dimensions();
+        let perspective = shape.perspective * f64::from(nw).hypot(f64::from(nh)) / PERSPECTIVE_REFERENCE_PX;
+        if perspective > p.max_perspective {
+            return degenerate(format!("perspective distortion {perspective:.2}"));
+        }
+
+        let photo_to_map = photo_to_map(best);
+        let heading = recovered_heading(&photo_to_map, Point2::new(w / 2.0, h / 2.0))
+            .ok_or_else(|| NoFixReason::DegenerateGeometry("heading undefined".into()))?;
+        if yaw_known && heading.difference(geom.attitude.yaw).abs() > p.max_heading_error_deg {
+            return degenerate(format!(
+                "recovered heading {:.0} deg is {:.0} deg from the compass",
+                heading.degrees(),
+                heading.difference(geom.attitude.yaw)
+            ));
+        }
+        // The camera looks where the homography says; the drone is at the nadir pixel.
+        let attitude = crate::camera::Attitude { yaw: heading, ..geom.attitude };
+        let nadir = geom
+            .camera
+            .nadir_pixel(&attitude, geom.altitude)
+            .ok_or_else(|| NoFixReason::DegenerateGeometry("no ground below the camera".into()))?;
+        let nadir_map = photo_to_map
+            .apply(Point2::new(nadir.x, nadir.y))
+            .ok_or_else(|| NoFixReason::DegenerateGeometry("nadir maps to infinity".into()))?;
+        let position = self
+            .index
+            .georef
+            .to_latlon(crate::map::MapPx { x: nadir_map.x, y: nadir_map.y })
+            .ok_or(NoFixReason::OutOfMap)?;
+
+        let gsd = self.index.georef.gsd().0;
+        let match_sigma = gsd * fit.rms_residual_px * (8.0 / n as f64).sqrt();
+        let attitude_sigma = geom.altitude.0 * p.attitude_sigma_deg.to_radians().tan();
+        let error = (match_sigma.powi(2) + attitude_sigma.powi(2) + p.map_sigma_m.powi(2)).sqrt();
+        let support = 1.0 / (1.0 + (-(found as f64 - p.half_confidence_inliers) / 6.0).exp());
+        let distinct = 1.0 - second as f64 / found as f64;
+        let confidence = support * distinct;
+        if confidence < p.min_confidence {
+            return Err(NoFixReason::LowConfidence { confidence });
+        }
+        Ok(Fix { position, error_estimate: Metres(error), confidence, heading, inliers: n })
+    }
+}
+
+/// The full photo-pixel -> mosaic-pixel homography of an attempt (identity when it has no model).
+fn photo_to_map(a: &Attempt) -> Homography {
+    let h = a.fit.as_ref().map_or_else(Homography::identity, |f| f.homography);
+    Homography::new(h.matrix() * a.photo.from_photo)
+}
+
+/// Heading of the photo's up direction in the map (north-up mosaic), clockwise from north.
+fn recovered_heading(photo_to_map: &Homography, centre: Point2<f64>) -> Option<Heading> {
+    let a = photo_to_map.apply(centre)?;
+    let b = photo_to_map.apply(centre - nalgebra::Vector2::new(0.0, 20.0))?;
+    let d = b - a;
+    Heading::from_degrees(d.x.atan2(-d.y).to_degrees())
+}
+

@@ -1,0 +1,121 @@
+//! The seam between the pipeline and a registration method: given a normalised photo and a
+//! map region, produce point pairs for RANSAC. Deep features ([`DeepFeatures`], the default)
+//! and the template-matching baseline ([`crate::template::TemplateMatching`]) both implement
+//! [`Method`], so they run through the same geometry, checks and report.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use nalgebra::Point2;
+
+use crate::features::Extractor;
+use crate::geometry::PointPair;
+use crate::map::MapPx;
+use crate::map_index::MapIndex;
+use crate::matching::Matcher;
+use crate::photo::NormalisedPhoto;
+use crate::EngineError;
+
+/// Keypoints nearer than this to the photo's edge (normalised pixels) are dropped: the rotated
+/// border of a normalised photo is an artificial edge.
+const PHOTO_EDGE_MARGIN_PX: f64 = 6.0;
+
+/// Part of the map to search, in mosaic pixels; `None` in [`Method::correspond`] means all of it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Region {
+    /// Centre.
+    pub centre: MapPx,
+    /// Radius.
+    pub radius_px: f64,
+}
+
+/// Point pairs between a normalised photo and the map.
+#[derive(Debug, Clone, Default)]
+pub struct Correspondences {
+    /// Photo (normalised pixels) to map (mosaic pixels) pairs with matcher weights.
+    pub pairs: Vec<PointPair>,
+    /// How many distinctive points the photo had (to tell a textureless photo from a miss).
+    pub photo_points: usize,
+    /// Time spent on the photo's features.
+    pub extract: Duration,
+    /// Time spent matching them to the map.
+    pub matching: Duration,
+}
+
+/// A photo-to-map registration method.
+pub trait Method: Send + Sync {
+    /// Name for reports, e.g. `"xfeat+mnn"`.
+    fn name(&self) -> String;
+    /// Pairs between `photo` and the map within `region` (all of the map when `None`).
+    fn correspond(&self, photo: &NormalisedPhoto, region: Option<Region>) -> Result<Correspondences, EngineError>;
+}
+
+/// Deep local features matched against the prebuilt map index.
+pub struct DeepFeatures {
+    extractor: Box<dyn Extractor>,
+    matcher: Box<dyn Matcher>,
+    index: Arc<MapIndex>,
+    max_keypoints: usize,
+}
+
+impl DeepFeatures {
+    /// Uses `extractor` on photos (at most `max_keypoints` each) and `matcher` against `index`,
+    /// which must have been built with the same extractor.
+    pub fn new(
+        extractor: Box<dyn Extractor>,
+        matcher: Box<dyn Matcher>,
+        index: Arc<MapIndex>,
+        max_keypoints: usize,
+    ) -> Result<Self, EngineError> {
+        if index.model_id != extractor.model_id() {
+            return Err(EngineError::Invalid(format!(
+                "map index was built with {} ({}), not {}; rebuild it",
+                index.extractor,
+                index.model_id,
+                extractor.name()
+            )));
+        }
+        Ok(Self { extractor, matcher, index, max_keypoints })
+    }
+}
+
+impl Method for DeepFeatures {
+    fn name(&self) -> String {
+        format!("{}+{}", self.extractor.name(), self.matcher.name())
+    }
+
+    fn correspond(&self, photo: &NormalisedPhoto, region: Option<Region>) -> Result<Correspondences, EngineError> {
+        let t = Instant::now();
+        let raw = self.extractor.extract(&photo.image, self.max_keypoints)?;
+        let query = raw.filter(|_, [x, y]| photo.on_photo(Point2::new(f64::from(x), f64::from(y)), PHOTO_EDGE_MARGIN_PX));
+        let extract = t.elapsed();
+
+        let t = Instant::now();
+        let map = &self.index.features;
+        let train = match region {
+            None => map.clone(),
+            Some(r) => {
+                let r2 = (r.radius_px * r.radius_px) as f32;
+                let (cx, cy) = (r.centre.x as f32, r.centre.y as f32);
+                map.filter(|_, [x, y]| (x - cx).powi(2) + (y - cy).powi(2) <= r2)
+            }
+        };
+        let size = photo.image.dimensions();
+        let map_size = (self.index.georef.width, self.index.georef.height);
+        let matches =
+            if train.is_empty() { Vec::new() } else { self.matcher.match_features(&query, size, &train, map_size)? };
+        let pairs = matches
+            .iter()
+            .map(|m| {
+                let [px, py] = query.keypoints[m.query as usize];
+                let [mx, my] = train.keypoints[m.train as usize];
+                PointPair {
+                    photo: Point2::new(f64::from(px), f64::from(py)),
+                    map: Point2::new(f64::from(mx), f64::from(my)),
+                    weight: f64::from(m.score),
+                }
+            })
+            .collect();
+        Ok(Correspondences { pairs, photo_points: query.len(), extract, matching: t.elapsed() })
+    }
+}
