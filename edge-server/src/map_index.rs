@@ -39,7 +39,7 @@ pub struct IndexParams {
 
 impl Default for IndexParams {
     fn default() -> Self {
-        Self { gsd: Metres(0.5), keypoints_per_mpx: 4000 }
+        Self { gsd: Metres(0.35), keypoints_per_mpx: 4000 }
     }
 }
 

@@ -101,13 +101,9 @@ impl Extractor for XFeat {
             return Ok(Features::empty(XFEAT_DIM));
         }
         let pixels = resize_gray(image, w, h);
-        let t0 = std::time::Instant::now();
         let net = self.backbone(pixels, w, h)?;
-        let t1 = std::time::Instant::now();
-        let heatmap = heatmap(&net.logits, net.wc, net.hc);
-        let t2 = std::time::Instant::now();
+        let heatmap = heatmap(net.logits, net.wc, net.hc);
         let candidates = nms5(&heatmap, w, h, self.detection_threshold);
-        let t3 = std::time::Instant::now(); let nc = candidates.len();
 
         let grid = Grid {
             w: w as f32,
@@ -131,8 +127,7 @@ impl Extractor for XFeat {
         }
         scored.sort_unstable_by(by_score);
 
-        let t4 = std::time::Instant::now();
-        let dense = normalised_hwc(&net.feats, XFEAT_DIM, net.wc * net.hc);
+        let inv_norms = inverse_norms(&net.feats, net.wc * net.hc);
         let (rw, rh) = (w0 as f32 / w as f32, h0 as f32 / h as f32);
         let mut out = Features::empty(XFEAT_DIM);
         out.keypoints.reserve(scored.len());
@@ -141,14 +136,12 @@ impl Extractor for XFeat {
         let mut desc = [0f32; XFEAT_DIM];
         for &(s, x, y) in &scored {
             let (gx, gy) = grid.normalise(x as f32, y as f32);
-            sample_bicubic_hwc(&dense, XFEAT_DIM, net.wc, net.hc, gx, gy, &mut desc);
+            sample_bicubic_chw(&net.feats, &inv_norms, net.wc, net.hc, gx, gy, &mut desc);
             l2_normalise(&mut desc);
             out.keypoints.push([x as f32 * rw, y as f32 * rh]);
             out.scores.push(s);
             out.descriptors.extend_from_slice(&desc);
         }
-        let t5 = std::time::Instant::now();
-        if std::env::var_os("XT").is_some() { eprintln!("bb {:?} heat {:?} nms {:?} ({nc}) score+topk {:?} desc {:?}", t1-t0, t2-t1, t3-t2, t4-t3, t5-t4); }
         Ok(out)
     }
 }
@@ -192,31 +185,36 @@ pub(crate) fn resize_gray(image: &GrayImage, w: usize, h: usize) -> Vec<f32> {
 }
 
 /// Full-resolution keypoint heatmap: softmax over the 65 logits of each cell, dustbin dropped,
-/// channel `i * 8 + j` placed at pixel `(8 x + j, 8 y + i)`.
-fn heatmap(logits: &[f32], wc: usize, hc: usize) -> Vec<f32> {
+/// channel `i * 8 + j` placed at pixel `(8 x + j, 8 y + i)`. Consumes the logits as scratch.
+///
+/// Works plane by plane (channel-major, as the model returns them) so every pass reads
+/// memory sequentially; a per-cell gather over 65 planes is several times slower.
+fn heatmap(mut logits: Vec<f32>, wc: usize, hc: usize) -> Vec<f32> {
     let cells = wc * hc;
+    let mut max = vec![f32::NEG_INFINITY; cells];
+    for plane in logits.chunks_exact(cells) {
+        for (m, &v) in max.iter_mut().zip(plane) {
+            *m = m.max(v);
+        }
+    }
+    let mut sum = vec![0f32; cells];
+    for plane in logits.chunks_exact_mut(cells) {
+        for ((v, &m), s) in plane.iter_mut().zip(&max).zip(sum.iter_mut()) {
+            *v = (*v - m).exp();
+            *s += *v;
+        }
+    }
+    let inv: Vec<f32> = sum.iter().map(|s| 1.0 / s).collect();
     let w = wc * 8;
     let mut out = vec![0f32; cells * 64];
-    let mut e = [0f32; 65];
-    for cy in 0..hc {
-        for cx in 0..wc {
-            let cell = cy * wc + cx;
-            let mut max = f32::NEG_INFINITY;
-            for (k, v) in e.iter_mut().enumerate() {
-                *v = logits[k * cells + cell];
-                max = max.max(*v);
-            }
-            let mut sum = 0f32;
-            for v in e.iter_mut() {
-                *v = (*v - max).exp();
-                sum += *v;
-            }
-            let inv = 1.0 / sum;
-            for i in 0..8 {
-                let row = &mut out[(cy * 8 + i) * w + cx * 8..][..8];
-                for (j, o) in row.iter_mut().enumerate() {
-                    *o = e[i * 8 + j] * inv;
-                }
+    for (k, plane) in logits.chunks_exact(cells).take(64).enumerate() {
+        let (i, j) = (k / 8, k % 8);
+        for cy in 0..hc {
+            let row = &mut out[(cy * 8 + i) * w..(cy * 8 + i + 1) * w];
+            let src = &plane[cy * wc..(cy + 1) * wc];
+            let inv = &inv[cy * wc..(cy + 1) * wc];
+            for (cx, (&e, &r)) in src.iter().zip(inv).enumerate() {
+                row[cx * 8 + j] = e * r;
             }
         }
     }
@@ -301,16 +299,19 @@ fn cubic_weights(t: f32) -> [f32; 4] {
     [far(t + 1.0), near(t), near(1.0 - t), far(2.0 - t)]
 }
 
-/// Bicubic `grid_sample` (zeros padding) of a `w x h` map with `c` interleaved channels.
-fn sample_bicubic_hwc(
-    map: &[f32],
-    c: usize,
+/// Bicubic `grid_sample` (zeros padding) of the channel-major `out.len() x h x w` map
+/// `chw`, each pixel scaled by `inv_norm` (the dense `F.normalize` before sampling, applied
+/// only to the 16 taps used).
+fn sample_bicubic_chw(
+    chw: &[f32],
+    inv_norm: &[f32],
     w: usize,
     h: usize,
     gx: f32,
     gy: f32,
     out: &mut [f32],
 ) {
+    let n = w * h;
     let (x, y) = (unnormalise(gx, w), unnormalise(gy, h));
     let (x0, y0) = (x.floor(), y.floor());
     let (wx, wy) = (cubic_weights(x - x0), cubic_weights(y - y0));
@@ -326,32 +327,29 @@ fn sample_bicubic_hwc(
             if xx < 0 || xx as usize >= w {
                 continue;
             }
-            let k = wxi * wyj;
-            let px = &map[(yy as usize * w + xx as usize) * c..][..c];
-            for (o, &v) in out.iter_mut().zip(px) {
-                *o += k * v;
+            let p = yy as usize * w + xx as usize;
+            let k = wxi * wyj * inv_norm[p];
+            for (o, plane) in out.iter_mut().zip(chw.chunks_exact(n)) {
+                *o += k * plane[p];
             }
         }
     }
 }
 
-/// Channel-major `c x n` features to pixel-major `n x c`, each pixel L2-normalised
-/// (`F.normalize(dim=1)`).
-pub(crate) fn normalised_hwc(chw: &[f32], c: usize, n: usize) -> Vec<f32> {
-    let mut out = vec![0f32; c * n];
-    for (k, plane) in chw.chunks_exact(n).enumerate() {
-        for (p, &v) in plane.iter().enumerate() {
-            out[p * c + k] = v;
+/// Per-pixel `1 / max(|v|, 1e-12)` of a channel-major map with `n` pixels per channel
+/// (`F.normalize(dim=1)`'s divisor).
+fn inverse_norms(chw: &[f32], n: usize) -> Vec<f32> {
+    let mut sq = vec![0f32; n];
+    for plane in chw.chunks_exact(n) {
+        for (s, &v) in sq.iter_mut().zip(plane) {
+            *s += v * v;
         }
     }
-    for px in out.chunks_exact_mut(c) {
-        l2_normalise(px);
-    }
-    out
+    sq.iter().map(|s| 1.0 / s.sqrt().max(1e-12)).collect()
 }
 
 /// `F.normalize`: divide by the L2 norm, clamped below at 1e-12.
-pub(crate) fn l2_normalise(v: &mut [f32]) {
+fn l2_normalise(v: &mut [f32]) {
     let norm = v.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-12);
     for x in v.iter_mut() {
         *x /= norm;
