@@ -1,37 +1,19 @@
-//! # wildfix localization engine
+//! # wildfix edge server
 //!
-//! Drone photo + georeferenced satellite map in, latitude/longitude (or an explicit no-fix
-//! with its reason) out. No networking here: the `edge-server` binary and the Zenoh service
-//! are thin shells around [`localizer::Localizer`].
+//! The localization service around the engine (`wildfix-engine`): drones send frames as Zenoh
+//! queries, the edge answers each with a fix or the reason there is none.
 //!
-//! The path of a photo, one module per step:
-//! [`photo`] (metadata, decode, rotate north-up and rescale to the map's resolution) ->
-//! [`method`] (photo-to-map point pairs: [`features`] on ONNX Runtime via [`onnx`], matched by
-//! [`matching`] against the [`map_index`] built once; or the [`template`] baseline) ->
-//! [`geometry`] (RANSAC homography, shape checks) -> [`localizer`] (checks, point below the
-//! drone through [`camera`], lat/lon through [`map`]'s georeference, error and confidence,
-//! ending in an [`outcome`]) -> [`tracking`] (previous fix as the next prior).
-//! [`simulate`] renders test flights with truth; [`report`] writes results and plots.
+//! - [`config`]: the service's settings (JSON5 file + command-line overrides).
+//! - [`convert`]: protocol frame -> engine request, engine outcome -> protocol fix.
+//! - [`service`]: the Zenoh queryable, the engine worker pool, per-drone tracking, status.
+//! - [`demo`]: an edge and a drone agent in one process over loopback.
+//!
+//! See `edge-server/SERVICE.md` for the path of a frame and where each decision lives.
 
-pub mod batch;
-pub mod camera;
-pub mod engine;
+pub mod config;
+pub mod convert;
+pub mod demo;
 mod error;
-pub mod features;
-pub mod geo;
-pub mod geometry;
-pub mod localizer;
-pub mod map;
-pub mod map_index;
-pub mod matching;
-pub mod method;
-pub mod onnx;
-pub mod outcome;
-pub mod photo;
-pub mod report;
-pub mod simulate;
-pub mod template;
-pub mod tracking;
+pub mod service;
 
-pub use error::EngineError;
-pub use outcome::{Fix, NoFixReason, Outcome, StageTimes};
+pub use error::ServiceError;

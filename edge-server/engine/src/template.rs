@@ -56,7 +56,8 @@ impl Integral {
 
     fn rect<T: Copy + std::ops::Add<Output = T> + std::ops::Sub<Output = T>>(&self, t: &[T], x: usize, y: usize, s: usize) -> T {
         let w = self.w;
-        t[(y + s) * w + x + s] - t[y * w + x + s] - t[(y + s) * w + x] + t[y * w + x]
+        // Added before subtracting so unsigned counts never go below zero midway.
+        t[(y + s) * w + x + s] + t[y * w + x] - t[y * w + x + s] - t[(y + s) * w + x]
     }
 }
 

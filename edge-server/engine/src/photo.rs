@@ -193,8 +193,9 @@ impl NormalisedPhoto {
         // Image top faces `heading`: rotating by +heading (clockwise on screen, y down) puts north up.
         let half_w = f64::from(sw) / 2.0;
         let half_h = f64::from(sh) / 2.0;
-        let out_w = (2.0 * (half_w * cos.abs() + half_h * sin.abs())).ceil() as u32;
-        let out_h = (2.0 * (half_w * sin.abs() + half_h * cos.abs())).ceil() as u32;
+        // The epsilon keeps right angles (cos 90 = 6e-17) from growing the canvas by a pixel.
+        let out_w = (2.0 * (half_w * cos.abs() + half_h * sin.abs()) - 1e-6).ceil() as u32;
+        let out_h = (2.0 * (half_w * sin.abs() + half_h * cos.abs()) - 1e-6).ceil() as u32;
         let rot = Matrix3::new(cos, -sin, 0.0, sin, cos, 0.0, 0.0, 0.0, 1.0);
         let to_centre = Matrix3::new(1.0, 0.0, -half_w, 0.0, 1.0, -half_h, 0.0, 0.0, 1.0);
         let from_centre =

@@ -19,9 +19,9 @@ pub const RUNTIME_LIBRARY: &str = "libonnxruntime.so.1.31.1";
 
 const SETUP_HINT: &str = "run scripts/setup-onnxruntime.sh or set ORT_DYLIB_PATH";
 
-/// The repository root, fixed at compile time (the crate lives one level below it).
+/// The repository root, fixed at compile time (the crate is `edge-server/engine`).
 fn repo_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
 
 /// Where ONNX Runtime is looked for: `ORT_DYLIB_PATH`, else the cache `WILDFIX_CACHE`, else

@@ -247,6 +247,7 @@ mod tests {
         let index = sample_index();
         let centre = index.georef.to_latlon(MapPx { x: 100.0, y: 50.0 }).unwrap();
         assert_eq!(index.within(centre, Metres(5.0)), vec![1]);
-        assert_eq!(index.within(centre, Metres(60.0)).len(), 3);
+        assert_eq!(index.within(centre, Metres(60.0)).len(), 2);
+        assert_eq!(index.within(centre, Metres(80.0)).len(), 3);
     }
 }

@@ -1,0 +1,157 @@
+//! One result row per frame, in the engine's `results.csv` columns, so agent runs and
+//! `edge-server localize` runs compare with the same tools.
+
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::Path;
+use std::time::Duration;
+
+use wildfix_engine::geo::{Heading, LatLon, Metres};
+use wildfix_engine::report::{self, ResultRow, Summary};
+use wildfix_engine::{NoFixReason, Outcome, StageTimes};
+use wildfix_protocol::{DropReason, FixStatus, LatencyBreakdown, Position};
+
+use crate::link::{Answer, Exchange};
+use crate::AgentError;
+
+/// The result of one frame as the drone saw it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameRow {
+    /// Sequence number of the frame (its index in the replay).
+    pub seq: u64,
+    /// The engine's row: the fix or no-fix, the round trip as the latency, and the truth.
+    pub row: ResultRow,
+    /// Why there is no fix (the edge's reason, a drop or a link failure); `None` for fixes.
+    pub reason: Option<String>,
+    /// The edge's own time on the frame, when it answered.
+    pub server: Option<LatencyBreakdown>,
+}
+
+impl FrameRow {
+    /// A frame that never reached the edge (dropped on the drone, or could not be prepared).
+    pub fn not_sent(seq: u64, filename: &str, truth: Option<LatLon>, reason: String) -> Self {
+        Self::no_fix(seq, filename, truth, reason, Duration::ZERO, None)
+    }
+
+    /// The row for a frame's exchange with the edge.
+    pub fn from_exchange(seq: u64, filename: &str, truth: Option<LatLon>, exchange: &Exchange) -> Self {
+        let rtt = exchange.round_trip;
+        let fix = match &exchange.answer {
+            Answer::Fix(fix) => fix,
+            Answer::Rejected(why) => return Self::no_fix(seq, filename, truth, format!("rejected: {why}"), rtt, None),
+            Answer::Unavailable => return Self::no_fix(seq, filename, truth, "edge unavailable".into(), rtt, None),
+            Answer::TimedOut => return Self::no_fix(seq, filename, truth, "timeout".into(), rtt, None),
+        };
+        let server = Some(fix.latency);
+        let reason = match &fix.status {
+            FixStatus::Fix(position) => match engine_fix(position) {
+                Some(engine) => {
+                    let times = StageTimes { total: rtt, ..StageTimes::default() };
+                    let row = ResultRow { filename: filename.to_owned(), outcome: Outcome { result: Ok(engine), times }, truth };
+                    return Self { seq, row, reason: None, server };
+                }
+                None => "rejected: position out of range".to_owned(),
+            },
+            FixStatus::NoFix { reason, .. } => reason.clone(),
+            FixStatus::Dropped { reason } => format!("dropped: {}", drop_text(*reason)),
+        };
+        Self::no_fix(seq, filename, truth, reason, rtt, server)
+    }
+
+    fn no_fix(
+        seq: u64,
+        filename: &str,
+        truth: Option<LatLon>,
+        reason: String,
+        rtt: Duration,
+        server: Option<LatencyBreakdown>,
+    ) -> Self {
+        // The engine's reason type has no variant for "the network said so"; the Reason column
+        // is written from `reason` instead (see `csv_fields`).
+        let outcome = Outcome {
+            result: Err(NoFixReason::InvalidMetadata(reason.clone())),
+            times: StageTimes { total: rtt, ..StageTimes::default() },
+        };
+        Self { seq, row: ResultRow { filename: filename.to_owned(), outcome, truth }, reason: Some(reason), server }
+    }
+
+    /// Whether the frame got a position.
+    pub fn is_fix(&self) -> bool {
+        self.row.outcome.result.is_ok()
+    }
+
+    /// The round trip (zero for frames never sent).
+    pub fn round_trip(&self) -> Duration {
+        self.row.outcome.times.total
+    }
+
+    /// One line for logs: sequence number, file, fix (with its error when the truth is known)
+    /// or reason, and round trip.
+    pub fn describe(&self) -> String {
+        let rtt = self.round_trip().as_secs_f64() * 1e3;
+        let what = match (&self.row.outcome.result, self.row.error_m()) {
+            (Ok(fix), error) => {
+                let error = error.map_or_else(String::new, |e| format!(" error {e:.1} m"));
+                format!("fix {:.7},{:.7}{error}", fix.position.lat_deg(), fix.position.lon_deg())
+            }
+            (Err(_), _) => format!("no fix: {}", self.reason.as_deref().unwrap_or("")),
+        };
+        format!("#{:<4} {:<24} {what} [rtt {rtt:.1} ms]", self.seq, self.row.filename)
+    }
+
+    /// The CSV fields of this row, in [`report::results_csv_header`] order.
+    pub fn csv_fields(&self) -> Vec<String> {
+        let mut fields = report::row_fields(&self.row);
+        if let (Some(reason), Some(col)) = (&self.reason, report::results_csv_header().iter().position(|h| *h == "Reason")) {
+            fields[col].clone_from(reason);
+        }
+        fields
+    }
+}
+
+/// Short text of a drop reason for the Reason column.
+pub fn drop_text(reason: DropReason) -> &'static str {
+    match reason {
+        DropReason::Stale => "stale",
+        DropReason::QueueFull => "edge queue full",
+        DropReason::Malformed => "malformed",
+        DropReason::EdgeUnavailable => "edge unavailable",
+        DropReason::Timeout => "timeout",
+    }
+}
+
+fn engine_fix(p: &Position) -> Option<wildfix_engine::Fix> {
+    Some(wildfix_engine::Fix {
+        position: LatLon::new(p.point.lat_deg, p.point.lon_deg).ok()?,
+        error_estimate: Metres(p.horizontal_error.0),
+        confidence: f64::from(p.confidence),
+        heading: Heading::from_degrees(p.heading.0)?,
+        inliers: p.inliers as usize,
+    })
+}
+
+/// Writes the rows as a results CSV.
+///
+/// # Errors
+/// [`AgentError::Io`] when the file cannot be written.
+pub fn write_csv(path: &Path, rows: &[FrameRow]) -> Result<(), AgentError> {
+    let io = |source| AgentError::Io { path: path.to_path_buf(), source };
+    let file = File::create(path).map_err(io)?;
+    let mut writer = csv::Writer::from_writer(BufWriter::new(file));
+    let csv_io = |e: csv::Error| AgentError::Io { path: path.to_path_buf(), source: e.into() };
+    writer.write_record(report::results_csv_header()).map_err(csv_io)?;
+    for row in rows {
+        writer.write_record(row.csv_fields()).map_err(csv_io)?;
+    }
+    writer.flush().map_err(io)
+}
+
+/// The summary table of `edge-server localize` for these rows.
+pub fn summary(rows: &[FrameRow]) -> Summary {
+    Summary::from_rows(&result_rows(rows))
+}
+
+/// The engine rows, for the report's plots.
+pub fn result_rows(rows: &[FrameRow]) -> Vec<ResultRow> {
+    rows.iter().map(|r| r.row.clone()).collect()
+}

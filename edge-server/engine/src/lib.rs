@@ -1,0 +1,37 @@
+//! # wildfix localization engine
+//!
+//! Drone photo + georeferenced satellite map in, latitude/longitude (or an explicit no-fix
+//! with its reason) out. No networking here: the `edge-server` binary and the Zenoh service
+//! are thin shells around [`localizer::Localizer`].
+//!
+//! The path of a photo, one module per step:
+//! [`photo`] (metadata, decode, rotate north-up and rescale to the map's resolution) ->
+//! [`method`] (photo-to-map point pairs: [`features`] on ONNX Runtime via [`onnx`], matched by
+//! [`matching`] against the [`map_index`] built once; or the [`template`] baseline) ->
+//! [`geometry`] (RANSAC homography, shape checks) -> [`localizer`] (checks, point below the
+//! drone through [`camera`], lat/lon through [`map`]'s georeference, error and confidence,
+//! ending in an [`outcome`]) -> [`tracking`] (previous fix as the next prior).
+//! [`simulate`] renders test flights with truth; [`report`] writes results and plots.
+
+pub mod batch;
+pub mod camera;
+pub mod engine;
+mod error;
+pub mod features;
+pub mod geo;
+pub mod geometry;
+pub mod localizer;
+pub mod map;
+pub mod map_index;
+pub mod matching;
+pub mod method;
+pub mod onnx;
+pub mod outcome;
+pub mod photo;
+pub mod report;
+pub mod simulate;
+pub mod template;
+pub mod tracking;
+
+pub use error::EngineError;
+pub use outcome::{Fix, NoFixReason, Outcome, StageTimes};

@@ -1,0 +1,101 @@
+//! The edge service's settings: a JSON5 file (every field optional), then command-line
+//! overrides on top.
+
+use std::path::Path;
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+use wildfix_agent::net::ZenohOptions;
+use wildfix_protocol::WorkerId;
+
+use crate::ServiceError;
+
+/// Everything `edge-server serve` can be told besides the map.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServiceConfig {
+    /// The Zenoh session: mode, listen and connect endpoints, scouting.
+    pub zenoh: ZenohOptions,
+    /// This worker's id, in its liveliness token and status key.
+    pub worker_id: WorkerId,
+    /// Engine threads; 0 = one per CPU core.
+    pub workers: usize,
+    /// A frame captured longer ago than this when a worker picks it up is dropped as stale:
+    /// a position that old is of no use to the drone's navigation filter.
+    pub stale_after_ms: u64,
+    /// Frames waiting for a worker at most; beyond it new frames are dropped as queue-full.
+    pub queue_bound: usize,
+    /// Period of the status heartbeat.
+    pub status_period_ms: u64,
+}
+
+impl Default for ServiceConfig {
+    fn default() -> Self {
+        Self {
+            zenoh: ZenohOptions { listen: vec!["tcp/0.0.0.0:7447".into()], ..ZenohOptions::default() },
+            worker_id: WorkerId::new("edge-1").unwrap_or_else(|_| unreachable!("a valid literal id")),
+            workers: 0,
+            stale_after_ms: 2000,
+            queue_bound: 16,
+            status_period_ms: 1000,
+        }
+    }
+}
+
+impl ServiceConfig {
+    /// Reads a JSON5 file; missing fields keep their defaults.
+    ///
+    /// # Errors
+    /// [`ServiceError::Config`] when the file cannot be read or parsed.
+    pub fn load(path: &Path) -> Result<Self, ServiceError> {
+        let bad = |reason: String| ServiceError::Config(format!("{}: {reason}", path.display()));
+        let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+        let config: Self = json5::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Checks the values that have no sensible meaning at zero.
+    ///
+    /// # Errors
+    /// [`ServiceError::Config`] naming the bad value.
+    pub fn validate(&self) -> Result<(), ServiceError> {
+        if self.queue_bound == 0 {
+            return Err(ServiceError::Config("queue_bound must be at least 1".into()));
+        }
+        if self.stale_after_ms == 0 || self.status_period_ms == 0 {
+            return Err(ServiceError::Config("stale_after_ms and status_period_ms must be > 0".into()));
+        }
+        Ok(())
+    }
+
+    /// Engine threads to start: `workers`, or one per core.
+    pub fn worker_threads(&self) -> usize {
+        match self.workers {
+            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            n => n,
+        }
+    }
+
+    /// The stale-frame age.
+    pub fn stale_after(&self) -> Duration {
+        Duration::from_millis(self.stale_after_ms)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_partial_json5_and_rejects_unknown_fields() {
+        let c: ServiceConfig = json5::from_str("{ worker_id: 'edge-b', zenoh: { mode: 'router', connect: ['tcp/10.0.0.1:7447'] }, queue_bound: 4 }").unwrap();
+        assert_eq!(c.worker_id.as_str(), "edge-b");
+        assert_eq!(c.queue_bound, 4);
+        assert_eq!(c.stale_after_ms, 2000);
+        assert_eq!(c.zenoh.connect, ["tcp/10.0.0.1:7447"]);
+        assert!(json5::from_str::<ServiceConfig>("{ queue: 4 }").is_err());
+        assert!(json5::from_str::<ServiceConfig>("{ worker_id: 'bad id' }").is_err());
+        assert!(ServiceConfig { queue_bound: 0, ..ServiceConfig::default() }.validate().is_err());
+    }
+}

@@ -1,0 +1,136 @@
+//! Between the wire and the engine: a protocol [`Frame`] becomes a [`PhotoRequest`], an engine
+//! [`Outcome`] becomes the protocol [`Fix`] sent back.
+
+use std::time::Duration;
+
+use wildfix_engine::geo::{EastNorth, LatLon, Metres as EngineMetres};
+use wildfix_engine::localizer::PhotoRequest;
+use wildfix_engine::photo::Prior;
+use wildfix_engine::{NoFixReason, Outcome};
+use wildfix_protocol::{
+    Degrees, DropReason, Fix, FixStatus, Frame, GeoPoint, LatencyBreakdown, Metres, NoFixCode, Position, Velocity,
+    MAX_REASON_BYTES,
+};
+
+/// A yaw sigma at or above this means the drone does not know its heading.
+const UNKNOWN_HEADING_SIGMA_DEG: f64 = 180.0;
+
+/// The engine request for a decoded (hence validated) frame. The JPEG is moved, not copied.
+pub fn photo_request(frame: Frame) -> PhotoRequest {
+    let heading_known = frame.attitude.yaw_sigma.0 < UNKNOWN_HEADING_SIGMA_DEG;
+    PhotoRequest {
+        altitude: Some(frame.altitude.agl.0),
+        yaw_deg: heading_known.then_some(frame.attitude.yaw.0),
+        pitch_deg: Some(frame.attitude.pitch.0),
+        roll_deg: Some(frame.attitude.roll.0),
+        hfov_deg: frame.hfov.map(|d| d.0),
+        // Validation has range-checked the centre, so this only filters what cannot happen.
+        prior: frame.prior.and_then(|p| {
+            LatLon::new(p.center.lat_deg, p.center.lon_deg).ok().map(|centre| Prior { centre, radius: EngineMetres(p.radius.0) })
+        }),
+        bytes: frame.jpeg,
+    }
+}
+
+/// The machine-readable code of an engine no-fix reason.
+pub fn no_fix_code(reason: &NoFixReason) -> NoFixCode {
+    match reason {
+        NoFixReason::UnreadableImage(_) | NoFixReason::NoFeatures { .. } => NoFixCode::BadImage,
+        NoFixReason::InvalidMetadata(_) => NoFixCode::BadAttitude,
+        NoFixReason::OutOfMap => NoFixCode::OutsideMap,
+        NoFixReason::TooFewInliers { .. } => NoFixCode::TooFewInliers,
+        NoFixReason::Ambiguous { .. } | NoFixReason::LowConfidence { .. } => NoFixCode::LowConfidence,
+        NoFixReason::DegenerateGeometry(_) => NoFixCode::Implausible,
+    }
+}
+
+/// `text` cut to the protocol's reason limit, at a character boundary.
+pub fn reason_text(text: &str) -> String {
+    let mut end = text.len().min(MAX_REASON_BYTES);
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    text[..end].to_owned()
+}
+
+/// The status for an engine outcome; `velocity` is the drone's tracked ground velocity.
+pub fn fix_status(outcome: &Outcome, velocity: Option<EastNorth>) -> FixStatus {
+    match &outcome.result {
+        Ok(fix) => FixStatus::Fix(Position {
+            point: GeoPoint { lat_deg: fix.position.lat_deg(), lon_deg: fix.position.lon_deg() },
+            horizontal_error: Metres(fix.error_estimate.0),
+            heading: Degrees(fix.heading.degrees()),
+            velocity: velocity.map(|v| Velocity { east_mps: v.east.0, north_mps: v.north.0 }),
+            inliers: u32::try_from(fix.inliers).unwrap_or(u32::MAX),
+            confidence: fix.confidence.clamp(0.0, 1.0) as f32,
+        }),
+        Err(reason) => FixStatus::NoFix { code: no_fix_code(reason), reason: reason_text(&reason.to_string()) },
+    }
+}
+
+/// A status that is still valid when the engine's numbers are not (a fix with a velocity
+/// beyond the protocol's range, say): the fix without velocity, else an internal no-fix.
+pub fn sanitized(status: FixStatus) -> FixStatus {
+    match status {
+        FixStatus::Fix(p) if p.validate().is_err() => {
+            let without_velocity = Position { velocity: None, ..p };
+            match without_velocity.validate() {
+                Ok(()) => FixStatus::Fix(without_velocity),
+                Err(e) => FixStatus::NoFix { code: NoFixCode::Internal, reason: reason_text(&format!("engine result out of range: {e}")) },
+            }
+        }
+        other => other,
+    }
+}
+
+fn us(d: Duration) -> u64 {
+    u64::try_from(d.as_micros()).unwrap_or(u64::MAX)
+}
+
+/// The server's time on a frame: its wait in the queue, the engine's stages, and `total`
+/// from receipt to reply.
+pub fn latency(queued: Duration, outcome: Option<&Outcome>, total: Duration) -> LatencyBreakdown {
+    let times = outcome.map(|o| o.times).unwrap_or_default();
+    LatencyBreakdown {
+        queue_us: us(queued),
+        decode_us: us(times.decode),
+        extract_us: us(times.extract),
+        match_us: us(times.matching),
+        ransac_us: us(times.ransac),
+        total_us: us(total),
+    }
+}
+
+/// The answer for a frame that was not processed.
+pub fn dropped(frame: &Frame, reason: DropReason, latency: LatencyBreakdown) -> Fix {
+    Fix { drone_id: frame.drone_id.clone(), seq: frame.seq, status: FixStatus::Dropped { reason }, latency }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use wildfix_engine::geo::Heading;
+    use wildfix_engine::StageTimes;
+
+    #[test]
+    fn maps_outcomes_and_cuts_reasons() {
+        let fix = wildfix_engine::Fix {
+            position: LatLon::new(60.4, 22.46).unwrap(),
+            error_estimate: EngineMetres(3.0),
+            confidence: 1.2,
+            heading: Heading::from_degrees(-10.0).unwrap(),
+            inliers: 150,
+        };
+        let outcome = Outcome { result: Ok(fix), times: StageTimes::default() };
+        let v = EastNorth { east: EngineMetres(5000.0), north: EngineMetres(0.0) };
+        let FixStatus::Fix(p) = sanitized(fix_status(&outcome, Some(v))) else { panic!("a fix") };
+        assert_eq!(p.velocity, None, "out-of-range velocity is dropped, the fix kept");
+        assert_eq!(p.confidence, 1.0);
+        assert!((p.heading.0 - 350.0).abs() < 1e-9);
+        let no = Outcome { result: Err(NoFixReason::TooFewInliers { found: 3, needed: 30 }), times: StageTimes::default() };
+        assert!(matches!(fix_status(&no, None), FixStatus::NoFix { code: NoFixCode::TooFewInliers, .. }));
+        let long = "é".repeat(300);
+        let cut = reason_text(&long);
+        assert!(cut.len() <= MAX_REASON_BYTES && cut.chars().all(|c| c == 'é'));
+    }
+}

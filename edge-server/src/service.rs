@@ -1,0 +1,393 @@
+//! The Zenoh side of the edge: frames arrive as queries on `wildfix/uav/*/frame`, are queued
+//! for a pool of engine threads, and each is answered exactly once, by its fix or by why
+//! there is none.
+//!
+//! Threads: one dispatcher drains the queryable (decoding is cheap, so malformed frames are
+//! refused there and never take a queue slot), N workers run the engine (blocking, CPU-bound:
+//! never on an async reactor), one thread publishes the status heartbeat. Zenoh's own runtime
+//! does the networking; every call into it here is a blocking `wait()` from our threads.
+
+use std::collections::{HashMap, VecDeque};
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use wildfix_engine::localizer::Localizer;
+use wildfix_engine::tracking::{Tracker, TrackerParams};
+use wildfix_protocol::{
+    decode_frame, encode, keys, DropReason, DroneId, EdgeStatus, Fix, FixStatus, Frame, LatencyPercentiles, NoFixCode,
+    MAX_FRAME_BYTES,
+};
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::liveliness::LivelinessToken;
+use zenoh::query::{Query, Queryable};
+use zenoh::{Session, Wait};
+
+use crate::config::ServiceConfig;
+use crate::convert;
+use crate::ServiceError;
+
+/// How often the dispatcher looks up from an empty queryable to check for shutdown.
+const POLL: Duration = Duration::from_millis(50);
+/// Processed frames the latency percentiles are taken over.
+const LATENCY_WINDOW: usize = 512;
+/// A drone unseen for this long no longer counts as served, and its track is forgotten.
+const DRONE_IDLE: Duration = Duration::from_secs(60);
+
+/// A frame waiting for a worker, with the query to answer.
+struct Job {
+    query: Query,
+    frame: Frame,
+    received: Instant,
+}
+
+/// One drone's track; frames of a drone are localized one at a time through its lock.
+struct Track {
+    tracker: Mutex<Tracker>,
+    last_seen: Mutex<Instant>,
+}
+
+/// Counters behind the status heartbeat.
+#[derive(Default)]
+struct Stats {
+    latencies_us: VecDeque<u64>,
+    processed: u64,
+}
+
+/// State the threads share.
+struct Shared {
+    localizer: Arc<Localizer>,
+    session: Session,
+    stale_after: Duration,
+    stopping: AtomicBool,
+    queue_depth: AtomicUsize,
+    stats: Mutex<Stats>,
+    tracks: Mutex<HashMap<DroneId, Arc<Track>>>,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    // A panicking engine call is caught; its poisoned lock still guards consistent data.
+    m.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+fn now_us() -> u64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| u64::try_from(d.as_micros()).unwrap_or(u64::MAX))
+}
+
+/// A running edge server. Stop it with [`EdgeServer::shutdown`] (dropping it does the same).
+pub struct EdgeServer {
+    shared: Arc<Shared>,
+    config: ServiceConfig,
+    started: Instant,
+    threads: Vec<JoinHandle<()>>,
+    stop_status: Option<mpsc::Sender<()>>,
+    token: Option<LivelinessToken>,
+}
+
+impl EdgeServer {
+    /// Opens the Zenoh session of `config`, declares the frame queryable and the liveliness
+    /// token, and starts the worker and status threads.
+    ///
+    /// # Errors
+    /// [`ServiceError::Config`] for a bad configuration, [`ServiceError::Zenoh`] when the
+    /// session cannot open (e.g. the listen port is taken) or a declaration fails.
+    pub fn start(config: &ServiceConfig, localizer: Arc<Localizer>) -> Result<Self, ServiceError> {
+        config.validate()?;
+        let session = config.zenoh.open()?;
+        let zenoh = |what| move |source| ServiceError::Zenoh { what, source };
+        let queryable = session.declare_queryable(keys::ALL_FRAMES).wait().map_err(zenoh("cannot declare the frame queryable"))?;
+        let token = session
+            .liveliness()
+            .declare_token(keys::edge(&config.worker_id))
+            .wait()
+            .map_err(zenoh("cannot declare the liveliness token"))?;
+        let shared = Arc::new(Shared {
+            localizer,
+            session,
+            stale_after: config.stale_after(),
+            stopping: AtomicBool::new(false),
+            queue_depth: AtomicUsize::new(0),
+            stats: Mutex::new(Stats::default()),
+            tracks: Mutex::new(HashMap::new()),
+        });
+        let (jobs_tx, jobs_rx) = mpsc::sync_channel::<Job>(config.queue_bound);
+        let jobs_rx = Arc::new(Mutex::new(jobs_rx));
+        let spawn = |name: String, f: Box<dyn FnOnce() + Send>| {
+            std::thread::Builder::new().name(name).spawn(f).map_err(|e| ServiceError::Config(format!("cannot start a thread: {e}")))
+        };
+        let mut threads = Vec::new();
+        for i in 0..config.worker_threads() {
+            let (shared, rx) = (shared.clone(), jobs_rx.clone());
+            threads.push(spawn(format!("engine-{i}"), Box::new(move || work(&shared, &rx)))?);
+        }
+        let dispatcher_shared = shared.clone();
+        threads.push(spawn("dispatch".into(), Box::new(move || dispatch(&dispatcher_shared, &queryable, &jobs_tx)))?);
+        let (stop_status, stop_rx) = mpsc::channel();
+        let mut server = Self { shared, config: config.clone(), started: Instant::now(), threads, stop_status: Some(stop_status), token: Some(token) };
+        let publisher = server
+            .shared
+            .session
+            .declare_publisher(keys::edge_status(&config.worker_id))
+            .wait()
+            .map_err(zenoh("cannot declare the status publisher"))?;
+        let status = server.status_source();
+        let period = Duration::from_millis(config.status_period_ms);
+        server.threads.push(spawn(
+            "status".into(),
+            Box::new(move || {
+                while let Err(RecvTimeoutError::Timeout) = stop_rx.recv_timeout(period) {
+                    match encode(&status.status()) {
+                        Ok(bytes) => {
+                            if let Err(e) = publisher.put(bytes).wait() {
+                                tracing::warn!("status not published: {e}");
+                            }
+                        }
+                        Err(e) => tracing::warn!("status not encoded: {e}"),
+                    }
+                }
+            }),
+        )?);
+        tracing::info!("edge {} serving {} with {} engine threads", config.worker_id, keys::ALL_FRAMES, config.worker_threads());
+        Ok(server)
+    }
+
+    /// A heartbeat source whose first frame rate is counted from the server's start.
+    fn status_source(&self) -> StatusSource {
+        StatusSource { shared: self.shared.clone(), config: self.config.clone(), started: self.started, last: Mutex::new((self.started, 0)) }
+    }
+
+    /// The heartbeat as it would be published now (frame rate since the server started).
+    pub fn status(&self) -> EdgeStatus {
+        self.status_source().status()
+    }
+
+    /// Stops serving: frames already received are answered ("edge shutting down" for those
+    /// not yet started), the threads are joined and the session closed.
+    pub fn shutdown(mut self) {
+        self.stop();
+    }
+
+    fn stop(&mut self) {
+        if self.shared.stopping.swap(true, Ordering::SeqCst) {
+            return;
+        }
+        // The liveliness token goes first, so drones stop counting on this edge at once.
+        if let Some(token) = self.token.take() {
+            if let Err(e) = token.undeclare().wait() {
+                tracing::warn!("liveliness token not undeclared: {e}");
+            }
+        }
+        self.stop_status.take();
+        for t in self.threads.drain(..) {
+            if t.join().is_err() {
+                tracing::error!("an edge thread panicked");
+            }
+        }
+        if let Err(e) = self.shared.session.close().wait() {
+            tracing::warn!("session not closed cleanly: {e}");
+        }
+        tracing::info!("edge {} stopped", self.config.worker_id);
+    }
+}
+
+impl Drop for EdgeServer {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+/// Computes heartbeats; keeps the previous count to report the rate over the last period.
+struct StatusSource {
+    shared: Arc<Shared>,
+    config: ServiceConfig,
+    started: Instant,
+    last: Mutex<(Instant, u64)>,
+}
+
+impl StatusSource {
+    fn status(&self) -> EdgeStatus {
+        let (processed, latency_ms) = {
+            let stats = lock(&self.shared.stats);
+            let mut sorted: Vec<u64> = stats.latencies_us.iter().copied().collect();
+            sorted.sort_unstable();
+            let pct = |p: f64| -> f32 {
+                let Some(last) = sorted.len().checked_sub(1) else { return 0.0 };
+                sorted[((last as f64) * p).round() as usize] as f32 / 1000.0
+            };
+            (stats.processed, LatencyPercentiles { p50: pct(0.50), p95: pct(0.95), p99: pct(0.99) })
+        };
+        let now = Instant::now();
+        let frames_per_s = {
+            let mut last = lock(&self.last);
+            let dt = now.duration_since(last.0).as_secs_f64();
+            let rate = if dt > 0.0 { (processed - last.1) as f64 / dt } else { 0.0 };
+            *last = (now, processed);
+            rate as f32
+        };
+        let drones_served = lock(&self.shared.tracks).values().filter(|t| now.duration_since(*lock(&t.last_seen)) < DRONE_IDLE).count();
+        EdgeStatus {
+            worker_id: self.config.worker_id.clone(),
+            frames_per_s,
+            queue_depth: u32::try_from(self.shared.queue_depth.load(Ordering::Relaxed)).unwrap_or(u32::MAX),
+            latency_ms,
+            drones_served: u32::try_from(drones_served).unwrap_or(u32::MAX),
+            uptime_s: self.started.elapsed().as_secs(),
+        }
+    }
+}
+
+/// The dispatcher: takes queries off the queryable, refuses what is malformed, queues the rest.
+fn dispatch(shared: &Shared, queryable: &Queryable<FifoChannelHandler<Query>>, jobs: &SyncSender<Job>) {
+    while !shared.stopping.load(Ordering::SeqCst) {
+        match queryable.recv_timeout(POLL) {
+            Ok(Some(query)) => admit(shared, query, jobs),
+            Ok(None) => {}
+            Err(e) => {
+                tracing::warn!("frame queryable closed: {e}");
+                return;
+            }
+        }
+    }
+    // Frames that arrived before the stop still get their one answer.
+    while let Ok(Some(query)) = queryable.try_recv() {
+        if let Some(frame) = checked_frame(&query) {
+            let fix = shutting_down(&frame, Instant::now());
+            answer(shared, &query, &fix);
+        }
+    }
+}
+
+/// The frame of a query, or `None` after refusing the query with the reason.
+fn checked_frame(query: &Query) -> Option<Frame> {
+    let refuse = |reason: String| {
+        tracing::debug!("refused {}: {reason}", query.key_expr());
+        if let Err(e) = query.reply_err(reason).wait() {
+            tracing::warn!("refusal not sent: {e}");
+        }
+        None
+    };
+    let key_drone = match keys::drone_id_from_frame_key(query.key_expr().as_str()) {
+        Ok(id) => id,
+        Err(e) => return refuse(e.to_string()),
+    };
+    let Some(payload) = query.payload() else { return refuse("malformed frame: no payload".into()) };
+    // Checked before touching the bytes: a huge payload must not be copied into one buffer.
+    if payload.len() > MAX_FRAME_BYTES {
+        return refuse(format!("malformed frame: {} bytes exceed the limit of {MAX_FRAME_BYTES}", payload.len()));
+    }
+    match decode_frame(&payload.to_bytes()) {
+        Ok(frame) if frame.drone_id == key_drone => Some(frame),
+        Ok(frame) => refuse(format!("malformed frame: drone {} sent on the key of drone {key_drone}", frame.drone_id)),
+        Err(e) => refuse(format!("malformed frame: {e}")),
+    }
+}
+
+fn admit(shared: &Shared, query: Query, jobs: &SyncSender<Job>) {
+    let received = Instant::now();
+    let Some(frame) = checked_frame(&query) else { return };
+    shared.queue_depth.fetch_add(1, Ordering::SeqCst);
+    match jobs.try_send(Job { query, frame, received }) {
+        Ok(()) => {}
+        Err(TrySendError::Full(job) | TrySendError::Disconnected(job)) => {
+            shared.queue_depth.fetch_sub(1, Ordering::SeqCst);
+            let fix = convert::dropped(&job.frame, DropReason::QueueFull, convert::latency(Duration::ZERO, None, received.elapsed()));
+            answer(shared, &job.query, &fix);
+        }
+    }
+}
+
+fn shutting_down(frame: &Frame, received: Instant) -> Fix {
+    Fix {
+        drone_id: frame.drone_id.clone(),
+        seq: frame.seq,
+        status: FixStatus::NoFix { code: NoFixCode::Internal, reason: "edge shutting down".into() },
+        latency: convert::latency(Duration::ZERO, None, received.elapsed()),
+    }
+}
+
+/// An engine thread: runs queued frames until the dispatcher is gone.
+fn work(shared: &Shared, jobs: &Mutex<Receiver<Job>>) {
+    loop {
+        let job = lock(jobs).recv();
+        let Ok(job) = job else { return };
+        shared.queue_depth.fetch_sub(1, Ordering::SeqCst);
+        let fix = process(shared, job.frame, job.received);
+        answer(shared, &job.query, &fix);
+    }
+}
+
+fn process(shared: &Shared, frame: Frame, received: Instant) -> Fix {
+    let queued = received.elapsed();
+    if shared.stopping.load(Ordering::SeqCst) {
+        return shutting_down(&frame, received);
+    }
+    let age = Duration::from_micros(now_us().saturating_sub(frame.capture_time_us));
+    if age > shared.stale_after {
+        return convert::dropped(&frame, DropReason::Stale, convert::latency(queued, None, received.elapsed()));
+    }
+    let (drone_id, seq) = (frame.drone_id.clone(), frame.seq);
+    let t = frame.capture_time_us as f64 / 1e6;
+    let track = track_of(shared, &drone_id);
+    let request = convert::photo_request(frame);
+    let localized = catch_unwind(AssertUnwindSafe(|| {
+        let mut tracker = lock(&track.tracker);
+        let outcome = tracker.localize(&shared.localizer, &request, t);
+        let velocity = outcome.result.is_ok().then(|| tracker.velocity()).flatten();
+        let status = convert::sanitized(convert::fix_status(&outcome, velocity));
+        (outcome, status)
+    }));
+    let (outcome, status) = match localized {
+        Ok((outcome, status)) => (Some(outcome), status),
+        Err(_) => {
+            tracing::error!("engine panicked on {drone_id} #{seq}");
+            (None, FixStatus::NoFix { code: NoFixCode::Internal, reason: "engine failure".into() })
+        }
+    };
+    let total = received.elapsed();
+    {
+        let mut stats = lock(&shared.stats);
+        stats.processed += 1;
+        if stats.latencies_us.len() == LATENCY_WINDOW {
+            stats.latencies_us.pop_front();
+        }
+        stats.latencies_us.push_back(u64::try_from(total.as_micros()).unwrap_or(u64::MAX));
+    }
+    Fix { drone_id, seq, status, latency: convert::latency(queued, outcome.as_ref(), total) }
+}
+
+/// The drone's track, created on its first frame; tracks idle for long are forgotten.
+fn track_of(shared: &Shared, drone: &DroneId) -> Arc<Track> {
+    let now = Instant::now();
+    let mut tracks = lock(&shared.tracks);
+    tracks.retain(|_, t| now.duration_since(*lock(&t.last_seen)) < DRONE_IDLE);
+    let track = tracks
+        .entry(drone.clone())
+        .or_insert_with(|| Arc::new(Track { tracker: Mutex::new(Tracker::new(TrackerParams::default())), last_seen: Mutex::new(now) }))
+        .clone();
+    *lock(&track.last_seen) = now;
+    track
+}
+
+/// Replies to the query and publishes the fix on the drone's fix key.
+fn answer(shared: &Shared, query: &Query, fix: &Fix) {
+    let bytes = match encode(fix) {
+        Ok(bytes) => bytes,
+        Err(e) => {
+            // Unreachable after `sanitized`, but the frame must still get its answer.
+            tracing::error!("fix not encodable: {e}");
+            if let Err(e) = query.reply_err(format!("internal error: {e}")).wait() {
+                tracing::warn!("reply not sent: {e}");
+            }
+            return;
+        }
+    };
+    if let Err(e) = query.reply(query.key_expr().clone(), bytes.clone()).wait() {
+        tracing::warn!("reply to {} #{} not sent: {e}", fix.drone_id, fix.seq);
+    }
+    if let Err(e) = shared.session.put(keys::fix(&fix.drone_id), bytes).wait() {
+        tracing::warn!("fix of {} #{} not published: {e}", fix.drone_id, fix.seq);
+    }
+}

@@ -1,0 +1,255 @@
+//! End-to-end tests of the localization engine on the bundled sample map (five WildNav tiles,
+//! downscaled) with simulated drone photos and the two real WildNav photos. Real ONNX Runtime,
+//! real models, real JPEG/PNG files; nothing mocked.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, OnceLock};
+
+use image::{GrayImage, Luma, RgbImage};
+use wildfix_engine::batch::{self, BatchOptions};
+use wildfix_engine::engine::{self, EngineConfig, MethodKind};
+use wildfix_engine::geo::{LatLon, Metres};
+use wildfix_engine::localizer::{Localizer, PhotoRequest};
+use wildfix_engine::map::Map;
+use wildfix_engine::photo::{read_photo_metadata, PhotoMeta, Prior};
+use wildfix_engine::report::ResultRow;
+use wildfix_engine::simulate::{self, SimConfig, SimPhoto};
+use wildfix_engine::{EngineError, NoFixReason};
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn sample_map() -> PathBuf {
+    repo().join("data/sample/map/map.csv")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("wildfix-e2e-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// One localizer for the whole test binary: the map index is built once, as `build-map` would.
+fn localizer() -> &'static Localizer {
+    static L: OnceLock<Localizer> = OnceLock::new();
+    L.get_or_init(|| {
+        wildfix_engine::onnx::init_runtime().expect("ONNX Runtime must be installed by scripts/setup-onnxruntime.sh");
+        engine::build(&EngineConfig::new(sample_map()), |_, _| {}).expect("sample engine")
+    })
+}
+
+/// A simulated flight over the sample map, rendered once per test binary and configuration.
+fn flight(name: &str, cfg: SimConfig) -> (PathBuf, Vec<SimPhoto>) {
+    let dir = tmp(name);
+    let map = Map::from_csv(&sample_map()).unwrap();
+    let photos = simulate::simulate(&map, &cfg, &dir, |_| {}).unwrap();
+    (dir, photos)
+}
+
+fn run(dir: &Path, options: BatchOptions) -> (Vec<PhotoMeta>, Vec<ResultRow>) {
+    let metas = read_photo_metadata(&dir.join(simulate::METADATA_FILE)).unwrap();
+    let rows = batch::run(localizer(), &metas, dir, options, |_| {});
+    (metas, rows)
+}
+
+/// Localizable photos within 50 m (share), MAE of those, and fixes >= 50 m off.
+fn score(photos: &[SimPhoto], rows: &[ResultRow]) -> (f64, f64, usize) {
+    let mut within = Vec::new();
+    let mut wrong = 0;
+    for (p, r) in photos.iter().zip(rows) {
+        match r.error_m() {
+            Some(e) if e >= 50.0 => wrong += 1,
+            Some(e) if p.localizable => within.push(e),
+            _ => {}
+        }
+    }
+    let localizable = photos.iter().filter(|p| p.localizable).count().max(1);
+    let mae = within.iter().sum::<f64>() / within.len().max(1) as f64;
+    (within.len() as f64 / localizable as f64, mae, wrong)
+}
+
+#[test]
+fn simulated_photos_are_localized_to_metres_and_never_wrongly() {
+    let cfg = SimConfig { count: 24, seed: 11, out_of_map_fraction: 0.15, ..SimConfig::default() };
+    let (dir, photos) = flight("independent", cfg);
+    let (_, rows) = run(&dir, BatchOptions::default());
+    let (share, mae, wrong) = score(&photos, &rows);
+    for (p, r) in photos.iter().zip(&rows) {
+        eprintln!("{} localizable={} {:?} err={:?}", p.file, p.localizable, r.outcome.result.as_ref().err(), r.error_m());
+    }
+    assert_eq!(wrong, 0, "no fix may be 50 m or more off");
+    assert!(share >= 0.95, "localized {:.0}% of localizable photos", share * 100.0);
+    assert!(mae <= 5.0, "MAE {mae:.2} m");
+    // Photos over holes or outside the map end as no-fix, with a reason.
+    for (p, r) in photos.iter().zip(&rows) {
+        if !p.localizable {
+            assert!(r.outcome.result.is_err(), "{} is off the map but got a fix", p.file);
+        }
+    }
+}
+
+#[test]
+fn tracking_a_flight_uses_the_previous_fix() {
+    let cfg = SimConfig { count: 12, seed: 5, track: true, out_of_map_fraction: 0.0, ..SimConfig::default() };
+    let (dir, photos) = flight("track", cfg);
+    let (_, rows) = run(&dir, BatchOptions { track: true, ..BatchOptions::default() });
+    let (share, mae, wrong) = score(&photos, &rows);
+    assert_eq!(wrong, 0);
+    assert!(share >= 0.9, "tracked {:.0}%", share * 100.0);
+    assert!(mae <= 5.0, "MAE {mae:.2} m");
+}
+
+fn real_rows(blank_truth: bool) -> Vec<ResultRow> {
+    let dir = repo().join("data/sample/real");
+    let mut metas = read_photo_metadata(&dir.join("photo_metadata.csv")).unwrap();
+    let truth: Vec<_> = metas.iter().map(|m| m.truth).collect();
+    if blank_truth {
+        metas.iter_mut().for_each(|m| m.truth = None);
+    }
+    let mut rows = batch::run(localizer(), &metas, &dir, BatchOptions::default(), |_| {});
+    rows.iter_mut().zip(truth).for_each(|(r, t)| r.truth = t);
+    rows
+}
+
+#[test]
+fn real_wildnav_photos_within_ten_metres() {
+    for row in real_rows(false) {
+        let err = row.error_m().unwrap_or_else(|| panic!("{}: {:?}", row.filename, row.outcome.result));
+        assert!(err < 10.0, "{}: {err:.1} m", row.filename);
+    }
+}
+
+#[test]
+fn ground_truth_never_influences_the_estimate() {
+    let with = real_rows(false);
+    let without = real_rows(true);
+    for (a, b) in with.iter().zip(&without) {
+        assert_eq!(a.outcome.result, b.outcome.result, "{}", a.filename);
+    }
+}
+
+#[test]
+fn prior_outside_the_map_and_unknown_heading() {
+    let dir = repo().join("data/sample/real");
+    let metas = read_photo_metadata(&dir.join("photo_metadata.csv")).unwrap();
+    let bytes = std::fs::read(dir.join(&metas[0].filename)).unwrap();
+    let base = PhotoRequest::from_meta(&metas[0], bytes);
+
+    let far = Prior { centre: LatLon::new(60.5, 22.6).unwrap(), radius: Metres(100.0) };
+    let out = localizer().localize(&PhotoRequest { prior: Some(far), ..base.clone() });
+    assert_eq!(out.result, Err(NoFixReason::OutOfMap));
+
+    // A prior around the truth restricts the search and still finds it.
+    let near = Prior { centre: metas[0].truth.unwrap(), radius: Metres(60.0) };
+    let fix = localizer().localize(&PhotoRequest { prior: Some(near), ..base.clone() }).result.unwrap();
+    assert!(fix.position.haversine(metas[0].truth.unwrap()).0 < 10.0);
+
+    // No compass at all: the heading is searched, and the answer is a fix or a reasoned no-fix.
+    let out = localizer().localize(&PhotoRequest { yaw_deg: None, ..base });
+    if let Ok(fix) = out.result {
+        assert!(fix.position.haversine(metas[0].truth.unwrap()).0 < 10.0);
+    }
+}
+
+fn jpeg(img: &RgbImage) -> Vec<u8> {
+    let mut out = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 90).encode_image(img).unwrap();
+    out
+}
+
+#[test]
+fn bad_photos_end_as_reasoned_no_fixes() {
+    let request = |bytes: Vec<u8>| PhotoRequest {
+        bytes,
+        altitude: Some(120.0),
+        yaw_deg: Some(10.0),
+        pitch_deg: Some(-90.0),
+        roll_deg: Some(0.0),
+        hfov_deg: None,
+        prior: None,
+    };
+    let l = localizer();
+    // Corrupt JPEG: a valid header cut short.
+    let mut bytes = jpeg(&RgbImage::from_pixel(64, 48, image::Rgb([90, 120, 60])));
+    bytes.truncate(bytes.len() / 3);
+    assert!(matches!(l.localize(&request(bytes)).result, Err(NoFixReason::UnreadableImage(_))));
+    assert!(matches!(l.localize(&request(b"not an image".to_vec())).result, Err(NoFixReason::UnreadableImage(_))));
+    // Textureless photo (fog, water, a snow field).
+    let flat = jpeg(&RgbImage::from_pixel(640, 480, image::Rgb([128, 128, 128])));
+    let out = l.localize(&request(flat.clone())).result;
+    assert!(matches!(out, Err(NoFixReason::NoFeatures { .. })), "{out:?}");
+    // Missing or NaN altitude cannot be normalised.
+    let out = l.localize(&PhotoRequest { altitude: None, ..request(flat.clone()) }).result;
+    assert!(matches!(out, Err(NoFixReason::InvalidMetadata(_))), "{out:?}");
+    let out = l.localize(&PhotoRequest { altitude: Some(f64::NAN), ..request(flat.clone()) }).result;
+    assert!(matches!(out, Err(NoFixReason::InvalidMetadata(_))), "{out:?}");
+    // NaN heading is treated as unknown, never as a number.
+    let out = l.localize(&PhotoRequest { yaw_deg: Some(f64::NAN), ..request(flat) }).result;
+    assert!(out.is_err());
+    // Random texture that is nowhere on the map: no fix.
+    let mut noise = GrayImage::new(640, 480);
+    let mut state = 12345u32;
+    for p in noise.pixels_mut() {
+        state = state.wrapping_mul(1_103_515_245).wrapping_add(12345);
+        *p = Luma([(state >> 24) as u8]);
+    }
+    let noise = image::DynamicImage::ImageLuma8(noise).to_rgb8();
+    assert!(l.localize(&request(jpeg(&noise))).result.is_err());
+}
+
+#[test]
+fn broken_maps_are_errors_naming_the_file() {
+    let dir = tmp("badmap");
+    std::fs::write(dir.join("map.csv"), "Filename,a,b,c,d\nmissing.png,60.4039,22.4604,60.4024,22.4640\n").unwrap();
+    let err = engine::build(&EngineConfig::new(dir.join("map.csv")), |_, _| {}).err().expect("missing tile");
+    assert!(err.to_string().contains("missing.png"), "{err}");
+    std::fs::write(dir.join("corrupt.png"), b"\x89PNG\r\n\x1a\n garbage").unwrap();
+    std::fs::write(dir.join("map.csv"), "Filename,a,b,c,d\ncorrupt.png,60.4039,22.4604,60.4024,22.4640\n").unwrap();
+    let err = engine::build(&EngineConfig::new(dir.join("map.csv")), |_, _| {}).err().expect("corrupt tile");
+    assert!(matches!(err, EngineError::Image { .. }), "{err}");
+}
+
+#[test]
+fn map_cache_round_trip_and_stale_cache() {
+    let dir = tmp("cache");
+    let extractor = engine::extractor(Default::default()).unwrap();
+    let index = engine::build_index(&sample_map(), extractor.as_ref(), Default::default(), |_, _| {}).unwrap();
+    let path = dir.join("sample.wfx");
+    index.save(&path).unwrap();
+    let from_cache = engine::build(&EngineConfig::new(&path), |_, _| {}).unwrap();
+    assert_eq!(from_cache.index().features.len(), index.features.len());
+    // Same answer from the cache as from a fresh build.
+    let rows_cache = {
+        let real = repo().join("data/sample/real");
+        let metas = read_photo_metadata(&real.join("photo_metadata.csv")).unwrap();
+        batch::run(&from_cache, &metas, &real, BatchOptions::default(), |_| {})
+    };
+    for (a, b) in rows_cache.iter().zip(real_rows(false)) {
+        assert_eq!(a.outcome.result, b.outcome.result);
+    }
+    // A truncated cache is refused with a reason.
+    let bytes = std::fs::read(&path).unwrap();
+    std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+    let err = engine::build(&EngineConfig::new(&path), |_, _| {}).err().expect("corrupt cache");
+    assert!(matches!(err, EngineError::Cache { .. }), "{err}");
+}
+
+#[test]
+fn template_baseline_runs_through_the_same_pipeline() {
+    let config = EngineConfig { method: MethodKind::Template, ..EngineConfig::new(sample_map()) };
+    let template = Arc::new(engine::build(&config, |_, _| {}).unwrap());
+    assert_eq!(template.method_name(), "template-ncc");
+    let cfg = SimConfig { count: 4, seed: 3, out_of_map_fraction: 0.0, heading_bias_deg: 0.0, ..SimConfig::default() };
+    let (dir, photos) = flight("template", cfg);
+    let metas = read_photo_metadata(&dir.join(simulate::METADATA_FILE)).unwrap();
+    let rows = batch::run(&template, &metas, &dir, BatchOptions::default(), |_| {});
+    assert_eq!(rows.len(), photos.len());
+    // The baseline may miss photos, but every answer is a fix or a reasoned no-fix, and its
+    // fixes pass the same checks.
+    for r in &rows {
+        if let Some(e) = r.error_m() {
+            assert!(e < 50.0, "{}: template fix {e:.0} m off", r.filename);
+        }
+    }
+}
