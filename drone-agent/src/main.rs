@@ -87,7 +87,7 @@ fn run(args: ReplayArgs) -> Result<(), AgentError> {
 
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()))
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn,zenoh=error".into()))
         .with_writer(std::io::stderr)
         .init();
     let Cli { command: Command::Replay(args) } = Cli::parse();

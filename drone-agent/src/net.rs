@@ -84,8 +84,8 @@ impl ZenohOptions {
         }
         if let Some(max) = self.reconnect_max_ms {
             // Start retrying quickly: a drone that lost its edge wants it back within a frame or two.
-            set("connect/retry/period_init_ms", max.min(250).to_string())?;
-            set("connect/retry/period_max_ms", max.to_string())?;
+            let init = max.min(250);
+            set("connect/retry", format!("{{period_init_ms:{init},period_max_ms:{max},period_increase_factor:2}}"))?;
         }
         Ok(config)
     }
@@ -99,6 +99,18 @@ impl ZenohOptions {
         let config = self.to_config()?;
         zenoh::open(config).wait().map_err(|source| AgentError::Zenoh { what: "cannot open session", source })
     }
+}
+
+/// A TCP endpoint on 127.0.0.1 with a port that was free a moment ago, for loopback demos
+/// and tests (the OS picks the port; another process could take it before it is used).
+///
+/// # Errors
+/// [`AgentError::Io`] when no loopback port can be bound.
+pub fn free_loopback_endpoint() -> Result<String, AgentError> {
+    let listener = std::net::TcpListener::bind(("127.0.0.1", 0))
+        .and_then(|l| l.local_addr())
+        .map_err(|source| AgentError::Io { path: "127.0.0.1:0".into(), source })?;
+    Ok(format!("tcp/127.0.0.1:{}", listener.port()))
 }
 
 fn quoted(s: &str) -> String {

@@ -16,6 +16,14 @@ use wildfix_engine::report::{self, Summary};
 use wildfix_engine::simulate::{self, SimConfig};
 use wildfix_engine::EngineError;
 
+use wildfix_agent::net::Mode;
+use wildfix_agent::replay::Pacing;
+use wildfix_edge::config::ServiceConfig;
+use wildfix_edge::demo::{self, DemoOptions};
+use wildfix_edge::service::EdgeServer;
+use wildfix_edge::ServiceError;
+use wildfix_protocol::WorkerId;
+
 #[derive(Parser)]
 #[command(name = "edge-server", version, about = "GNSS-free position fixes from drone photos and a satellite map")]
 struct Cli {
@@ -65,6 +73,60 @@ enum Command {
         #[arg(long)]
         heading_bias_deg: Option<f64>,
     },
+    /// Serve fixes to drones over Zenoh until Ctrl-C.
+    Serve(ServeArgs),
+    /// Edge server and drone agent in one process over loopback, on the bundled sample flight.
+    Demo(DemoArgs),
+}
+
+#[derive(Args)]
+struct ServeArgs {
+    /// WildNav `map.csv` or a cache from `build-map`.
+    #[arg(long)]
+    map: PathBuf,
+    /// JSON5 service config; the options below override it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Endpoint(s) to listen on, e.g. tcp/0.0.0.0:7447.
+    #[arg(long)]
+    listen: Vec<String>,
+    /// Endpoint(s) to connect to (a router, or other peers).
+    #[arg(long)]
+    connect: Vec<String>,
+    /// Zenoh role.
+    #[arg(long, value_enum)]
+    mode: Option<Mode>,
+    /// This worker's id.
+    #[arg(long)]
+    worker_id: Option<WorkerId>,
+    /// Engine threads (0 = one per core).
+    #[arg(long)]
+    workers: Option<usize>,
+    /// Frames captured longer ago than this are dropped as stale, milliseconds.
+    #[arg(long)]
+    stale_after_ms: Option<u64>,
+    /// Frames waiting for a worker at most.
+    #[arg(long)]
+    queue_bound: Option<usize>,
+}
+
+#[derive(Args)]
+struct DemoArgs {
+    /// WildNav `map.csv`.
+    #[arg(long, default_value = "data/sample/map/map.csv")]
+    map: PathBuf,
+    /// Dataset folder of real photos replayed after the simulated flight.
+    #[arg(long, default_value = "data/sample/real")]
+    real: PathBuf,
+    /// Output folder.
+    #[arg(long, default_value = "out/demo")]
+    out: PathBuf,
+    /// Frames of the simulated flight.
+    #[arg(long, default_value_t = 40)]
+    count: usize,
+    /// Capture rate in Hz; 0 sends each frame right after the previous answer.
+    #[arg(long, default_value_t = 0.0)]
+    rate: f64,
 }
 
 #[derive(Args)]
@@ -188,10 +250,72 @@ fn localize(args: &LocalizeArgs) -> Result<(), EngineError> {
     Ok(())
 }
 
-fn run(cli: Cli) -> Result<(), EngineError> {
+fn serve(args: ServeArgs) -> Result<(), ServiceError> {
+    let mut config = match &args.config {
+        Some(path) => ServiceConfig::load(path)?,
+        None => ServiceConfig::default(),
+    };
+    if !args.listen.is_empty() {
+        config.zenoh.listen = args.listen;
+    }
+    if !args.connect.is_empty() {
+        config.zenoh.connect = args.connect;
+    }
+    config.zenoh.mode = args.mode.unwrap_or(config.zenoh.mode);
+    config.worker_id = args.worker_id.unwrap_or(config.worker_id);
+    config.workers = args.workers.unwrap_or(config.workers);
+    config.stale_after_ms = args.stale_after_ms.unwrap_or(config.stale_after_ms);
+    config.queue_bound = args.queue_bound.unwrap_or(config.queue_bound);
+    let pb = bar(0, "map features");
+    let localizer = engine::build(&EngineConfig::new(&args.map), |done, total| {
+        pb.set_length(total as u64);
+        pb.set_position(done as u64);
+    })?;
+    pb.finish_and_clear();
+    let server = EdgeServer::start(&config, std::sync::Arc::new(localizer))?;
+    println!(
+        "edge {} serving wildfix/uav/*/frame on {} ({} engine threads); Ctrl-C to stop",
+        config.worker_id,
+        config.zenoh.listen.join(", "),
+        config.worker_threads()
+    );
+    let ctrl_c = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| ServiceError::Config(format!("cannot wait for Ctrl-C: {e}")))?
+        .block_on(tokio::signal::ctrl_c());
+    if let Err(e) = ctrl_c {
+        eprintln!("cannot wait for Ctrl-C ({e}); stopping");
+    }
+    println!("stopping: answering the frames in flight");
+    server.shutdown();
+    Ok(())
+}
+
+fn run_demo(args: DemoArgs) -> Result<(), ServiceError> {
+    let options = DemoOptions {
+        map: args.map,
+        real: Some(args.real),
+        out: args.out,
+        count: args.count,
+        pacing: if args.rate == 0.0 { Pacing::Lockstep } else { Pacing::Rate(args.rate) },
+    };
+    println!("rendering a {}-frame flight, starting the edge and a drone on loopback...", options.count);
+    let report = demo::run(&options, |row| println!("{}", row.describe()))?;
+    println!("{}", wildfix_agent::rows::summary(&report.rows));
+    println!("wrote {}", report.csv.display());
+    for p in &report.plots {
+        println!("wrote {}", p.display());
+    }
+    Ok(())
+}
+
+fn run(cli: Cli) -> Result<(), ServiceError> {
     match cli.command {
-        Command::BuildMap { map, out, index, extractor } => build_map(&map, &out, &index, extractor),
-        Command::Localize(args) => localize(&args),
+        Command::BuildMap { map, out, index, extractor } => Ok(build_map(&map, &out, &index, extractor)?),
+        Command::Localize(args) => Ok(localize(&args)?),
+        Command::Serve(args) => serve(args),
+        Command::Demo(args) => run_demo(args),
         Command::Simulate { map, out, count, seed, track, out_of_map_fraction, heading_bias_deg } => {
             let defaults = SimConfig::default();
             let cfg = SimConfig {
@@ -215,7 +339,7 @@ fn run(cli: Cli) -> Result<(), EngineError> {
 
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()))
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn,zenoh=error".into()))
         .with_writer(std::io::stderr)
         .init();
     match run(Cli::parse()) {

@@ -1,1 +1,62 @@
-//! End-to-end tests live in tests/tests/.
+//! Shared fixtures of the end-to-end tests (in `tests/`) and the transport benchmark: the
+//! bundled sample map, simulated flights, engines and loopback edge/agent configurations.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use wildfix_agent::net::ZenohOptions;
+use wildfix_agent::replay::{Pacing, ReplayConfig};
+use wildfix_agent::source::{self, Capture};
+use wildfix_edge::config::ServiceConfig;
+use wildfix_engine::engine::{self, EngineConfig};
+use wildfix_engine::localizer::Localizer;
+use wildfix_engine::map::Map;
+use wildfix_engine::simulate::{self, SimConfig, SimPhoto, METADATA_FILE};
+use wildfix_engine::EngineError;
+use wildfix_protocol::{DroneId, WorkerId};
+
+/// The repository root.
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// The bundled sample map (`data/sample/map/map.csv`).
+pub fn sample_map() -> PathBuf {
+    repo_root().join("data/sample/map/map.csv")
+}
+
+/// Builds the default engine on the sample map, after loading ONNX Runtime (an error, not a
+/// skip, when it is missing: `scripts/setup-onnxruntime.sh` installs it).
+pub fn sample_localizer() -> Result<Localizer, EngineError> {
+    wildfix_engine::onnx::init_runtime()?;
+    engine::build(&EngineConfig::new(sample_map()), |_, _| {})
+}
+
+/// A simulated, tracked flight of `count` frames over the sample map rendered into `dir`,
+/// with the simulator's truth and the agent's captures of it.
+pub fn sample_flight(dir: &Path, count: usize, seed: u64) -> Result<(Vec<SimPhoto>, Vec<Capture>), Box<dyn std::error::Error>> {
+    let map = Map::from_csv(&sample_map())?;
+    let sims = simulate::simulate(&map, &SimConfig { count, seed, track: true, ..SimConfig::default() }, dir, |_| {})?;
+    let captures = source::load_wildnav(&dir.join(METADATA_FILE), None)?;
+    Ok((sims, captures))
+}
+
+/// An edge listening on `endpoint` only, without multicast scouting.
+pub fn edge_config(endpoint: &str, worker: &str) -> ServiceConfig {
+    ServiceConfig {
+        zenoh: ZenohOptions { listen: vec![endpoint.to_owned()], ..ZenohOptions::default() },
+        worker_id: WorkerId::new(worker).unwrap_or_else(|e| panic!("test worker id {worker}: {e}")),
+        ..ServiceConfig::default()
+    }
+}
+
+/// A session connecting to `endpoint` only.
+pub fn client_options(endpoint: &str) -> ZenohOptions {
+    ZenohOptions { connect: vec![endpoint.to_owned()], ..ZenohOptions::default() }
+}
+
+/// A drone replaying to `endpoint` with the given pacing and per-frame timeout.
+pub fn agent_config(drone: &str, endpoint: &str, pacing: Pacing, timeout: Duration) -> ReplayConfig {
+    let id = DroneId::new(drone).unwrap_or_else(|e| panic!("test drone id {drone}: {e}"));
+    ReplayConfig { pacing, timeout, ..ReplayConfig::new(id, client_options(endpoint)) }
+}

@@ -102,7 +102,7 @@ impl Default for LocalizerParams {
             default_hfov_deg: DEFAULT_HFOV_DEG,
             heading_offsets_deg: vec![0.0, 20.0, -20.0, 40.0, -40.0],
             unknown_heading_step_deg: 30.0,
-            strong_inliers: 60,
+            strong_inliers: 30,
             min_inliers: 20,
             half_confidence_inliers: 28.0,
             min_confidence: 0.5,

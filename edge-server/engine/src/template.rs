@@ -19,7 +19,7 @@ use crate::EngineError;
 const GRID: (u32, u32) = (6, 4);
 const PATCH: u32 = 24;
 /// Patches flatter than this (grey-level standard deviation) carry no position information.
-const MIN_PATCH_STD: f64 = 6.0;
+const MIN_PATCH_STD: f64 = 3.0;
 
 /// Normalised cross-correlation of photo patches against a coarse grayscale mosaic.
 pub struct TemplateMatching {

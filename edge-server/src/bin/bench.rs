@@ -1,1 +1,161 @@
-fn main() {}
+//! Engine benchmark: per-stage latency and accuracy on simulated photos, with and without a
+//! position prior, map-cache load time, peak memory, and the same photos in WildNav's
+//! exhaustive per-tile mode (tile features recomputed for every photo) for the speed ratio.
+//!
+//! `cargo run --release -p edge-server --bin bench -- --map ../shared/data/wildnav/map/map.csv`
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use clap::Parser;
+use wildfix_engine::batch::{self, BatchOptions};
+use wildfix_engine::engine::{self, EngineConfig};
+use wildfix_engine::geo::{EastNorth, Metres};
+use wildfix_engine::localizer::{Localizer, LocalizerParams, PhotoRequest};
+use wildfix_engine::map::Map;
+use wildfix_engine::map_index::{IndexParams, MapIndex};
+use wildfix_engine::matching::mnn::MutualNearest;
+use wildfix_engine::method::DeepFeatures;
+use wildfix_engine::photo::{read_photo_metadata, Prior};
+use wildfix_engine::report::{ResultRow, Summary};
+use wildfix_engine::simulate::{self, SimConfig};
+use wildfix_engine::{EngineError, Outcome, StageTimes};
+
+#[derive(Parser)]
+struct Args {
+    /// Map to benchmark on.
+    #[arg(long, default_value = "data/sample/map/map.csv")]
+    map: PathBuf,
+    /// Simulated photos.
+    #[arg(long, default_value_t = 30)]
+    count: usize,
+    /// Photos also run in WildNav's exhaustive per-tile mode (slow).
+    #[arg(long, default_value_t = 5)]
+    exhaustive: usize,
+    /// Random seed of the simulated flight.
+    #[arg(long, default_value_t = 42)]
+    seed: u64,
+    /// Prior radius for the with-prior run, metres (centred 20 m off the truth).
+    #[arg(long, default_value_t = 50.0)]
+    prior_radius_m: f64,
+}
+
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
+
+fn percentile(mut v: Vec<f64>, q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+/// Peak resident memory of this process (Linux `VmHWM`), MiB.
+fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let kb: f64 = status.lines().find(|l| l.starts_with("VmHWM:"))?.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+fn stage_table(title: &str, rows: &[ResultRow]) {
+    let get = |f: fn(&StageTimes) -> Duration| -> (f64, f64) {
+        let v: Vec<f64> = rows.iter().map(|r| ms(f(&r.outcome.times))).collect();
+        (percentile(v.clone(), 0.5), percentile(v, 0.95))
+    };
+    println!("\n## {title} ({} photos)", rows.len());
+    println!("| stage | p50 ms | p95 ms |\n| --- | ---: | ---: |");
+    for (name, f) in [
+        ("decode+normalise", (|t: &StageTimes| t.decode) as fn(&StageTimes) -> Duration),
+        ("extract", |t| t.extract),
+        ("match", |t| t.matching),
+        ("ransac+checks", |t| t.ransac),
+        ("total", |t| t.total),
+    ] {
+        let (p50, p95) = get(f);
+        println!("| {name} | {p50:.1} | {p95:.1} |");
+    }
+    println!("\n{}", Summary::from_rows(rows));
+}
+
+/// WildNav's Algorithm 1 cost model: for each photo, extract every tile's features afresh,
+/// match against each tile alone, keep the tile with the most inliers.
+fn exhaustive(map: &Map, params: IndexParams, request: &PhotoRequest) -> Result<Outcome, EngineError> {
+    let start = Instant::now();
+    let mut best: Option<Outcome> = None;
+    for tile in &map.tiles {
+        let one = Map { dir: map.dir.clone(), tiles: vec![tile.clone()] };
+        let extractor = engine::extractor(Default::default())?;
+        let mosaic = one.mosaic(params.gsd, |_| {})?;
+        let index = std::sync::Arc::new(MapIndex::build(&one, &mosaic, extractor.as_ref(), params, |_, _| {})?);
+        let method = DeepFeatures::new(extractor, Box::new(MutualNearest::default()), index.clone(), 1024)?;
+        let outcome = Localizer::new(index, Box::new(method), LocalizerParams::default()).localize(request);
+        let inliers = |o: &Outcome| o.result.as_ref().map_or(0, |f| f.inliers);
+        if best.as_ref().is_none_or(|b| inliers(&outcome) > inliers(b)) {
+            best = Some(outcome);
+        }
+    }
+    let mut out = best.ok_or_else(|| EngineError::Map("no tiles".into()))?;
+    out.times.total = start.elapsed();
+    Ok(out)
+}
+
+fn main() -> Result<(), EngineError> {
+    let args = Args::parse();
+    wildfix_engine::onnx::init_runtime()?;
+    let extractor = engine::extractor(Default::default())?;
+    let t = Instant::now();
+    let index = engine::build_index(&args.map, extractor.as_ref(), IndexParams::default(), |_, _| {})?;
+    let build_s = t.elapsed().as_secs_f64();
+    let cache = std::env::temp_dir().join(format!("wildfix-bench-{}.wfx", std::process::id()));
+    index.save(&cache)?;
+    let cache_mib = std::fs::metadata(&cache).map(|m| m.len() as f64 / 1048576.0).unwrap_or(0.0);
+    let t = Instant::now();
+    let localizer = engine::build(&EngineConfig::new(&cache), |_, _| {})?;
+    let load_ms = ms(t.elapsed());
+    println!("# wildfix engine benchmark\n");
+    println!("map {} : {} tiles, {} keypoints at {} m/px", args.map.display(), index.map.tiles.len(), index.features.len(), index.params.gsd.0);
+    println!("build-map {build_s:.2} s; cache {cache_mib:.1} MiB loads in {load_ms:.0} ms (ONNX session creation included)");
+
+    let map = Map::from_csv(&args.map)?;
+    let dir = std::env::temp_dir().join(format!("wildfix-bench-sim-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).map_err(|e| EngineError::io(&dir, e))?;
+    let cfg = SimConfig { count: args.count, seed: args.seed, ..SimConfig::default() };
+    let sims = simulate::simulate(&map, &cfg, &dir, |_| {})?;
+    let metas = read_photo_metadata(&dir.join(simulate::METADATA_FILE))?;
+    let localizable = sims.iter().filter(|s| s.localizable).count();
+    println!("simulated {} photos ({localizable} localizable) with heading bias {} deg, altitude error up to {:.0}%", sims.len(), cfg.heading_bias_deg, cfg.altitude_error_frac * 100.0);
+
+    let global = batch::run(&localizer, &metas, &dir, BatchOptions::default(), |_| {});
+    stage_table("no prior, whole map", &global);
+
+    // A tracker-like prior: centred 20 m off the truth with the given radius.
+    let mut with_prior = Vec::new();
+    for (meta, sim) in metas.iter().zip(&sims) {
+        let centre = sim.position.moved_by(EastNorth { east: Metres(12.0), north: Metres(-16.0) }).expect("near the map");
+        let one = std::slice::from_ref(meta);
+        let options = BatchOptions { prior: Some(Prior { centre, radius: Metres(args.prior_radius_m) }), ..BatchOptions::default() };
+        with_prior.extend(batch::run(&localizer, one, &dir, options, |_| {}));
+    }
+    stage_table(&format!("prior of {} m", args.prior_radius_m), &with_prior);
+
+    if args.exhaustive > 0 {
+        let mut rows = Vec::new();
+        for meta in metas.iter().take(args.exhaustive) {
+            let bytes = std::fs::read(dir.join(&meta.filename)).map_err(|e| EngineError::io(&meta.filename, e))?;
+            let outcome = exhaustive(&map, IndexParams::default(), &PhotoRequest::from_meta(meta, bytes))?;
+            rows.push(ResultRow { filename: meta.filename.clone(), outcome, truth: meta.truth });
+        }
+        let p50 = percentile(rows.iter().map(|r| ms(r.outcome.times.total)).collect(), 0.5);
+        let ours = percentile(global.iter().take(rows.len()).map(|r| ms(r.outcome.times.total)).collect(), 0.5);
+        println!("\n## WildNav exhaustive per-tile mode ({} photos)\np50 {p50:.0} ms per photo vs {ours:.0} ms with the prebuilt index: {:.1}x", rows.len(), p50 / ours);
+        println!("\n{}", Summary::from_rows(&rows));
+    }
+    if let Some(mib) = peak_rss_mib() {
+        println!("\npeak resident memory {mib:.0} MiB");
+    }
+    let _ = std::fs::remove_file(&cache);
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(())
+}

@@ -1,0 +1,107 @@
+//! Transport benchmark on loopback: what Zenoh adds to a frame's round trip, and the round
+//! trip with the engine. `cargo run --release -p tests --bin transport_bench`.
+//!
+//! Transport overhead = agent send -> fix received, minus the server's own time on the frame
+//! (`LatencyBreakdown::total_us`, receipt to reply). It is measured on frames the server
+//! answers at once (dropped as stale, so the engine does not run) carrying a ~150 kB JPEG;
+//! end to end is a tracked flight through the real engine.
+
+use std::time::Duration;
+
+use wildfix_agent::net::free_loopback_endpoint;
+use wildfix_agent::replay::{replay, Pacing};
+use wildfix_agent::rows::FrameRow;
+use wildfix_agent::source::Capture;
+use wildfix_edge::service::EdgeServer;
+use wildfix_engine::photo::Prior;
+
+use tests::{agent_config, edge_config, sample_flight, sample_localizer};
+
+const OVERHEAD_FRAMES: usize = 300;
+const FLIGHT_FRAMES: usize = 40;
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    let rank = ((sorted.len().saturating_sub(1)) as f64 * p).round() as usize;
+    sorted.get(rank).copied().unwrap_or(f64::NAN)
+}
+
+fn ms_stats(mut values: Vec<f64>) -> (f64, f64, usize) {
+    values.sort_by(f64::total_cmp);
+    (percentile(&values, 0.5), percentile(&values, 0.99), values.len())
+}
+
+/// A capture of about `bytes` bytes of incompressible JPEG data (noise), which the agent
+/// sends unchanged because it fits the budget.
+fn noise_capture(template: &Capture, bytes: usize) -> Result<Capture, String> {
+    let mut side = 600u32;
+    loop {
+        let img = image::GrayImage::from_fn(side, side * 3 / 4, |x, y| {
+            image::Luma([((x.wrapping_mul(2_654_435_761) ^ y.wrapping_mul(40_503)) >> 7) as u8])
+        });
+        let mut out = std::io::Cursor::new(Vec::new());
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 80)
+            .encode_image(&img)
+            .map_err(|e| e.to_string())?;
+        let jpeg = out.into_inner();
+        if jpeg.len() >= bytes * 9 / 10 || side > 4000 {
+            return Ok(Capture { bytes: jpeg, prior: None::<Prior>, ..template.clone() });
+        }
+        side = (f64::from(side) * (bytes as f64 / jpeg.len() as f64).sqrt()).ceil() as u32 + 8;
+    }
+}
+
+fn run() -> Result<(), Box<dyn std::error::Error>> {
+    let localizer = std::sync::Arc::new(sample_localizer()?);
+    let dir = tempfile::tempdir()?;
+    let (_, flight) = sample_flight(dir.path(), FLIGHT_FRAMES, 5)?;
+    let endpoint = free_loopback_endpoint()?;
+    // Stale after 1 ms: every overhead frame is answered without running the engine.
+    let fast = wildfix_edge::config::ServiceConfig { stale_after_ms: 1, ..edge_config(&endpoint, "bench-fast") };
+    let server = EdgeServer::start(&fast, localizer.clone())?;
+    let frame = noise_capture(&flight[0], 140_000)?;
+    let frame_bytes = frame.bytes.len();
+    let captures = vec![frame; OVERHEAD_FRAMES];
+    let rows = replay(&captures, &agent_config("bench", &endpoint, Pacing::Lockstep, Duration::from_secs(5)), |_| {})?;
+    server.shutdown();
+    let overhead: Vec<f64> = rows
+        .iter()
+        .skip(10) // warm-up
+        .filter_map(|r: &FrameRow| Some(r.round_trip().as_secs_f64() * 1e3 - r.server?.total_us as f64 / 1e3))
+        .collect();
+    let rtt_fast: Vec<f64> = rows.iter().skip(10).map(|r| r.round_trip().as_secs_f64() * 1e3).collect();
+
+    let endpoint = free_loopback_endpoint()?;
+    let server = EdgeServer::start(&edge_config(&endpoint, "bench-engine"), localizer)?;
+    let rows = replay(&flight, &agent_config("bench", &endpoint, Pacing::Lockstep, Duration::from_secs(30)), |_| {})?;
+    server.shutdown();
+    let e2e: Vec<f64> = rows.iter().filter(|r| r.is_fix()).map(|r| r.round_trip().as_secs_f64() * 1e3).collect();
+    let server_ms: Vec<f64> = rows.iter().filter(|r| r.is_fix()).filter_map(|r| Some(r.server?.total_us as f64 / 1e3)).collect();
+    let flight_overhead: Vec<f64> = rows
+        .iter()
+        .filter_map(|r| Some(r.round_trip().as_secs_f64() * 1e3 - r.server?.total_us as f64 / 1e3))
+        .collect();
+
+    println!("| measurement (loopback, ms) | p50 | p99 | n |");
+    println!("| --- | ---: | ---: | ---: |");
+    for (name, values) in [
+        (format!("transport overhead, {frame_bytes} B frame"), overhead),
+        (format!("round trip, {frame_bytes} B frame, no engine"), rtt_fast),
+        ("transport overhead, flight frames".to_owned(), flight_overhead),
+        ("server time (engine), fixes".to_owned(), server_ms),
+        ("end to end with engine, fixes".to_owned(), e2e),
+    ] {
+        let (p50, p99, n) = ms_stats(values);
+        println!("| {name} | {p50:.2} | {p99:.2} | {n} |");
+    }
+    Ok(())
+}
+
+fn main() -> std::process::ExitCode {
+    match run() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
