@@ -245,8 +245,8 @@ fn bad_input_is_refused_and_others_are_served() {
             ("truncated", key.clone(), valid[..valid.len() / 2].to_vec(), "malformed"),
             ("wrong version", key.clone(), wrong_version, "version"),
             ("50 MB", key.clone(), vec![0x42; 50 * 1024 * 1024], "exceed"),
-            ("65535x65535 JPEG", key.clone(), unchecked(&bomb), "large"),
-            ("100000x100000 frame", key.clone(), unchecked(&huge_claim), "large"),
+            ("65535x65535 JPEG", key.clone(), unchecked(&bomb), "exceeds the limit of 8192"),
+            ("100000x100000 frame", key.clone(), unchecked(&huge_claim), "exceeds the limit of 8192"),
             ("empty", key.clone(), Vec::new(), "malformed"),
             ("bad drone id", "wildfix/uav/a-drone-id-that-is-far-too-long-to-be-valid/frame".into(), valid.clone(), "longer"),
         ];

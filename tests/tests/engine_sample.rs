@@ -34,7 +34,8 @@ fn tmp(name: &str) -> PathBuf {
 fn localizer() -> &'static Localizer {
     static L: OnceLock<Localizer> = OnceLock::new();
     L.get_or_init(|| {
-        wildfix_engine::onnx::init_runtime().expect("ONNX Runtime must be installed by scripts/setup-onnxruntime.sh");
+        wildfix_engine::onnx::init_runtime()
+            .expect("ONNX Runtime must be installed by scripts/setup-onnxruntime.sh");
         engine::build(&EngineConfig::new(sample_map()), |_, _| {}).expect("sample engine")
     })
 }
@@ -71,29 +72,60 @@ fn score(photos: &[SimPhoto], rows: &[ResultRow]) -> (f64, f64, usize) {
 
 #[test]
 fn simulated_photos_are_localized_to_metres_and_never_wrongly() {
-    let cfg = SimConfig { count: 24, seed: 11, out_of_map_fraction: 0.15, ..SimConfig::default() };
+    let cfg = SimConfig {
+        count: 24,
+        seed: 11,
+        out_of_map_fraction: 0.15,
+        ..SimConfig::default()
+    };
     let (dir, photos) = flight("independent", cfg);
     let (_, rows) = run(&dir, BatchOptions::default());
     let (share, mae, wrong) = score(&photos, &rows);
     for (p, r) in photos.iter().zip(&rows) {
-        eprintln!("{} localizable={} {:?} err={:?}", p.file, p.localizable, r.outcome.result.as_ref().err(), r.error_m());
+        eprintln!(
+            "{} localizable={} {:?} err={:?}",
+            p.file,
+            p.localizable,
+            r.outcome.result.as_ref().err(),
+            r.error_m()
+        );
     }
     assert_eq!(wrong, 0, "no fix may be 50 m or more off");
-    assert!(share >= 0.95, "localized {:.0}% of localizable photos", share * 100.0);
+    assert!(
+        share >= 0.95,
+        "localized {:.0}% of localizable photos",
+        share * 100.0
+    );
     assert!(mae <= 5.0, "MAE {mae:.2} m");
     // Photos over holes or outside the map end as no-fix, with a reason.
     for (p, r) in photos.iter().zip(&rows) {
         if !p.localizable {
-            assert!(r.outcome.result.is_err(), "{} is off the map but got a fix", p.file);
+            assert!(
+                r.outcome.result.is_err(),
+                "{} is off the map but got a fix",
+                p.file
+            );
         }
     }
 }
 
 #[test]
 fn tracking_a_flight_uses_the_previous_fix() {
-    let cfg = SimConfig { count: 12, seed: 5, track: true, out_of_map_fraction: 0.0, ..SimConfig::default() };
+    let cfg = SimConfig {
+        count: 12,
+        seed: 5,
+        track: true,
+        out_of_map_fraction: 0.0,
+        ..SimConfig::default()
+    };
     let (dir, photos) = flight("track", cfg);
-    let (_, rows) = run(&dir, BatchOptions { track: true, ..BatchOptions::default() });
+    let (_, rows) = run(
+        &dir,
+        BatchOptions {
+            track: true,
+            ..BatchOptions::default()
+        },
+    );
     let (share, mae, wrong) = score(&photos, &rows);
     assert_eq!(wrong, 0);
     assert!(share >= 0.9, "tracked {:.0}%", share * 100.0);
@@ -115,7 +147,9 @@ fn real_rows(blank_truth: bool) -> Vec<ResultRow> {
 #[test]
 fn real_wildnav_photos_within_ten_metres() {
     for row in real_rows(false) {
-        let err = row.error_m().unwrap_or_else(|| panic!("{}: {:?}", row.filename, row.outcome.result));
+        let err = row
+            .error_m()
+            .unwrap_or_else(|| panic!("{}: {:?}", row.filename, row.outcome.result));
         assert!(err < 10.0, "{}: {err:.1} m", row.filename);
     }
 }
@@ -136,17 +170,35 @@ fn prior_outside_the_map_and_unknown_heading() {
     let bytes = std::fs::read(dir.join(&metas[0].filename)).unwrap();
     let base = PhotoRequest::from_meta(&metas[0], bytes);
 
-    let far = Prior { centre: LatLon::new(60.5, 22.6).unwrap(), radius: Metres(100.0) };
-    let out = localizer().localize(&PhotoRequest { prior: Some(far), ..base.clone() });
+    let far = Prior {
+        centre: LatLon::new(60.5, 22.6).unwrap(),
+        radius: Metres(100.0),
+    };
+    let out = localizer().localize(&PhotoRequest {
+        prior: Some(far),
+        ..base.clone()
+    });
     assert_eq!(out.result, Err(NoFixReason::OutOfMap));
 
     // A prior around the truth restricts the search and still finds it.
-    let near = Prior { centre: metas[0].truth.unwrap(), radius: Metres(60.0) };
-    let fix = localizer().localize(&PhotoRequest { prior: Some(near), ..base.clone() }).result.unwrap();
+    let near = Prior {
+        centre: metas[0].truth.unwrap(),
+        radius: Metres(60.0),
+    };
+    let fix = localizer()
+        .localize(&PhotoRequest {
+            prior: Some(near),
+            ..base.clone()
+        })
+        .result
+        .unwrap();
     assert!(fix.position.haversine(metas[0].truth.unwrap()).0 < 10.0);
 
     // No compass at all: the heading is searched, and the answer is a fix or a reasoned no-fix.
-    let out = localizer().localize(&PhotoRequest { yaw_deg: None, ..base });
+    let out = localizer().localize(&PhotoRequest {
+        yaw_deg: None,
+        ..base
+    });
     if let Ok(fix) = out.result {
         assert!(fix.position.haversine(metas[0].truth.unwrap()).0 < 10.0);
     }
@@ -154,7 +206,9 @@ fn prior_outside_the_map_and_unknown_heading() {
 
 fn jpeg(img: &RgbImage) -> Vec<u8> {
     let mut out = Vec::new();
-    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 90).encode_image(img).unwrap();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 90)
+        .encode_image(img)
+        .unwrap();
     out
 }
 
@@ -173,19 +227,49 @@ fn bad_photos_end_as_reasoned_no_fixes() {
     // Corrupt JPEG: a valid header cut short.
     let mut bytes = jpeg(&RgbImage::from_pixel(64, 48, image::Rgb([90, 120, 60])));
     bytes.truncate(bytes.len() / 3);
-    assert!(matches!(l.localize(&request(bytes)).result, Err(NoFixReason::UnreadableImage(_))));
-    assert!(matches!(l.localize(&request(b"not an image".to_vec())).result, Err(NoFixReason::UnreadableImage(_))));
+    assert!(matches!(
+        l.localize(&request(bytes)).result,
+        Err(NoFixReason::UnreadableImage(_))
+    ));
+    assert!(matches!(
+        l.localize(&request(b"not an image".to_vec())).result,
+        Err(NoFixReason::UnreadableImage(_))
+    ));
     // Textureless photo (fog, water, a snow field).
     let flat = jpeg(&RgbImage::from_pixel(640, 480, image::Rgb([128, 128, 128])));
     let out = l.localize(&request(flat.clone())).result;
-    assert!(matches!(out, Err(NoFixReason::NoFeatures { .. })), "{out:?}");
+    assert!(
+        matches!(out, Err(NoFixReason::NoFeatures { .. })),
+        "{out:?}"
+    );
     // Missing or NaN altitude cannot be normalised.
-    let out = l.localize(&PhotoRequest { altitude: None, ..request(flat.clone()) }).result;
-    assert!(matches!(out, Err(NoFixReason::InvalidMetadata(_))), "{out:?}");
-    let out = l.localize(&PhotoRequest { altitude: Some(f64::NAN), ..request(flat.clone()) }).result;
-    assert!(matches!(out, Err(NoFixReason::InvalidMetadata(_))), "{out:?}");
+    let out = l
+        .localize(&PhotoRequest {
+            altitude: None,
+            ..request(flat.clone())
+        })
+        .result;
+    assert!(
+        matches!(out, Err(NoFixReason::InvalidMetadata(_))),
+        "{out:?}"
+    );
+    let out = l
+        .localize(&PhotoRequest {
+            altitude: Some(f64::NAN),
+            ..request(flat.clone())
+        })
+        .result;
+    assert!(
+        matches!(out, Err(NoFixReason::InvalidMetadata(_))),
+        "{out:?}"
+    );
     // NaN heading is treated as unknown, never as a number.
-    let out = l.localize(&PhotoRequest { yaw_deg: Some(f64::NAN), ..request(flat) }).result;
+    let out = l
+        .localize(&PhotoRequest {
+            yaw_deg: Some(f64::NAN),
+            ..request(flat)
+        })
+        .result;
     assert!(out.is_err());
     // Random texture that is nowhere on the map: no fix.
     let mut noise = GrayImage::new(640, 480);
@@ -201,12 +285,24 @@ fn bad_photos_end_as_reasoned_no_fixes() {
 #[test]
 fn broken_maps_are_errors_naming_the_file() {
     let dir = tmp("badmap");
-    std::fs::write(dir.join("map.csv"), "Filename,a,b,c,d\nmissing.png,60.4039,22.4604,60.4024,22.4640\n").unwrap();
-    let err = engine::build(&EngineConfig::new(dir.join("map.csv")), |_, _| {}).err().expect("missing tile");
+    std::fs::write(
+        dir.join("map.csv"),
+        "Filename,a,b,c,d\nmissing.png,60.4039,22.4604,60.4024,22.4640\n",
+    )
+    .unwrap();
+    let err = engine::build(&EngineConfig::new(dir.join("map.csv")), |_, _| {})
+        .err()
+        .expect("missing tile");
     assert!(err.to_string().contains("missing.png"), "{err}");
     std::fs::write(dir.join("corrupt.png"), b"\x89PNG\r\n\x1a\n garbage").unwrap();
-    std::fs::write(dir.join("map.csv"), "Filename,a,b,c,d\ncorrupt.png,60.4039,22.4604,60.4024,22.4640\n").unwrap();
-    let err = engine::build(&EngineConfig::new(dir.join("map.csv")), |_, _| {}).err().expect("corrupt tile");
+    std::fs::write(
+        dir.join("map.csv"),
+        "Filename,a,b,c,d\ncorrupt.png,60.4039,22.4604,60.4024,22.4640\n",
+    )
+    .unwrap();
+    let err = engine::build(&EngineConfig::new(dir.join("map.csv")), |_, _| {})
+        .err()
+        .expect("corrupt tile");
     assert!(matches!(err, EngineError::Image { .. }), "{err}");
 }
 
@@ -214,7 +310,13 @@ fn broken_maps_are_errors_naming_the_file() {
 fn map_cache_round_trip_and_stale_cache() {
     let dir = tmp("cache");
     let extractor = engine::extractor(Default::default()).unwrap();
-    let index = engine::build_index(&sample_map(), extractor.as_ref(), Default::default(), |_, _| {}).unwrap();
+    let index = engine::build_index(
+        &sample_map(),
+        extractor.as_ref(),
+        Default::default(),
+        |_, _| {},
+    )
+    .unwrap();
     let path = dir.join("sample.wfx");
     index.save(&path).unwrap();
     let from_cache = engine::build(&EngineConfig::new(&path), |_, _| {}).unwrap();
@@ -231,16 +333,27 @@ fn map_cache_round_trip_and_stale_cache() {
     // A truncated cache is refused with a reason.
     let bytes = std::fs::read(&path).unwrap();
     std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
-    let err = engine::build(&EngineConfig::new(&path), |_, _| {}).err().expect("corrupt cache");
+    let err = engine::build(&EngineConfig::new(&path), |_, _| {})
+        .err()
+        .expect("corrupt cache");
     assert!(matches!(err, EngineError::Cache { .. }), "{err}");
 }
 
 #[test]
 fn template_baseline_runs_through_the_same_pipeline() {
-    let config = EngineConfig { method: MethodKind::Template, ..EngineConfig::new(sample_map()) };
+    let config = EngineConfig {
+        method: MethodKind::Template,
+        ..EngineConfig::new(sample_map())
+    };
     let template = Arc::new(engine::build(&config, |_, _| {}).unwrap());
     assert_eq!(template.method_name(), "template-ncc");
-    let cfg = SimConfig { count: 4, seed: 3, out_of_map_fraction: 0.0, heading_bias_deg: 0.0, ..SimConfig::default() };
+    let cfg = SimConfig {
+        count: 4,
+        seed: 3,
+        out_of_map_fraction: 0.0,
+        heading_bias_deg: 0.0,
+        ..SimConfig::default()
+    };
     let (dir, photos) = flight("template", cfg);
     let metas = read_photo_metadata(&dir.join(simulate::METADATA_FILE)).unwrap();
     let rows = batch::run(&template, &metas, &dir, BatchOptions::default(), |_| {});

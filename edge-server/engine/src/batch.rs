@@ -33,7 +33,10 @@ pub fn run(
     let mut rows = Vec::with_capacity(photos.len());
     for (i, meta) in photos.iter().enumerate() {
         let outcome = match read_bytes(&images.join(&meta.filename)) {
-            Err(e) => Outcome { result: Err(NoFixReason::UnreadableImage(e.to_string())), times: Default::default() },
+            Err(e) => Outcome {
+                result: Err(NoFixReason::UnreadableImage(e.to_string())),
+                times: Default::default(),
+            },
             Ok(bytes) => {
                 let mut request = PhotoRequest::from_meta(meta, bytes);
                 request.hfov_deg = options.hfov_deg.or(request.hfov_deg);
@@ -46,7 +49,11 @@ pub fn run(
                 }
             }
         };
-        let row = ResultRow { filename: meta.filename.clone(), outcome, truth: meta.truth };
+        let row = ResultRow {
+            filename: meta.filename.clone(),
+            outcome,
+            truth: meta.truth,
+        };
         progress(&row);
         rows.push(row);
     }

@@ -46,15 +46,22 @@ pub struct Attitude {
 impl Attitude {
     /// Straight down with the image top towards `yaw`.
     pub fn nadir(yaw: Heading) -> Self {
-        Self { yaw, pitch_deg: -90.0, roll_deg: 0.0 }
+        Self {
+            yaw,
+            pitch_deg: -90.0,
+            roll_deg: 0.0,
+        }
     }
 
     /// Rotation taking camera-frame vectors to world (east, north, up) vectors.
     pub fn camera_to_world(&self) -> Rotation3<f64> {
         let yaw = Rotation3::from_axis_angle(&Vector3::z_axis(), -self.yaw.degrees().to_radians());
         // Columns: camera x = east, y = south, z = down when looking straight down, top to north.
-        let base = Rotation3::from_matrix_unchecked(Matrix3::new(1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0));
-        let tilt = Rotation3::from_axis_angle(&Vector3::x_axis(), (self.pitch_deg + 90.0).to_radians());
+        let base = Rotation3::from_matrix_unchecked(Matrix3::new(
+            1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0,
+        ));
+        let tilt =
+            Rotation3::from_axis_angle(&Vector3::x_axis(), (self.pitch_deg + 90.0).to_radians());
         let roll = Rotation3::from_axis_angle(&Vector3::y_axis(), self.roll_deg.to_radians());
         yaw * base * tilt * roll
     }
@@ -73,7 +80,12 @@ impl Camera {
 
     /// Where the ray through `px` meets flat ground, relative to the point below the camera;
     /// `None` when the ray does not point below the horizon.
-    pub fn pixel_to_ground(&self, px: PhotoPx, attitude: &Attitude, altitude: Metres) -> Option<EastNorth> {
+    pub fn pixel_to_ground(
+        &self,
+        px: PhotoPx,
+        attitude: &Attitude,
+        altitude: Metres,
+    ) -> Option<EastNorth> {
         let f = self.focal_px();
         let ray_cam = Vector3::new(
             px.x - f64::from(self.width) / 2.0,
@@ -83,13 +95,21 @@ impl Camera {
         let ray = attitude.camera_to_world() * ray_cam;
         (ray.z < -1e-9).then(|| {
             let t = altitude.0 / -ray.z;
-            EastNorth { east: Metres(ray.x * t), north: Metres(ray.y * t) }
+            EastNorth {
+                east: Metres(ray.x * t),
+                north: Metres(ray.y * t),
+            }
         })
     }
 
     /// The pixel that sees the ground point `ground` (relative to the point below the
     /// camera); `None` when it is behind the camera.
-    pub fn ground_to_pixel(&self, ground: EastNorth, attitude: &Attitude, altitude: Metres) -> Option<PhotoPx> {
+    pub fn ground_to_pixel(
+        &self,
+        ground: EastNorth,
+        attitude: &Attitude,
+        altitude: Metres,
+    ) -> Option<PhotoPx> {
         let world = Vector3::new(ground.east.0, ground.north.0, -altitude.0);
         let cam = attitude.camera_to_world().inverse() * world;
         (cam.z > 1e-9).then(|| {
@@ -111,25 +131,41 @@ impl Camera {
 mod tests {
     use super::*;
 
-    const CAM: Camera = Camera { width: 800, height: 600, hfov_deg: 80.0 };
+    const CAM: Camera = Camera {
+        width: 800,
+        height: 600,
+        hfov_deg: 80.0,
+    };
 
     fn att(yaw: f64, pitch: f64, roll: f64) -> Attitude {
-        Attitude { yaw: Heading::from_degrees(yaw).unwrap(), pitch_deg: pitch, roll_deg: roll }
+        Attitude {
+            yaw: Heading::from_degrees(yaw).unwrap(),
+            pitch_deg: pitch,
+            roll_deg: roll,
+        }
     }
 
     #[test]
     fn nadir_view_puts_image_top_towards_heading() {
         let h = Metres(100.0);
         // Heading north: the top-centre pixel sees ground to the north.
-        let top = CAM.pixel_to_ground(PhotoPx { x: 400.0, y: 0.0 }, &att(0.0, -90.0, 0.0), h).unwrap();
+        let top = CAM
+            .pixel_to_ground(PhotoPx { x: 400.0, y: 0.0 }, &att(0.0, -90.0, 0.0), h)
+            .unwrap();
         assert!(top.north.0 > 50.0 && top.east.0.abs() < 1e-9);
         // Heading east: the top sees east, the right edge sees south.
-        let top = CAM.pixel_to_ground(PhotoPx { x: 400.0, y: 0.0 }, &att(90.0, -90.0, 0.0), h).unwrap();
+        let top = CAM
+            .pixel_to_ground(PhotoPx { x: 400.0, y: 0.0 }, &att(90.0, -90.0, 0.0), h)
+            .unwrap();
         assert!(top.east.0 > 50.0 && top.north.0.abs() < 1e-9);
-        let right = CAM.pixel_to_ground(PhotoPx { x: 800.0, y: 300.0 }, &att(90.0, -90.0, 0.0), h).unwrap();
+        let right = CAM
+            .pixel_to_ground(PhotoPx { x: 800.0, y: 300.0 }, &att(90.0, -90.0, 0.0), h)
+            .unwrap();
         assert!(right.north.0 < -50.0);
         // Half the image width sees tan(hfov/2) * altitude.
-        let edge = CAM.pixel_to_ground(PhotoPx { x: 800.0, y: 300.0 }, &att(0.0, -90.0, 0.0), h).unwrap();
+        let edge = CAM
+            .pixel_to_ground(PhotoPx { x: 800.0, y: 300.0 }, &att(0.0, -90.0, 0.0), h)
+            .unwrap();
         assert!((edge.east.0 - 100.0 * 40f64.to_radians().tan()).abs() < 1e-9);
     }
 
@@ -140,7 +176,10 @@ mod tests {
         assert!((centre.x - 400.0).abs() < 1e-9 && (centre.y - 300.0).abs() < 1e-9);
         // Tilted 10 deg forward: the point below the drone is lower in the image by f*tan(10).
         let p = CAM.nadir_pixel(&att(30.0, -80.0, 0.0), h).unwrap();
-        assert!((p.y - 300.0 - CAM.focal_px() * 10f64.to_radians().tan()).abs() < 1e-6 && (p.x - 400.0).abs() < 1e-9);
+        assert!(
+            (p.y - 300.0 - CAM.focal_px() * 10f64.to_radians().tan()).abs() < 1e-6
+                && (p.x - 400.0).abs() < 1e-9
+        );
         // Rolled right: the point below is to the left.
         let p = CAM.nadir_pixel(&att(30.0, -90.0, 5.0), h).unwrap();
         assert!(p.x < 400.0);
@@ -156,6 +195,8 @@ mod tests {
             assert!((p.x - x).abs() < 1e-6 && (p.y - y).abs() < 1e-6);
         }
         // Above the horizon there is no ground.
-        assert!(CAM.pixel_to_ground(PhotoPx { x: 400.0, y: 0.0 }, &att(0.0, 0.0, 0.0), h).is_none());
+        assert!(CAM
+            .pixel_to_ground(PhotoPx { x: 400.0, y: 0.0 }, &att(0.0, 0.0, 0.0), h)
+            .is_none());
     }
 }

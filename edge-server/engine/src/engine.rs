@@ -33,7 +33,8 @@ pub enum MatcherKind {
     /// Mutual nearest neighbour (the cheap CPU path).
     #[default]
     Mnn,
-    /// The learned LightGlue matcher of the chosen extractor (LighterGlue for XFeat).
+    /// MNN to search, then the learned LightGlue matcher of the chosen extractor (LighterGlue
+    /// for XFeat) on regions of at most a few thousand map keypoints.
     Lightglue,
 }
 
@@ -86,16 +87,31 @@ pub fn extractor(kind: ExtractorKind) -> Result<Box<dyn Extractor>, EngineError>
     })
 }
 
-fn matcher(kind: MatcherKind, extractor: ExtractorKind) -> Result<Box<dyn Matcher>, EngineError> {
-    Ok(match (kind, extractor) {
-        (MatcherKind::Mnn, _) => Box::new(MutualNearest { min_similarity: 0.75, ..MutualNearest::default() }),
-        (MatcherKind::Lightglue, ExtractorKind::Xfeat) => Box::new(LightGlue::load_lighterglue()?),
-        (MatcherKind::Lightglue, ExtractorKind::Aliked) => Box::new(LightGlue::load_aliked()?),
-    })
+/// The cheap search matcher, and the learned one for small regions when asked for.
+fn matchers(
+    kind: MatcherKind,
+    extractor: ExtractorKind,
+) -> Result<(Box<dyn Matcher>, Option<Box<dyn Matcher>>), EngineError> {
+    // Cross-season imagery rarely reaches XFeat's own 0.82; RANSAC handles the extra outliers.
+    let mnn = Box::new(MutualNearest {
+        min_similarity: 0.75,
+        ..MutualNearest::default()
+    });
+    let learned: Option<Box<dyn Matcher>> = match (kind, extractor) {
+        (MatcherKind::Mnn, _) => None,
+        (MatcherKind::Lightglue, ExtractorKind::Xfeat) => {
+            Some(Box::new(LightGlue::load_lighterglue()?))
+        }
+        (MatcherKind::Lightglue, ExtractorKind::Aliked) => {
+            Some(Box::new(LightGlue::load_aliked()?))
+        }
+    };
+    Ok((mnn, learned))
 }
 
 fn is_csv(path: &Path) -> bool {
-    path.extension().is_some_and(|e| e.eq_ignore_ascii_case("csv"))
+    path.extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("csv"))
 }
 
 /// Builds the map index of `map_csv` with `extractor`, reporting `(done, total)` windows.
@@ -112,7 +128,10 @@ pub fn build_index(
 
 /// Builds the localizer described by `config`; `progress` reports index building when the
 /// map is a `map.csv`.
-pub fn build(config: &EngineConfig, progress: impl FnMut(usize, usize)) -> Result<Localizer, EngineError> {
+pub fn build(
+    config: &EngineConfig,
+    progress: impl FnMut(usize, usize),
+) -> Result<Localizer, EngineError> {
     let extractor = extractor(config.extractor)?;
     let index = if is_csv(&config.map) {
         build_index(&config.map, extractor.as_ref(), config.index, progress)?
@@ -122,8 +141,14 @@ pub fn build(config: &EngineConfig, progress: impl FnMut(usize, usize)) -> Resul
     let index = Arc::new(index);
     let (method, params): (Box<dyn Method>, LocalizerParams) = match config.method {
         MethodKind::Deep => {
-            let matcher = matcher(config.matcher, config.extractor)?;
-            let deep = DeepFeatures::new(extractor, matcher, index.clone(), config.max_keypoints)?;
+            let (matcher, learned) = matchers(config.matcher, config.extractor)?;
+            let deep = DeepFeatures::new(
+                extractor,
+                matcher,
+                learned,
+                index.clone(),
+                config.max_keypoints,
+            )?;
             (Box::new(deep), LocalizerParams::default())
         }
         MethodKind::Template => {

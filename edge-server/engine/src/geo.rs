@@ -80,9 +80,15 @@ impl LatLon {
             && (-90.0..=90.0).contains(&lat_deg)
             && (-180.0..=180.0).contains(&lon_deg)
         {
-            Ok(Self { lat: lat_deg, lon: lon_deg })
+            Ok(Self {
+                lat: lat_deg,
+                lon: lon_deg,
+            })
         } else {
-            Err(InvalidLatLon { lat: lat_deg, lon: lon_deg })
+            Err(InvalidLatLon {
+                lat: lat_deg,
+                lon: lon_deg,
+            })
         }
     }
 
@@ -123,7 +129,10 @@ impl LatLon {
     /// The position `offset` away from `self` on the local tangent plane.
     pub fn moved_by(self, offset: EastNorth) -> Result<LatLon, InvalidLatLon> {
         let (m_lat, m_lon) = self.metres_per_degree();
-        LatLon::new(self.lat + offset.north.0 / m_lat, self.lon + offset.east.0 / m_lon)
+        LatLon::new(
+            self.lat + offset.north.0 / m_lat,
+            self.lon + offset.east.0 / m_lon,
+        )
     }
 }
 
@@ -157,7 +166,10 @@ mod tests {
     #[test]
     fn tangent_plane_round_trip_matches_haversine() {
         let a = LatLon::new(60.403, 22.462).unwrap();
-        let off = EastNorth { east: Metres(120.0), north: Metres(-75.0) };
+        let off = EastNorth {
+            east: Metres(120.0),
+            north: Metres(-75.0),
+        };
         let b = a.moved_by(off).unwrap();
         let back = a.offset_to(b);
         assert!((back.east.0 - 120.0).abs() < 1e-6 && (back.north.0 + 75.0).abs() < 1e-6);

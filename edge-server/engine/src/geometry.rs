@@ -235,8 +235,12 @@ pub fn fit_affine(pairs: &[PointPair]) -> Option<Homography> {
         return None;
     }
     let n = pts.len() as f64;
-    let (cx, cy) = pts.iter().fold((0.0, 0.0), |(x, y), p| (x + p.photo.x / n, y + p.photo.y / n));
-    let (mx, my) = pts.iter().fold((0.0, 0.0), |(x, y), p| (x + p.map.x / n, y + p.map.y / n));
+    let (cx, cy) = pts.iter().fold((0.0, 0.0), |(x, y), p| {
+        (x + p.photo.x / n, y + p.photo.y / n)
+    });
+    let (mx, my) = pts
+        .iter()
+        .fold((0.0, 0.0), |(x, y), p| (x + p.map.x / n, y + p.map.y / n));
     // Centred normal equations: [sxx sxy; sxy syy] [a b]^T = [sxu syu]^T per output axis.
     let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
     let (mut sxu, mut syu, mut sxv, mut syv) = (0.0, 0.0, 0.0, 0.0);
@@ -256,30 +260,58 @@ pub fn fit_affine(pairs: &[PointPair]) -> Option<Homography> {
         return None;
     }
     let inv = m.try_inverse()?;
-    let (a, b) = { let r = inv * nalgebra::Vector2::new(sxu, syu); (r.x, r.y) };
-    let (c, d) = { let r = inv * nalgebra::Vector2::new(sxv, syv); (r.x, r.y) };
-    let h = Matrix3::new(a, b, mx - a * cx - b * cy, c, d, my - c * cx - d * cy, 0.0, 0.0, 1.0);
+    let (a, b) = {
+        let r = inv * nalgebra::Vector2::new(sxu, syu);
+        (r.x, r.y)
+    };
+    let (c, d) = {
+        let r = inv * nalgebra::Vector2::new(sxv, syv);
+        (r.x, r.y)
+    };
+    let h = Matrix3::new(
+        a,
+        b,
+        mx - a * cx - b * cy,
+        c,
+        d,
+        my - c * cx - d * cy,
+        0.0,
+        0.0,
+        1.0,
+    );
     h.iter().all(|v| v.is_finite()).then(|| Homography::new(h))
 }
 
 /// Replaces a fit's model by the affine map through its inliers, re-collecting the pairs
 /// within `threshold_px` twice so the inlier set matches the new model. `None` when the
 /// affine fit fails or keeps fewer than 3 pairs.
-pub fn refit_affine(pairs: &[PointPair], fit: &HomographyFit, threshold_px: f64) -> Option<HomographyFit> {
+pub fn refit_affine(
+    pairs: &[PointPair],
+    fit: &HomographyFit,
+    threshold_px: f64,
+) -> Option<HomographyFit> {
     let mut inliers = fit.inliers.clone();
     let mut model = fit.homography;
     for _ in 0..2 {
         let chosen: Vec<PointPair> = inliers.iter().map(|&i| pairs[i]).collect();
         model = fit_affine(&chosen)?;
         let errors = transfer_errors(&model, pairs);
-        inliers = (0..pairs.len()).filter(|&i| errors[i] <= threshold_px).collect();
+        inliers = (0..pairs.len())
+            .filter(|&i| errors[i] <= threshold_px)
+            .collect();
         if inliers.len() < 3 {
             return None;
         }
     }
     let errors = transfer_errors(&model, pairs);
-    let rms = (inliers.iter().map(|&i| errors[i].powi(2)).sum::<f64>() / inliers.len() as f64).sqrt();
-    Some(HomographyFit { homography: model, inliers, rms_residual_px: rms, iterations: fit.iterations })
+    let rms =
+        (inliers.iter().map(|&i| errors[i].powi(2)).sum::<f64>() / inliers.len() as f64).sqrt();
+    Some(HomographyFit {
+        homography: model,
+        inliers,
+        rms_residual_px: rms,
+        iterations: fit.iterations,
+    })
 }
 
 /// Hartley conditioning: moves the centroid to the origin and scales the mean distance to
@@ -1280,8 +1312,9 @@ mod tests {
             .collect();
         let fit = fit_affine(&pairs).unwrap();
         assert!((fit.matrix() - h).norm() < 1e-9);
-        let line: Vec<PointPair> =
-            (0..5).map(|i| PointPair::new(Point2::new(f64::from(i), 0.0), Point2::new(0.0, 0.0), 1.0)).collect();
+        let line: Vec<PointPair> = (0..5)
+            .map(|i| PointPair::new(Point2::new(f64::from(i), 0.0), Point2::new(0.0, 0.0), 1.0))
+            .collect();
         assert!(fit_affine(&line).is_none());
     }
 }

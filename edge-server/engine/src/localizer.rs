@@ -14,7 +14,8 @@ use nalgebra::Point2;
 use crate::camera::PhotoPx;
 use crate::geo::{Heading, Metres};
 use crate::geometry::{
-    ransac_homography, refit_affine, shape_at, Homography, HomographyFit, PointPair, RansacParams, PERSPECTIVE_REFERENCE_PX,
+    ransac_homography, refit_affine, shape_at, Homography, HomographyFit, PointPair, RansacParams,
+    PERSPECTIVE_REFERENCE_PX,
 };
 use crate::map_index::MapIndex;
 use crate::method::{Correspondences, Method, Region};
@@ -142,7 +143,11 @@ impl Attempt {
 impl Localizer {
     /// A localizer over `index` registering photos with `method`.
     pub fn new(index: Arc<MapIndex>, method: Box<dyn Method>, params: LocalizerParams) -> Self {
-        Self { index, method, params }
+        Self {
+            index,
+            method,
+            params,
+        }
     }
 
     /// The map index in use.
@@ -166,12 +171,26 @@ impl Localizer {
 
     fn run(&self, req: &PhotoRequest, times: &mut StageTimes) -> Result<Fix, NoFixReason> {
         let t = Instant::now();
-        let gray = photo::decode_gray(&req.bytes, Path::new("photo"))
-            .map_err(|e| NoFixReason::UnreadableImage(e.to_string().trim_start_matches("image photo: ").to_string()))?;
-        let hfov = req.hfov_deg.or_else(|| photo::exif_hfov_deg(&req.bytes)).unwrap_or(self.params.default_hfov_deg);
-        let (geom, yaw_known) =
-            PhotoGeometry::new(gray.dimensions(), hfov, req.altitude, req.yaw_deg, req.pitch_deg, req.roll_deg)
-                .map_err(NoFixReason::InvalidMetadata)?;
+        let gray = photo::decode_gray(&req.bytes, Path::new("photo")).map_err(|e| {
+            NoFixReason::UnreadableImage(
+                e.to_string()
+                    .trim_start_matches("image photo: ")
+                    .to_string(),
+            )
+        })?;
+        let hfov = req
+            .hfov_deg
+            .or_else(|| photo::exif_hfov_deg(&req.bytes))
+            .unwrap_or(self.params.default_hfov_deg);
+        let (geom, yaw_known) = PhotoGeometry::new(
+            gray.dimensions(),
+            hfov,
+            req.altitude,
+            req.yaw_deg,
+            req.pitch_deg,
+            req.roll_deg,
+        )
+        .map_err(NoFixReason::InvalidMetadata)?;
         times.decode += t.elapsed();
 
         let gsd = self.index.georef.gsd();
@@ -192,17 +211,23 @@ impl Localizer {
                 .collect()
         } else {
             let step = self.params.unknown_heading_step_deg.max(5.0);
-            (0..(360.0 / step).ceil() as usize).filter_map(|i| Heading::from_degrees(i as f64 * step)).collect()
+            (0..(360.0 / step).ceil() as usize)
+                .filter_map(|i| Heading::from_degrees(i as f64 * step))
+                .collect()
         };
 
         let mut attempts: Vec<Attempt> = Vec::new();
         for heading in headings {
-            let attempt = self.attempt(&gray, heading, scale, region, times).map_err(|e| match e {
-                EngineError::Image { reason, .. } => NoFixReason::UnreadableImage(reason),
-                other => NoFixReason::DegenerateGeometry(other.to_string()),
-            })?;
+            let attempt =
+                self.attempt(&gray, heading, scale, region, times)
+                    .map_err(|e| match e {
+                        EngineError::Image { reason, .. } => NoFixReason::UnreadableImage(reason),
+                        other => NoFixReason::DegenerateGeometry(other.to_string()),
+                    })?;
             if attempt.corr.photo_points < self.params.min_inliers {
-                return Err(NoFixReason::NoFeatures { found: attempt.corr.photo_points });
+                return Err(NoFixReason::NoFeatures {
+                    found: attempt.corr.photo_points,
+                });
             }
             let strong = attempt.inliers() >= self.params.strong_inliers;
             attempts.push(attempt);
@@ -210,10 +235,15 @@ impl Localizer {
                 break;
             }
         }
-        let best_i = (0..attempts.len()).max_by_key(|&i| attempts[i].inliers()).expect("at least one heading");
+        let best_i = (0..attempts.len())
+            .max_by_key(|&i| attempts[i].inliers())
+            .expect("at least one heading");
         let found = attempts[best_i].inliers();
         if found < self.params.min_inliers {
-            return Err(NoFixReason::TooFewInliers { found, needed: self.params.min_inliers });
+            return Err(NoFixReason::TooFewInliers {
+                found,
+                needed: self.params.min_inliers,
+            });
         }
 
         // Distinctiveness is judged on the global attempts, where every place had the same chance.
@@ -221,18 +251,29 @@ impl Localizer {
         let (w, h) = (f64::from(geom.camera.width), f64::from(geom.camera.height));
         let photo_centre = Point2::new(w / 2.0, h / 2.0);
         let global = photo_to_map(&attempts[best_i]);
-        let centre_map = global
-            .apply(photo_centre)
-            .ok_or_else(|| NoFixReason::DegenerateGeometry("photo centre maps to infinity".into()))?;
+        let centre_map = global.apply(photo_centre).ok_or_else(|| {
+            NoFixReason::DegenerateGeometry("photo centre maps to infinity".into())
+        })?;
         let second = self.runner_up(&attempts, centre_map, reach_px);
         times.ransac += t.elapsed();
         if second as f64 > self.params.ambiguity_ratio * found as f64 {
-            return Err(NoFixReason::Ambiguous { best: found, second });
+            return Err(NoFixReason::Ambiguous {
+                best: found,
+                second,
+            });
         }
 
         // Refine: re-normalise with the heading and scale the match revealed and match only
         // around the place found, so descriptors compare at their best.
-        let refined = self.refine(&gray, &attempts[best_i], &global, scale, centre_map, reach_px, times)?;
+        let refined = self.refine(
+            &gray,
+            &attempts[best_i],
+            &global,
+            scale,
+            centre_map,
+            reach_px,
+            times,
+        )?;
         let chosen = match &refined {
             Some(r) if r.inliers() >= found => r,
             _ => &attempts[best_i],
@@ -248,8 +289,13 @@ impl Localizer {
         attempts
             .iter()
             .map(|a| {
-                let away: Vec<PointPair> =
-                    a.corr.pairs.iter().filter(|q| (q.map - centre_map).norm() > reach_px).copied().collect();
+                let away: Vec<PointPair> = a
+                    .corr
+                    .pairs
+                    .iter()
+                    .filter(|q| (q.map - centre_map).norm() > reach_px)
+                    .copied()
+                    .collect();
                 ransac_homography(&away, &self.params.ransac).map_or(0, |f| f.inliers.len())
             })
             .max()
@@ -269,16 +315,29 @@ impl Localizer {
         reach_px: f64,
         times: &mut StageTimes,
     ) -> Result<Option<Attempt>, NoFixReason> {
-        let Some(fit) = &best.fit else { return Ok(None) };
+        let Some(fit) = &best.fit else {
+            return Ok(None);
+        };
         let (w, h) = gray.dimensions();
         let centre = Point2::new(f64::from(w) / 2.0, f64::from(h) / 2.0);
-        let Some(heading) = recovered_heading(global, centre) else { return Ok(None) };
-        let norm_centre = best.photo.to_normalised(PhotoPx { x: centre.x, y: centre.y });
+        let Some(heading) = recovered_heading(global, centre) else {
+            return Ok(None);
+        };
+        let norm_centre = best.photo.to_normalised(PhotoPx {
+            x: centre.x,
+            y: centre.y,
+        });
         let shape = shape_at(&fit.homography, norm_centre);
         if !shape.scale.is_finite() || !(0.5..2.0).contains(&shape.scale) {
             return Ok(None);
         }
-        let region = Region { centre: crate::map::MapPx { x: centre_map.x, y: centre_map.y }, radius_px: reach_px * 1.1 };
+        let region = Region {
+            centre: crate::map::MapPx {
+                x: centre_map.x,
+                y: centre_map.y,
+            },
+            radius_px: reach_px * 1.1,
+        };
         self.attempt(gray, heading, scale * shape.scale, Some(region), times)
             .map(Some)
             .map_err(|e| NoFixReason::DegenerateGeometry(e.to_string()))
@@ -343,26 +402,41 @@ impl Localizer {
     ) -> Result<Fix, NoFixReason> {
         let p = &self.params;
         let Some(fit) = &best.fit else {
-            return Err(NoFixReason::TooFewInliers { found: 0, needed: p.min_inliers });
+            return Err(NoFixReason::TooFewInliers {
+                found: 0,
+                needed: p.min_inliers,
+            });
         };
         let n = fit.inliers.len();
         let (w, h) = (f64::from(geom.camera.width), f64::from(geom.camera.height));
-        let centre_norm = best.photo.to_normalised(PhotoPx { x: w / 2.0, y: h / 2.0 });
+        let centre_norm = best.photo.to_normalised(PhotoPx {
+            x: w / 2.0,
+            y: h / 2.0,
+        });
         let shape = shape_at(&fit.homography, centre_norm);
-        tracing::debug!(?shape, inliers = n, rms = fit.rms_residual_px, "chosen model");
+        tracing::debug!(
+            ?shape,
+            inliers = n,
+            rms = fit.rms_residual_px,
+            "chosen model"
+        );
         let degenerate = |why: String| Err(NoFixReason::DegenerateGeometry(why));
         if shape.reflected {
             return degenerate("mirrored homography".into());
         }
         if !(p.scale_range.0..=p.scale_range.1).contains(&shape.scale) {
-            return degenerate(format!("scale {:.2} inconsistent with altitude and field of view", shape.scale));
+            return degenerate(format!(
+                "scale {:.2} inconsistent with altitude and field of view",
+                shape.scale
+            ));
         }
         if shape.anisotropy > p.max_anisotropy {
             return degenerate(format!("shear/anisotropy {:.2}", shape.anisotropy));
         }
         // Relative change of scale across the photo's diagonal.
         let (nw, nh) = best.photo.image.dimensions();
-        let perspective = shape.perspective * f64::from(nw).hypot(f64::from(nh)) / PERSPECTIVE_REFERENCE_PX;
+        let perspective =
+            shape.perspective * f64::from(nw).hypot(f64::from(nh)) / PERSPECTIVE_REFERENCE_PX;
         if perspective > p.max_perspective {
             return degenerate(format!("perspective distortion {perspective:.2}"));
         }
@@ -378,7 +452,10 @@ impl Localizer {
             ));
         }
         // The camera looks where the homography says; the drone is at the nadir pixel.
-        let attitude = crate::camera::Attitude { yaw: heading, ..geom.attitude };
+        let attitude = crate::camera::Attitude {
+            yaw: heading,
+            ..geom.attitude
+        };
         let nadir = geom
             .camera
             .nadir_pixel(&attitude, geom.altitude)
@@ -389,7 +466,10 @@ impl Localizer {
         let position = self
             .index
             .georef
-            .to_latlon(crate::map::MapPx { x: nadir_map.x, y: nadir_map.y })
+            .to_latlon(crate::map::MapPx {
+                x: nadir_map.x,
+                y: nadir_map.y,
+            })
             .ok_or(NoFixReason::OutOfMap)?;
 
         let gsd = self.index.georef.gsd().0;
@@ -402,13 +482,22 @@ impl Localizer {
         if confidence < p.min_confidence {
             return Err(NoFixReason::LowConfidence { confidence });
         }
-        Ok(Fix { position, error_estimate: Metres(error), confidence, heading, inliers: n })
+        Ok(Fix {
+            position,
+            error_estimate: Metres(error),
+            confidence,
+            heading,
+            inliers: n,
+        })
     }
 }
 
 /// The full photo-pixel -> mosaic-pixel homography of an attempt (identity when it has no model).
 fn photo_to_map(a: &Attempt) -> Homography {
-    let h = a.fit.as_ref().map_or_else(Homography::identity, |f| f.homography);
+    let h = a
+        .fit
+        .as_ref()
+        .map_or_else(Homography::identity, |f| f.homography);
     Homography::new(h.matrix() * a.photo.from_photo)
 }
 
@@ -419,4 +508,3 @@ fn recovered_heading(photo_to_map: &Homography, centre: Point2<f64>) -> Option<H
     let d = b - a;
     Heading::from_degrees(d.x.atan2(-d.y).to_degrees())
 }
-

@@ -61,7 +61,9 @@ impl Map {
             .trim(csv::Trim::All)
             .flexible(true)
             .from_reader(text.as_bytes());
-        let bad = |line: usize, why: String| EngineError::Map(format!("{}:{line}: {why}", path.display()));
+        let bad = |line: usize, why: String| {
+            EngineError::Map(format!("{}:{line}: {why}", path.display()))
+        };
         let mut tiles = Vec::new();
         for (i, record) in reader.records().enumerate() {
             let line = i + 2;
@@ -70,23 +72,42 @@ impl Map {
                 continue;
             }
             if record.len() < 5 {
-                return Err(bad(line, format!("expected 5 columns, found {}", record.len())));
+                return Err(bad(
+                    line,
+                    format!("expected 5 columns, found {}", record.len()),
+                ));
             }
             let num = |c: usize| -> Result<f64, EngineError> {
                 let field = record[c].trim_matches(|ch| ch == '"' || ch == '\'' || ch == ' ');
-                field.parse::<f64>().map_err(|_| bad(line, format!("column {} is not a number: {field:?}", c + 1)))
+                field
+                    .parse::<f64>()
+                    .map_err(|_| bad(line, format!("column {} is not a number: {field:?}", c + 1)))
             };
             let corner = |lat, lon| LatLon::new(lat, lon).map_err(|e| bad(line, e.to_string()));
             let top_left = corner(num(1)?, num(2)?)?;
             let bottom_right = corner(num(3)?, num(4)?)?;
-            if top_left.lat_deg() <= bottom_right.lat_deg() || top_left.lon_deg() >= bottom_right.lon_deg() {
-                return Err(bad(line, "top-left corner must be north-west of bottom-right".into()));
+            if top_left.lat_deg() <= bottom_right.lat_deg()
+                || top_left.lon_deg() >= bottom_right.lon_deg()
+            {
+                return Err(bad(
+                    line,
+                    "top-left corner must be north-west of bottom-right".into(),
+                ));
             }
-            let file = record[0].trim_matches(|ch| ch == '"' || ch == '\'').to_string();
-            tiles.push(Tile { file, top_left, bottom_right });
+            let file = record[0]
+                .trim_matches(|ch| ch == '"' || ch == '\'')
+                .to_string();
+            tiles.push(Tile {
+                file,
+                top_left,
+                bottom_right,
+            });
         }
         if tiles.is_empty() {
-            return Err(EngineError::Map(format!("{}: no tiles listed", path.display())));
+            return Err(EngineError::Map(format!(
+                "{}: no tiles listed",
+                path.display()
+            )));
         }
         Ok(Self { dir, tiles })
     }
@@ -103,13 +124,30 @@ impl Map {
 
     /// The mosaic grid at `gsd` metres per pixel spanning all tiles.
     pub fn georef(&self, gsd: Metres) -> Georef {
-        let north = self.tiles.iter().map(|t| t.top_left.lat_deg()).fold(f64::MIN, f64::max);
-        let south = self.tiles.iter().map(|t| t.bottom_right.lat_deg()).fold(f64::MAX, f64::min);
-        let west = self.tiles.iter().map(|t| t.top_left.lon_deg()).fold(f64::MAX, f64::min);
-        let east = self.tiles.iter().map(|t| t.bottom_right.lon_deg()).fold(f64::MIN, f64::max);
+        let north = self
+            .tiles
+            .iter()
+            .map(|t| t.top_left.lat_deg())
+            .fold(f64::MIN, f64::max);
+        let south = self
+            .tiles
+            .iter()
+            .map(|t| t.bottom_right.lat_deg())
+            .fold(f64::MAX, f64::min);
+        let west = self
+            .tiles
+            .iter()
+            .map(|t| t.top_left.lon_deg())
+            .fold(f64::MAX, f64::min);
+        let east = self
+            .tiles
+            .iter()
+            .map(|t| t.bottom_right.lon_deg())
+            .fold(f64::MIN, f64::max);
         // Pixel scale is fixed at the map's central latitude; over a few km the metric scale
         // varies by far less than a pixel.
-        let centre = LatLon::new((north + south) / 2.0, (west + east) / 2.0).expect("valid by construction");
+        let centre =
+            LatLon::new((north + south) / 2.0, (west + east) / 2.0).expect("valid by construction");
         let (m_lat, m_lon) = centre.metres_per_degree();
         let px_per_deg_lat = m_lat / gsd.0;
         let px_per_deg_lon = m_lon / gsd.0;
@@ -126,9 +164,16 @@ impl Map {
 
     /// Loads every tile and pastes it into one RGB mosaic at `gsd` metres per pixel.
     /// Uncovered pixels stay black and are reported by [`Mosaic::covered`].
-    pub fn mosaic(&self, gsd: Metres, mut progress: impl FnMut(usize)) -> Result<Mosaic, EngineError> {
+    pub fn mosaic(
+        &self,
+        gsd: Metres,
+        mut progress: impl FnMut(usize),
+    ) -> Result<Mosaic, EngineError> {
         if !(gsd.0.is_finite() && gsd.0 > 0.01) {
-            return Err(EngineError::Invalid(format!("mosaic resolution must be > 0.01 m/px, got {}", gsd.0)));
+            return Err(EngineError::Invalid(format!(
+                "mosaic resolution must be > 0.01 m/px, got {}",
+                gsd.0
+            )));
         }
         let georef = self.georef(gsd);
         if u64::from(georef.width) * u64::from(georef.height) > 400_000_000 {
@@ -142,7 +187,10 @@ impl Map {
         for (i, tile) in self.tiles.iter().enumerate() {
             let path = self.tile_path(tile);
             let img = image::open(&path)
-                .map_err(|e| EngineError::Image { path: path.clone(), reason: e.to_string() })?
+                .map_err(|e| EngineError::Image {
+                    path: path.clone(),
+                    reason: e.to_string(),
+                })?
                 .to_rgb8();
             let a = georef.to_px(tile.top_left);
             let b = georef.to_px(tile.bottom_right);
@@ -151,10 +199,19 @@ impl Map {
             let h = (b.y.round() as i64 - y0).max(1) as u32;
             let resized = imageops::resize(&img, w, h, imageops::FilterType::Triangle);
             imageops::replace(&mut image, &resized, x0, y0);
-            imageops::replace(&mut coverage, &GrayImage::from_pixel(w, h, image::Luma([255])), x0, y0);
+            imageops::replace(
+                &mut coverage,
+                &GrayImage::from_pixel(w, h, image::Luma([255])),
+                x0,
+                y0,
+            );
             progress(i + 1);
         }
-        Ok(Mosaic { georef, image, coverage })
+        Ok(Mosaic {
+            georef,
+            image,
+            coverage,
+        })
     }
 }
 
@@ -188,7 +245,11 @@ impl Georef {
 
     /// The position of a mosaic pixel; `None` when it is not a valid lat/lon (far outside).
     pub fn to_latlon(&self, px: MapPx) -> Option<LatLon> {
-        LatLon::new(self.north - px.y / self.px_per_deg_lat, self.west + px.x / self.px_per_deg_lon).ok()
+        LatLon::new(
+            self.north - px.y / self.px_per_deg_lat,
+            self.west + px.x / self.px_per_deg_lon,
+        )
+        .ok()
     }
 }
 
@@ -216,9 +277,20 @@ impl Mosaic {
 
     /// True when every pixel within `margin` pixels (a square) of `px` is covered.
     pub fn covered_around(&self, px: MapPx, margin: f64) -> bool {
-        [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0), (0.0, 0.0)]
-            .iter()
-            .all(|(dx, dy)| self.covered(MapPx { x: px.x + dx * margin, y: px.y + dy * margin }))
+        [
+            (-1.0, -1.0),
+            (1.0, -1.0),
+            (-1.0, 1.0),
+            (1.0, 1.0),
+            (0.0, 0.0),
+        ]
+        .iter()
+        .all(|(dx, dy)| {
+            self.covered(MapPx {
+                x: px.x + dx * margin,
+                y: px.y + dy * margin,
+            })
+        })
     }
 
     /// The imagery as 8-bit grayscale (uncovered pixels stay 0).
@@ -236,7 +308,10 @@ impl Mosaic {
         let y = (px.y - 0.5).max(0.0);
         let (x0, y0) = (x.floor() as i64, y.floor() as i64);
         let (fx, fy) = (x - x0 as f64, y - y0 as f64);
-        let at = |xx: i64, yy: i64| self.image.get_pixel(xx.clamp(0, w - 1) as u32, yy.clamp(0, h - 1) as u32);
+        let at = |xx: i64, yy: i64| {
+            self.image
+                .get_pixel(xx.clamp(0, w - 1) as u32, yy.clamp(0, h - 1) as u32)
+        };
         let mut out = [0u8; 3];
         for (c, o) in out.iter_mut().enumerate() {
             let v = (1.0 - fx) * (1.0 - fy) * f64::from(at(x0, y0)[c])
@@ -304,13 +379,19 @@ mod tests {
             top_left: LatLon::new(60.403962, 22.460441).unwrap(),
             bottom_right: LatLon::new(60.402409, 22.464059).unwrap(),
         };
-        let map = Map { dir: PathBuf::new(), tiles: vec![tile.clone()] };
+        let map = Map {
+            dir: PathBuf::new(),
+            tiles: vec![tile.clone()],
+        };
         let g = map.georef(Metres(0.5));
         let tl = g.to_px(tile.top_left);
         assert!(tl.x.abs() < 1e-9 && tl.y.abs() < 1e-9);
         // The tile is 198.8 m x 172.7 m: at 0.5 m/px that is 397.6 x 345.4 px.
         let br = g.to_px(tile.bottom_right);
-        assert!((br.x - 397.4).abs() < 0.5 && (br.y - 345.4).abs() < 0.5, "{br:?}");
+        assert!(
+            (br.x - 397.4).abs() < 0.5 && (br.y - 345.4).abs() < 0.5,
+            "{br:?}"
+        );
         let p = LatLon::new(60.4031, 22.4621).unwrap();
         let back = g.to_latlon(g.to_px(p)).unwrap();
         assert!(p.haversine(back).0 < 1e-6);
@@ -327,9 +408,17 @@ mod tests {
     fn mosaic_pastes_tiles_and_marks_holes() {
         let d = tmpdir("mosaic");
         // Two tiles side by side with a gap column of the same width to the east.
-        RgbImage::from_pixel(40, 30, Rgb([200, 10, 10])).save(d.join("a.png")).unwrap();
-        RgbImage::from_pixel(40, 30, Rgb([10, 200, 10])).save(d.join("b.png")).unwrap();
-        let p = write(&d, "map.csv", "h\na.png,60.0010,22.0000,60.0000,22.0010\nb.png,60.0010,22.0020,60.0000,22.0030\n");
+        RgbImage::from_pixel(40, 30, Rgb([200, 10, 10]))
+            .save(d.join("a.png"))
+            .unwrap();
+        RgbImage::from_pixel(40, 30, Rgb([10, 200, 10]))
+            .save(d.join("b.png"))
+            .unwrap();
+        let p = write(
+            &d,
+            "map.csv",
+            "h\na.png,60.0010,22.0000,60.0000,22.0010\nb.png,60.0010,22.0020,60.0000,22.0030\n",
+        );
         let map = Map::from_csv(&p).unwrap();
         let mosaic = map.mosaic(Metres(2.0), |_| {}).unwrap();
         let g = mosaic.georef;
@@ -341,8 +430,15 @@ mod tests {
         assert_eq!(mosaic.sample(in_b), Some(Rgb([10, 200, 10])));
         assert!(!mosaic.covered(MapPx { x: -1.0, y: 3.0 }));
         // A missing tile is an error naming the file.
-        let p = write(&d, "missing.csv", "h\nnope.png,60.0010,22.0000,60.0000,22.0010\n");
-        let err = Map::from_csv(&p).unwrap().mosaic(Metres(2.0), |_| {}).unwrap_err();
+        let p = write(
+            &d,
+            "missing.csv",
+            "h\nnope.png,60.0010,22.0000,60.0000,22.0010\n",
+        );
+        let err = Map::from_csv(&p)
+            .unwrap()
+            .mosaic(Metres(2.0), |_| {})
+            .unwrap_err();
         assert!(err.to_string().contains("nope.png"), "{err}");
     }
 }

@@ -39,7 +39,10 @@ pub struct IndexParams {
 
 impl Default for IndexParams {
     fn default() -> Self {
-        Self { gsd: Metres(0.35), keypoints_per_mpx: 4000 }
+        Self {
+            gsd: Metres(0.35),
+            keypoints_per_mpx: 4000,
+        }
     }
 }
 
@@ -74,28 +77,54 @@ impl MapIndex {
         let gray = mosaic.gray();
         let (w, h) = gray.dimensions();
         let step = WINDOW - OVERLAP;
-        let starts = |len: u32| (0..len.saturating_sub(OVERLAP).max(1)).step_by(step as usize).collect::<Vec<_>>();
-        let windows: Vec<(u32, u32)> =
-            starts(h).into_iter().flat_map(|y| starts(w).into_iter().map(move |x| (x, y))).collect();
+        let starts = |len: u32| {
+            (0..len.saturating_sub(OVERLAP).max(1))
+                .step_by(step as usize)
+                .collect::<Vec<_>>()
+        };
+        let windows: Vec<(u32, u32)> = starts(h)
+            .into_iter()
+            .flat_map(|y| starts(w).into_iter().map(move |x| (x, y)))
+            .collect();
         let mut features = Features::empty(0);
         for (i, &(x0, y0)) in windows.iter().enumerate() {
             let (ww, wh) = (WINDOW.min(w - x0), WINDOW.min(h - y0));
             let crop = image::imageops::crop_imm(&gray, x0, y0, ww, wh).to_image();
-            let k = (params.keypoints_per_mpx as u64 * u64::from(ww) * u64::from(wh) / 1_000_000).max(64);
+            let k = (params.keypoints_per_mpx as u64 * u64::from(ww) * u64::from(wh) / 1_000_000)
+                .max(64);
             let f = extractor.extract(&crop, k as usize)?;
             if features.dim == 0 {
                 features = Features::empty(f.dim);
             }
             // Each window owns the keypoints of its core; overlaps only provide context.
             let half = f64::from(OVERLAP) / 2.0;
-            let (lo_x, lo_y) = (if x0 == 0 { 0.0 } else { half }, if y0 == 0 { 0.0 } else { half });
-            let hi_x = if x0 + ww >= w { f64::from(ww) } else { f64::from(ww) - half };
-            let hi_y = if y0 + wh >= h { f64::from(wh) } else { f64::from(wh) - half };
+            let (lo_x, lo_y) = (
+                if x0 == 0 { 0.0 } else { half },
+                if y0 == 0 { 0.0 } else { half },
+            );
+            let hi_x = if x0 + ww >= w {
+                f64::from(ww)
+            } else {
+                f64::from(ww) - half
+            };
+            let hi_y = if y0 + wh >= h {
+                f64::from(wh)
+            } else {
+                f64::from(wh) - half
+            };
             for j in 0..f.len() {
                 let [kx, ky] = f.keypoints[j];
                 let (kx, ky) = (f64::from(kx), f64::from(ky));
-                let px = MapPx { x: kx + f64::from(x0), y: ky + f64::from(y0) };
-                if kx >= lo_x && kx < hi_x && ky >= lo_y && ky < hi_y && mosaic.covered_around(px, HOLE_MARGIN_PX) {
+                let px = MapPx {
+                    x: kx + f64::from(x0),
+                    y: ky + f64::from(y0),
+                };
+                if kx >= lo_x
+                    && kx < hi_x
+                    && ky >= lo_y
+                    && ky < hi_y
+                    && mosaic.covered_around(px, HOLE_MARGIN_PX)
+                {
                     features.keypoints.push([px.x as f32, px.y as f32]);
                     features.scores.push(f.scores[j]);
                     features.descriptors.extend_from_slice(f.descriptor(j));
@@ -130,7 +159,8 @@ impl MapIndex {
 
     /// Writes the cache file.
     pub fn save(&self, path: &Path) -> Result<(), EngineError> {
-        let body = postcard::to_allocvec(self).map_err(|e| cache_err(path, format!("encode: {e}")))?;
+        let body =
+            postcard::to_allocvec(self).map_err(|e| cache_err(path, format!("encode: {e}")))?;
         let mut out = Vec::with_capacity(body.len() + 44);
         out.extend_from_slice(MAGIC);
         out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
@@ -155,9 +185,14 @@ impl MapIndex {
         }
         let body = &bytes[44..];
         if Sha256::digest(body).as_slice() != &bytes[12..44] {
-            return Err(cache_err(path, "checksum mismatch: the file is corrupt; rebuild it with `edge-server build-map`".into()));
+            return Err(cache_err(
+                path,
+                "checksum mismatch: the file is corrupt; rebuild it with `edge-server build-map`"
+                    .into(),
+            ));
         }
-        let index: MapIndex = postcard::from_bytes(body).map_err(|e| cache_err(path, format!("decode: {e}")))?;
+        let index: MapIndex =
+            postcard::from_bytes(body).map_err(|e| cache_err(path, format!("decode: {e}")))?;
         if index.model_id != expected_model_id {
             return Err(cache_err(
                 path,
@@ -169,9 +204,20 @@ impl MapIndex {
         }
         // Tiles beside the cache that changed since the build make it stale.
         let now = tile_sizes(&index.map);
-        let changed = index.map.tiles.iter().zip(now.iter().zip(&index.tile_sizes)).find(|(_, (n, b))| **n != 0 && n != b);
+        let changed = index
+            .map
+            .tiles
+            .iter()
+            .zip(now.iter().zip(&index.tile_sizes))
+            .find(|(_, (n, b))| **n != 0 && n != b);
         if let Some((tile, _)) = changed {
-            return Err(cache_err(path, format!("stale: tile {} changed since the cache was built; rebuild it", tile.file)));
+            return Err(cache_err(
+                path,
+                format!(
+                    "stale: tile {} changed since the cache was built; rebuild it",
+                    tile.file
+                ),
+            ));
         }
         Ok(index)
     }
@@ -179,11 +225,21 @@ impl MapIndex {
 
 /// Size of each tile file, 0 where the file is absent (a cache may travel without its tiles).
 fn tile_sizes(map: &Map) -> Vec<u64> {
-    map.tiles.iter().map(|t| std::fs::metadata(map.tile_path(t)).map(|m| m.len()).unwrap_or(0)).collect()
+    map.tiles
+        .iter()
+        .map(|t| {
+            std::fs::metadata(map.tile_path(t))
+                .map(|m| m.len())
+                .unwrap_or(0)
+        })
+        .collect()
 }
 
 fn cache_err(path: &Path, reason: String) -> EngineError {
-    EngineError::Cache { path: path.to_path_buf(), reason }
+    EngineError::Cache {
+        path: path.to_path_buf(),
+        reason,
+    }
 }
 
 #[cfg(test)]
@@ -197,10 +253,16 @@ mod tests {
             top_left: LatLon::new(60.001, 22.0).unwrap(),
             bottom_right: LatLon::new(60.0, 22.002).unwrap(),
         };
-        let map = Map { dir: std::env::temp_dir(), tiles: vec![tile] };
+        let map = Map {
+            dir: std::env::temp_dir(),
+            tiles: vec![tile],
+        };
         let georef = map.georef(Metres(0.5));
         let mut features = Features::empty(2);
-        for (i, p) in [[10.0, 10.0], [100.0, 50.0], [200.0, 150.0]].into_iter().enumerate() {
+        for (i, p) in [[10.0, 10.0], [100.0, 50.0], [200.0, 150.0]]
+            .into_iter()
+            .enumerate()
+        {
             features.keypoints.push(p);
             features.scores.push(i as f32);
             features.descriptors.extend_from_slice(&[1.0, 0.0]);
@@ -232,14 +294,23 @@ mod tests {
         let last = bytes.len() - 1;
         bytes[last] ^= 0xff;
         std::fs::write(&path, &bytes).unwrap();
-        assert!(MapIndex::load(&path, "abc").unwrap_err().to_string().contains("corrupt"));
+        assert!(MapIndex::load(&path, "abc")
+            .unwrap_err()
+            .to_string()
+            .contains("corrupt"));
 
         bytes[8] = 99;
         std::fs::write(&path, &bytes).unwrap();
-        assert!(MapIndex::load(&path, "abc").unwrap_err().to_string().contains("format version 99"));
+        assert!(MapIndex::load(&path, "abc")
+            .unwrap_err()
+            .to_string()
+            .contains("format version 99"));
 
         std::fs::write(&path, b"hello").unwrap();
-        assert!(MapIndex::load(&path, "abc").unwrap_err().to_string().contains("not a wildfix map cache"));
+        assert!(MapIndex::load(&path, "abc")
+            .unwrap_err()
+            .to_string()
+            .contains("not a wildfix map cache"));
     }
 
     #[test]

@@ -47,23 +47,34 @@ pub trait Method: Send + Sync {
     /// Name for reports, e.g. `"xfeat+mnn"`.
     fn name(&self) -> String;
     /// Pairs between `photo` and the map within `region` (all of the map when `None`).
-    fn correspond(&self, photo: &NormalisedPhoto, region: Option<Region>) -> Result<Correspondences, EngineError>;
+    fn correspond(
+        &self,
+        photo: &NormalisedPhoto,
+        region: Option<Region>,
+    ) -> Result<Correspondences, EngineError>;
 }
+
+/// Above this many map keypoints in the region a learned matcher costs seconds on a CPU;
+/// the cheap matcher searches and the learned one only works on the refinement region.
+const LEARNED_MAX_TRAIN: usize = 3000;
 
 /// Deep local features matched against the prebuilt map index.
 pub struct DeepFeatures {
     extractor: Box<dyn Extractor>,
     matcher: Box<dyn Matcher>,
+    learned: Option<Box<dyn Matcher>>,
     index: Arc<MapIndex>,
     max_keypoints: usize,
 }
 
 impl DeepFeatures {
     /// Uses `extractor` on photos (at most `max_keypoints` each) and `matcher` against `index`,
-    /// which must have been built with the same extractor.
+    /// which must have been built with the same extractor. A `learned` matcher, when given,
+    /// replaces `matcher` on regions small enough for it.
     pub fn new(
         extractor: Box<dyn Extractor>,
         matcher: Box<dyn Matcher>,
+        learned: Option<Box<dyn Matcher>>,
         index: Arc<MapIndex>,
         max_keypoints: usize,
     ) -> Result<Self, EngineError> {
@@ -75,19 +86,42 @@ impl DeepFeatures {
                 extractor.name()
             )));
         }
-        Ok(Self { extractor, matcher, index, max_keypoints })
+        Ok(Self {
+            extractor,
+            matcher,
+            learned,
+            index,
+            max_keypoints,
+        })
     }
 }
 
 impl Method for DeepFeatures {
     fn name(&self) -> String {
-        format!("{}+{}", self.extractor.name(), self.matcher.name())
+        match &self.learned {
+            Some(l) => format!(
+                "{}+{}/{}",
+                self.extractor.name(),
+                self.matcher.name(),
+                l.name()
+            ),
+            None => format!("{}+{}", self.extractor.name(), self.matcher.name()),
+        }
     }
 
-    fn correspond(&self, photo: &NormalisedPhoto, region: Option<Region>) -> Result<Correspondences, EngineError> {
+    fn correspond(
+        &self,
+        photo: &NormalisedPhoto,
+        region: Option<Region>,
+    ) -> Result<Correspondences, EngineError> {
         let t = Instant::now();
         let raw = self.extractor.extract(&photo.image, self.max_keypoints)?;
-        let query = raw.filter(|_, [x, y]| photo.on_photo(Point2::new(f64::from(x), f64::from(y)), PHOTO_EDGE_MARGIN_PX));
+        let query = raw.filter(|_, [x, y]| {
+            photo.on_photo(
+                Point2::new(f64::from(x), f64::from(y)),
+                PHOTO_EDGE_MARGIN_PX,
+            )
+        });
         let extract = t.elapsed();
 
         let t = Instant::now();
@@ -101,9 +135,33 @@ impl Method for DeepFeatures {
             }
         };
         let size = photo.image.dimensions();
-        let map_size = (self.index.georef.width, self.index.georef.height);
-        let matches =
-            if train.is_empty() { Vec::new() } else { self.matcher.match_features(&query, size, &train, map_size)? };
+        let matches = match &self.learned {
+            _ if train.is_empty() => Vec::new(),
+            Some(learned) if train.len() <= LEARNED_MAX_TRAIN => {
+                // Learned matchers normalise positions by the image size: give them the region
+                // as its own image, not the whole mosaic.
+                let (x0, y0) = train
+                    .keypoints
+                    .iter()
+                    .fold((f32::MAX, f32::MAX), |(x, y), k| (x.min(k[0]), y.min(k[1])));
+                let (x1, y1) = train
+                    .keypoints
+                    .iter()
+                    .fold((f32::MIN, f32::MIN), |(x, y), k| (x.max(k[0]), y.max(k[1])));
+                let mut local = train.clone();
+                local
+                    .keypoints
+                    .iter_mut()
+                    .for_each(|k| *k = [k[0] - x0, k[1] - y0]);
+                let region_size = ((x1 - x0).ceil() as u32 + 1, (y1 - y0).ceil() as u32 + 1);
+                learned.match_features(&query, size, &local, region_size)?
+            }
+            _ => {
+                let map_size = (self.index.georef.width, self.index.georef.height);
+                self.matcher
+                    .match_features(&query, size, &train, map_size)?
+            }
+        };
         let pairs = matches
             .iter()
             .map(|m| {
@@ -116,6 +174,11 @@ impl Method for DeepFeatures {
                 }
             })
             .collect();
-        Ok(Correspondences { pairs, photo_points: query.len(), extract, matching: t.elapsed() })
+        Ok(Correspondences {
+            pairs,
+            photo_points: query.len(),
+            extract,
+            matching: t.elapsed(),
+        })
     }
 }

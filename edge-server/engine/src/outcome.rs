@@ -67,8 +67,13 @@ impl fmt::Display for NoFixReason {
             Self::InvalidMetadata(why) => write!(f, "invalid metadata: {why}"),
             Self::NoFeatures { found } => write!(f, "too few features in photo ({found})"),
             Self::OutOfMap => write!(f, "search region outside the map"),
-            Self::TooFewInliers { found, needed } => write!(f, "too few inliers ({found} < {needed})"),
-            Self::Ambiguous { best, second } => write!(f, "ambiguous between map regions ({best} vs {second} inliers)"),
+            Self::TooFewInliers { found, needed } => {
+                write!(f, "too few inliers ({found} < {needed})")
+            }
+            Self::Ambiguous { best, second } => write!(
+                f,
+                "ambiguous between map regions ({best} vs {second} inliers)"
+            ),
             Self::DegenerateGeometry(why) => write!(f, "degenerate geometry: {why}"),
             Self::LowConfidence { confidence } => write!(f, "low confidence ({confidence:.2})"),
         }

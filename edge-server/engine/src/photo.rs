@@ -53,7 +53,10 @@ pub struct PhotoMeta {
 /// Columns are found by name, so extra columns (the simulator's `Hfov_Deg`, priors) are welcome.
 pub fn read_photo_metadata(path: &Path) -> Result<Vec<PhotoMeta>, EngineError> {
     let text = std::fs::read_to_string(path).map_err(|e| EngineError::io(path, e))?;
-    let mut reader = csv::ReaderBuilder::new().trim(csv::Trim::All).flexible(true).from_reader(text.as_bytes());
+    let mut reader = csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .flexible(true)
+        .from_reader(text.as_bytes());
     let bad = |why: String| EngineError::Invalid(format!("{}: {why}", path.display()));
     let header: HashMap<String, usize> = reader
         .headers()
@@ -71,7 +74,11 @@ pub fn read_photo_metadata(path: &Path) -> Result<Vec<PhotoMeta>, EngineError> {
             let v = record.get(col(name)?)?.trim_matches('"');
             v.parse::<f64>().ok().filter(|v| v.is_finite())
         };
-        let filename = record.get(file_col).unwrap_or("").trim_matches('"').to_string();
+        let filename = record
+            .get(file_col)
+            .unwrap_or("")
+            .trim_matches('"')
+            .to_string();
         if filename.is_empty() {
             continue;
         }
@@ -81,7 +88,10 @@ pub fn read_photo_metadata(path: &Path) -> Result<Vec<PhotoMeta>, EngineError> {
         };
         let prior = match (num("Prior_Lat"), num("Prior_Lon"), num("Prior_Radius_m")) {
             (Some(lat), Some(lon), Some(r)) if r > 0.0 => {
-                LatLon::new(lat, lon).ok().map(|centre| Prior { centre, radius: Metres(r) })
+                LatLon::new(lat, lon).ok().map(|centre| Prior {
+                    centre,
+                    radius: Metres(r),
+                })
             }
             _ => None,
         };
@@ -102,7 +112,9 @@ pub fn read_photo_metadata(path: &Path) -> Result<Vec<PhotoMeta>, EngineError> {
 
 /// Horizontal field of view from EXIF (`FocalLengthIn35mmFilm`), when the bytes are a JPEG with it.
 pub fn exif_hfov_deg(bytes: &[u8]) -> Option<f64> {
-    let exif = exif::Reader::new().read_from_container(&mut std::io::Cursor::new(bytes)).ok()?;
+    let exif = exif::Reader::new()
+        .read_from_container(&mut std::io::Cursor::new(bytes))
+        .ok()?;
     let field = exif.get_field(exif::Tag::FocalLengthIn35mmFilm, exif::In::PRIMARY)?;
     let f35 = f64::from(field.value.get_uint(0)?);
     // A 35 mm frame is 36 mm wide.
@@ -111,8 +123,10 @@ pub fn exif_hfov_deg(bytes: &[u8]) -> Option<f64> {
 
 /// Decodes image bytes to grayscale; `source` names them in the error.
 pub fn decode_gray(bytes: &[u8], source: &Path) -> Result<GrayImage, EngineError> {
-    let img = image::load_from_memory(bytes)
-        .map_err(|e| EngineError::Image { path: source.to_path_buf(), reason: e.to_string() })?;
+    let img = image::load_from_memory(bytes).map_err(|e| EngineError::Image {
+        path: source.to_path_buf(),
+        reason: e.to_string(),
+    })?;
     Ok(img.to_luma8())
 }
 
@@ -153,13 +167,27 @@ impl PhotoGeometry {
         let pitch = pitch.unwrap_or(-90.0);
         let roll = roll.unwrap_or(0.0);
         // Beyond ~30 deg off nadir the ground is too oblique for a near-similarity match.
-        if !(pitch.is_finite() && (-120.0..=-60.0).contains(&pitch) && roll.is_finite() && roll.abs() <= 30.0) {
-            return Err(format!("gimbal pitch {pitch} / roll {roll} deg too far from nadir"));
+        if !(pitch.is_finite()
+            && (-120.0..=-60.0).contains(&pitch)
+            && roll.is_finite()
+            && roll.abs() <= 30.0)
+        {
+            return Err(format!(
+                "gimbal pitch {pitch} / roll {roll} deg too far from nadir"
+            ));
         }
         let known_yaw = yaw.and_then(Heading::from_degrees);
         let geometry = Self {
-            camera: Camera { width: size.0, height: size.1, hfov_deg },
-            attitude: Attitude { yaw: known_yaw.unwrap_or_default(), pitch_deg: pitch, roll_deg: roll },
+            camera: Camera {
+                width: size.0,
+                height: size.1,
+                hfov_deg,
+            },
+            attitude: Attitude {
+                yaw: known_yaw.unwrap_or_default(),
+                pitch_deg: pitch,
+                roll_deg: roll,
+            },
             altitude: Metres(altitude),
         };
         Ok((geometry, known_yaw.is_some()))
@@ -198,14 +226,24 @@ impl NormalisedPhoto {
         let out_h = (2.0 * (half_w * sin.abs() + half_h * cos.abs()) - 1e-6).ceil() as u32;
         let rot = Matrix3::new(cos, -sin, 0.0, sin, cos, 0.0, 0.0, 0.0, 1.0);
         let to_centre = Matrix3::new(1.0, 0.0, -half_w, 0.0, 1.0, -half_h, 0.0, 0.0, 1.0);
-        let from_centre =
-            Matrix3::new(1.0, 0.0, f64::from(out_w) / 2.0, 0.0, 1.0, f64::from(out_h) / 2.0, 0.0, 0.0, 1.0);
+        let from_centre = Matrix3::new(
+            1.0,
+            0.0,
+            f64::from(out_w) / 2.0,
+            0.0,
+            1.0,
+            f64::from(out_h) / 2.0,
+            0.0,
+            0.0,
+            1.0,
+        );
         let scaled_to_out = from_centre * rot * to_centre;
         let out_to_scaled = scaled_to_out.try_inverse().expect("rotation is invertible");
         let mut image = GrayImage::new(out_w, out_h);
         for y in 0..out_h {
             for x in 0..out_w {
-                let p = out_to_scaled.transform_point(&Point2::new(f64::from(x) + 0.5, f64::from(y) + 0.5));
+                let p = out_to_scaled
+                    .transform_point(&Point2::new(f64::from(x) + 0.5, f64::from(y) + 0.5));
                 if let Some(v) = bilinear(&scaled, p.x, p.y) {
                     image.put_pixel(x, y, Luma([v]));
                 }
@@ -214,7 +252,13 @@ impl NormalisedPhoto {
         let photo_to_scaled = Matrix3::new(sx, 0.0, 0.0, 0.0, sy, 0.0, 0.0, 0.0, 1.0);
         let from_photo = scaled_to_out * photo_to_scaled;
         let inverse = from_photo.try_inverse().expect("similarity is invertible");
-        Self { image, from_photo, heading, inverse, photo_size: (w, h) }
+        Self {
+            image,
+            from_photo,
+            heading,
+            inverse,
+            photo_size: (w, h),
+        }
     }
 
     /// The normalised position of a photo pixel.
@@ -245,7 +289,10 @@ fn bilinear(img: &GrayImage, x: f64, y: f64) -> Option<u8> {
     let (x0, y0) = (x0.min(w - 1), y0.min(h - 1));
     let (ax, ay) = (fx - fx.floor(), fy - fy.floor());
     let g = |x, y| f64::from(img.get_pixel(x, y)[0]);
-    let v = (1.0 - ax) * (1.0 - ay) * g(x0, y0) + ax * (1.0 - ay) * g(x1, y0) + (1.0 - ax) * ay * g(x0, y1) + ax * ay * g(x1, y1);
+    let v = (1.0 - ax) * (1.0 - ay) * g(x0, y0)
+        + ax * (1.0 - ay) * g(x1, y0)
+        + (1.0 - ax) * ay * g(x0, y1)
+        + ax * ay * g(x1, y1);
     Some(v.round() as u8)
 }
 
@@ -278,12 +325,24 @@ mod tests {
 
     #[test]
     fn geometry_validation() {
-        assert!(PhotoGeometry::new((640, 480), 80.0, Some(120.0), Some(10.0), None, None).unwrap().1);
-        assert!(!PhotoGeometry::new((640, 480), 80.0, Some(120.0), None, None, None).unwrap().1);
+        assert!(
+            PhotoGeometry::new((640, 480), 80.0, Some(120.0), Some(10.0), None, None)
+                .unwrap()
+                .1
+        );
+        assert!(
+            !PhotoGeometry::new((640, 480), 80.0, Some(120.0), None, None, None)
+                .unwrap()
+                .1
+        );
         assert!(PhotoGeometry::new((640, 480), 80.0, None, Some(1.0), None, None).is_err());
-        assert!(PhotoGeometry::new((640, 480), 80.0, Some(f64::NAN), Some(1.0), None, None).is_err());
+        assert!(
+            PhotoGeometry::new((640, 480), 80.0, Some(f64::NAN), Some(1.0), None, None).is_err()
+        );
         assert!(PhotoGeometry::new((640, 480), 400.0, Some(100.0), Some(1.0), None, None).is_err());
-        assert!(PhotoGeometry::new((640, 480), 80.0, Some(100.0), Some(1.0), Some(0.0), None).is_err());
+        assert!(
+            PhotoGeometry::new((640, 480), 80.0, Some(100.0), Some(1.0), Some(0.0), None).is_err()
+        );
     }
 
     #[test]
@@ -298,7 +357,10 @@ mod tests {
         let n = NormalisedPhoto::new(&photo, Heading::from_degrees(90.0).unwrap(), 0.5);
         assert_eq!(n.image.dimensions(), (30, 50));
         let top_mid = n.to_normalised(PhotoPx { x: 50.0, y: 0.0 });
-        assert!((top_mid.x - 30.0).abs() < 1e-6 && (top_mid.y - 25.0).abs() < 1e-6, "{top_mid:?}");
+        assert!(
+            (top_mid.x - 30.0).abs() < 1e-6 && (top_mid.y - 25.0).abs() < 1e-6,
+            "{top_mid:?}"
+        );
         assert!(n.image.get_pixel(28, 25)[0] > 200 && n.image.get_pixel(2, 25)[0] < 50);
         assert!(n.on_photo(Point2::new(15.0, 25.0), 2.0));
         assert!(!n.on_photo(Point2::new(29.5, 25.0), 2.0));
@@ -306,7 +368,8 @@ mod tests {
 
     #[test]
     fn corrupt_image_is_an_error() {
-        let err = decode_gray(b"\xff\xd8\xff\xe0 not really a jpeg", Path::new("x.jpg")).unwrap_err();
+        let err =
+            decode_gray(b"\xff\xd8\xff\xe0 not really a jpeg", Path::new("x.jpg")).unwrap_err();
         assert!(matches!(err, EngineError::Image { .. }));
     }
 }

@@ -54,7 +54,13 @@ impl Integral {
         Self { w, sum, sq, holes }
     }
 
-    fn rect<T: Copy + std::ops::Add<Output = T> + std::ops::Sub<Output = T>>(&self, t: &[T], x: usize, y: usize, s: usize) -> T {
+    fn rect<T: Copy + std::ops::Add<Output = T> + std::ops::Sub<Output = T>>(
+        &self,
+        t: &[T],
+        x: usize,
+        y: usize,
+        s: usize,
+    ) -> T {
         let w = self.w;
         // Added before subtracting so unsigned counts never go below zero midway.
         t[(y + s) * w + x + s] + t[y * w + x] - t[y * w + x + s] - t[(y + s) * w + x]
@@ -67,19 +73,32 @@ impl TemplateMatching {
         let mosaic: Mosaic = map.mosaic(Metres(index_gsd.0 * factor), |_| {})?;
         let coarse = mosaic.gray();
         let integral = Integral::new(&coarse, &mosaic.coverage);
-        Ok(Self { coarse, factor, integral })
+        Ok(Self {
+            coarse,
+            factor,
+            integral,
+        })
     }
 
     /// Localizer settings suited to a handful of patch correspondences instead of hundreds.
     pub fn params(&self) -> LocalizerParams {
-        let mut p = LocalizerParams { min_inliers: 8, strong_inliers: 16, half_confidence_inliers: 9.0, ..Default::default() };
+        let mut p = LocalizerParams {
+            min_inliers: 8,
+            strong_inliers: 16,
+            half_confidence_inliers: 9.0,
+            ..Default::default()
+        };
         p.ransac.min_inliers = 8;
         p.ransac.threshold_px = 1.5 * self.factor;
         p
     }
 
     /// Best NCC position (top-left, coarse px) and score of `patch` within the search window.
-    fn locate(&self, patch: &GrayImage, window: (usize, usize, usize, usize)) -> Option<(usize, usize, f64)> {
+    fn locate(
+        &self,
+        patch: &GrayImage,
+        window: (usize, usize, usize, usize),
+    ) -> Option<(usize, usize, f64)> {
         let s = PATCH as usize;
         let n = (s * s) as f64;
         let vals: Vec<f64> = patch.pixels().map(|p| f64::from(p[0])).collect();
@@ -104,7 +123,11 @@ impl TemplateMatching {
                 for r in 0..s {
                     let row = &raw[(y + r) * cw + x..(y + r) * cw + x + s];
                     let t = &zero_mean[r * s..(r + 1) * s];
-                    dot += row.iter().zip(t).map(|(a, b)| f64::from(*a) * b).sum::<f64>();
+                    dot += row
+                        .iter()
+                        .zip(t)
+                        .map(|(a, b)| f64::from(*a) * b)
+                        .sum::<f64>();
                 }
                 let ncc = dot / (t_norm * var.sqrt());
                 if best.is_none_or(|b| ncc > b.2) {
@@ -121,11 +144,20 @@ impl Method for TemplateMatching {
         "template-ncc".into()
     }
 
-    fn correspond(&self, photo: &NormalisedPhoto, region: Option<Region>) -> Result<Correspondences, EngineError> {
+    fn correspond(
+        &self,
+        photo: &NormalisedPhoto,
+        region: Option<Region>,
+    ) -> Result<Correspondences, EngineError> {
         let t = Instant::now();
         let f = self.factor;
         let (pw, ph) = photo.image.dimensions();
-        let small = imageops::resize(&photo.image, ((f64::from(pw) / f) as u32).max(PATCH), ((f64::from(ph) / f) as u32).max(PATCH), imageops::FilterType::Triangle);
+        let small = imageops::resize(
+            &photo.image,
+            ((f64::from(pw) / f) as u32).max(PATCH),
+            ((f64::from(ph) / f) as u32).max(PATCH),
+            imageops::FilterType::Triangle,
+        );
         let (cw, ch) = (self.coarse.width() as usize, self.coarse.height() as usize);
         let s = PATCH as usize;
         let window = match region {
@@ -133,7 +165,12 @@ impl Method for TemplateMatching {
             Some(r) => {
                 let (cx, cy, rr) = (r.centre.x / f, r.centre.y / f, r.radius_px / f);
                 let clamp = |v: f64, hi: usize| (v.max(0.0) as usize).min(hi.saturating_sub(s));
-                (clamp(cx - rr, cw), clamp(cy - rr, ch), clamp(cx + rr, cw), clamp(cy + rr, ch))
+                (
+                    clamp(cx - rr, cw),
+                    clamp(cy - rr, ch),
+                    clamp(cx + rr, cw),
+                    clamp(cy + rr, ch),
+                )
             }
         };
         let mut pairs = Vec::new();
@@ -149,26 +186,45 @@ impl Method for TemplateMatching {
                 }
                 let centre = Point2::new(f64::from(px) * f, f64::from(py) * f);
                 let corners_in = [(0, 0), (1, 0), (0, 1), (1, 1)].iter().all(|&(a, b)| {
-                    photo.on_photo(Point2::new(f64::from(x0 + a * PATCH) * f, f64::from(y0 + b * PATCH) * f), 2.0)
+                    photo.on_photo(
+                        Point2::new(f64::from(x0 + a * PATCH) * f, f64::from(y0 + b * PATCH) * f),
+                        2.0,
+                    )
                 });
                 if !corners_in {
                     continue;
                 }
                 let patch = imageops::crop_imm(&small, x0, y0, PATCH, PATCH).to_image();
-                let mean = patch.pixels().map(|p| f64::from(p[0])).sum::<f64>() / f64::from(PATCH * PATCH);
-                let var = patch.pixels().map(|p| (f64::from(p[0]) - mean).powi(2)).sum::<f64>() / f64::from(PATCH * PATCH);
+                let mean =
+                    patch.pixels().map(|p| f64::from(p[0])).sum::<f64>() / f64::from(PATCH * PATCH);
+                let var = patch
+                    .pixels()
+                    .map(|p| (f64::from(p[0]) - mean).powi(2))
+                    .sum::<f64>()
+                    / f64::from(PATCH * PATCH);
                 if var.sqrt() < MIN_PATCH_STD {
                     continue;
                 }
                 textured += 1;
                 if let Some((mx, my, score)) = self.locate(&patch, window) {
-                    let map = Point2::new((mx as f64 + f64::from(PATCH) / 2.0) * f, (my as f64 + f64::from(PATCH) / 2.0) * f);
-                    pairs.push(PointPair { photo: centre, map, weight: score.max(0.0) });
+                    let map = Point2::new(
+                        (mx as f64 + f64::from(PATCH) / 2.0) * f,
+                        (my as f64 + f64::from(PATCH) / 2.0) * f,
+                    );
+                    pairs.push(PointPair {
+                        photo: centre,
+                        map,
+                        weight: score.max(0.0),
+                    });
                 }
             }
         }
         // Template matching has no separate extraction stage; its search is the matching.
-        Ok(Correspondences { pairs, photo_points: textured, extract: Default::default(), matching: t.elapsed() })
+        Ok(Correspondences {
+            pairs,
+            photo_points: textured,
+            extract: Default::default(),
+            matching: t.elapsed(),
+        })
     }
 }
-

@@ -22,7 +22,12 @@ pub struct TrackerParams {
 
 impl Default for TrackerParams {
     fn default() -> Self {
-        Self { base_radius_m: 30.0, max_speed_mps: 20.0, max_accel_mps2: 3.0, max_gap_s: 30.0 }
+        Self {
+            base_radius_m: 30.0,
+            max_speed_mps: 20.0,
+            max_accel_mps2: 3.0,
+            max_gap_s: 30.0,
+        }
     }
 }
 
@@ -44,7 +49,11 @@ pub struct Tracker {
 impl Tracker {
     /// A tracker with no history.
     pub fn new(params: TrackerParams) -> Self {
-        Self { params, last: None, velocity: None }
+        Self {
+            params,
+            last: None,
+            velocity: None,
+        }
     }
 
     /// Velocity over ground (metres per second east/north), once two fixes are known.
@@ -61,12 +70,21 @@ impl Tracker {
         }
         let (centre, spread) = match self.velocity {
             Some(v) => {
-                let moved = EastNorth { east: Metres(v.east.0 * dt), north: Metres(v.north.0 * dt) };
-                (last.position.moved_by(moved).ok()?, 0.5 * self.params.max_accel_mps2 * dt * dt + 2.0 * dt)
+                let moved = EastNorth {
+                    east: Metres(v.east.0 * dt),
+                    north: Metres(v.north.0 * dt),
+                };
+                (
+                    last.position.moved_by(moved).ok()?,
+                    0.5 * self.params.max_accel_mps2 * dt * dt + 2.0 * dt,
+                )
             }
             None => (last.position, self.params.max_speed_mps * dt),
         };
-        Some(Prior { centre, radius: Metres(self.params.base_radius_m + 3.0 * last.error.0 + spread) })
+        Some(Prior {
+            centre,
+            radius: Metres(self.params.base_radius_m + 3.0 * last.error.0 + spread),
+        })
     }
 
     /// Takes in the fix of the photo taken at `t`; no-fixes leave the track to widen.
@@ -75,7 +93,10 @@ impl Tracker {
             let dt = t - last.t;
             if dt > 0.0 && dt <= self.params.max_gap_s {
                 let d = last.position.offset_to(fix.position);
-                let v = EastNorth { east: Metres(d.east.0 / dt), north: Metres(d.north.0 / dt) };
+                let v = EastNorth {
+                    east: Metres(d.east.0 / dt),
+                    north: Metres(d.north.0 / dt),
+                };
                 // Light smoothing: a single noisy fix must not fling the prior away.
                 self.velocity = Some(match self.velocity {
                     Some(old) => EastNorth {
@@ -88,7 +109,11 @@ impl Tracker {
                 self.velocity = None;
             }
         }
-        self.last = Some(TrackPoint { t, position: fix.position, error: fix.error_estimate });
+        self.last = Some(TrackPoint {
+            t,
+            position: fix.position,
+            error: fix.error_estimate,
+        });
     }
 
     /// Localizes the photo taken at `t` with the track's prior (unless the request has its
@@ -96,14 +121,20 @@ impl Tracker {
     pub fn localize(&mut self, localizer: &Localizer, request: &PhotoRequest, t: f64) -> Outcome {
         let prior = request.prior.or_else(|| self.prior(t));
         let mut outcome = match prior {
-            Some(prior) => localizer.localize(&PhotoRequest { prior: Some(prior), ..request.clone() }),
+            Some(prior) => localizer.localize(&PhotoRequest {
+                prior: Some(prior),
+                ..request.clone()
+            }),
             None => localizer.localize(request),
         };
         if outcome.result.is_err() && prior.is_some() && request.prior.is_none() {
             let global = localizer.localize(request);
             let mut times = outcome.times;
             times += global.times;
-            outcome = Outcome { result: global.result, times };
+            outcome = Outcome {
+                result: global.result,
+                times,
+            };
         }
         if let Ok(fix) = &outcome.result {
             self.update(t, fix);
@@ -118,7 +149,13 @@ mod tests {
     use crate::geo::Heading;
 
     fn fix(p: LatLon) -> Fix {
-        Fix { position: p, error_estimate: Metres(2.0), confidence: 0.9, heading: Heading::default(), inliers: 100 }
+        Fix {
+            position: p,
+            error_estimate: Metres(2.0),
+            confidence: 0.9,
+            heading: Heading::default(),
+            inliers: 100,
+        }
     }
 
     #[test]
@@ -130,13 +167,21 @@ mod tests {
         let p = tr.prior(1.0).unwrap();
         assert_eq!(p.centre, a);
         assert!((p.radius.0 - (30.0 + 6.0 + 20.0)).abs() < 1e-9);
-        let b = a.moved_by(EastNorth { east: Metres(10.0), north: Metres(0.0) }).unwrap();
+        let b = a
+            .moved_by(EastNorth {
+                east: Metres(10.0),
+                north: Metres(0.0),
+            })
+            .unwrap();
         tr.update(1.0, &fix(b));
         let v = tr.velocity().unwrap();
         assert!((v.east.0 - 10.0).abs() < 1e-6 && v.north.0.abs() < 1e-6);
         let p = tr.prior(2.0).unwrap();
         assert!((b.offset_to(p.centre).east.0 - 10.0).abs() < 1e-6);
-        assert!(tr.prior(1.0 + 31.0).is_none(), "too old a fix gives no prior");
+        assert!(
+            tr.prior(1.0 + 31.0).is_none(),
+            "too old a fix gives no prior"
+        );
         assert!(tr.prior(0.5).is_none(), "no prior backwards in time");
     }
 }

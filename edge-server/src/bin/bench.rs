@@ -55,7 +55,13 @@ fn percentile(mut v: Vec<f64>, q: f64) -> f64 {
 /// Peak resident memory of this process (Linux `VmHWM`), MiB.
 fn peak_rss_mib() -> Option<f64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let kb: f64 = status.lines().find(|l| l.starts_with("VmHWM:"))?.split_whitespace().nth(1)?.parse().ok()?;
+    let kb: f64 = status
+        .lines()
+        .find(|l| l.starts_with("VmHWM:"))?
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()?;
     Some(kb / 1024.0)
 }
 
@@ -67,7 +73,10 @@ fn stage_table(title: &str, rows: &[ResultRow]) {
     println!("\n## {title} ({} photos)", rows.len());
     println!("| stage | p50 ms | p95 ms |\n| --- | ---: | ---: |");
     for (name, f) in [
-        ("decode+normalise", (|t: &StageTimes| t.decode) as fn(&StageTimes) -> Duration),
+        (
+            "decode+normalise",
+            (|t: &StageTimes| t.decode) as fn(&StageTimes) -> Duration,
+        ),
         ("extract", |t| t.extract),
         ("match", |t| t.matching),
         ("ransac+checks", |t| t.ransac),
@@ -81,16 +90,36 @@ fn stage_table(title: &str, rows: &[ResultRow]) {
 
 /// WildNav's Algorithm 1 cost model: for each photo, extract every tile's features afresh,
 /// match against each tile alone, keep the tile with the most inliers.
-fn exhaustive(map: &Map, params: IndexParams, request: &PhotoRequest) -> Result<Outcome, EngineError> {
+fn exhaustive(
+    map: &Map,
+    params: IndexParams,
+    request: &PhotoRequest,
+) -> Result<Outcome, EngineError> {
     let start = Instant::now();
     let mut best: Option<Outcome> = None;
     for tile in &map.tiles {
-        let one = Map { dir: map.dir.clone(), tiles: vec![tile.clone()] };
+        let one = Map {
+            dir: map.dir.clone(),
+            tiles: vec![tile.clone()],
+        };
         let extractor = engine::extractor(Default::default())?;
         let mosaic = one.mosaic(params.gsd, |_| {})?;
-        let index = std::sync::Arc::new(MapIndex::build(&one, &mosaic, extractor.as_ref(), params, |_, _| {})?);
-        let method = DeepFeatures::new(extractor, Box::new(MutualNearest::default()), index.clone(), 1024)?;
-        let outcome = Localizer::new(index, Box::new(method), LocalizerParams::default()).localize(request);
+        let index = std::sync::Arc::new(MapIndex::build(
+            &one,
+            &mosaic,
+            extractor.as_ref(),
+            params,
+            |_, _| {},
+        )?);
+        let method = DeepFeatures::new(
+            extractor,
+            Box::new(MutualNearest::default()),
+            None,
+            index.clone(),
+            1024,
+        )?;
+        let outcome =
+            Localizer::new(index, Box::new(method), LocalizerParams::default()).localize(request);
         let inliers = |o: &Outcome| o.result.as_ref().map_or(0, |f| f.inliers);
         if best.as_ref().is_none_or(|b| inliers(&outcome) > inliers(b)) {
             best = Some(outcome);
@@ -106,22 +135,39 @@ fn main() -> Result<(), EngineError> {
     wildfix_engine::onnx::init_runtime()?;
     let extractor = engine::extractor(Default::default())?;
     let t = Instant::now();
-    let index = engine::build_index(&args.map, extractor.as_ref(), IndexParams::default(), |_, _| {})?;
+    let index = engine::build_index(
+        &args.map,
+        extractor.as_ref(),
+        IndexParams::default(),
+        |_, _| {},
+    )?;
     let build_s = t.elapsed().as_secs_f64();
     let cache = std::env::temp_dir().join(format!("wildfix-bench-{}.wfx", std::process::id()));
     index.save(&cache)?;
-    let cache_mib = std::fs::metadata(&cache).map(|m| m.len() as f64 / 1048576.0).unwrap_or(0.0);
+    let cache_mib = std::fs::metadata(&cache)
+        .map(|m| m.len() as f64 / 1048576.0)
+        .unwrap_or(0.0);
     let t = Instant::now();
     let localizer = engine::build(&EngineConfig::new(&cache), |_, _| {})?;
     let load_ms = ms(t.elapsed());
     println!("# wildfix engine benchmark\n");
-    println!("map {} : {} tiles, {} keypoints at {} m/px", args.map.display(), index.map.tiles.len(), index.features.len(), index.params.gsd.0);
+    println!(
+        "map {} : {} tiles, {} keypoints at {} m/px",
+        args.map.display(),
+        index.map.tiles.len(),
+        index.features.len(),
+        index.params.gsd.0
+    );
     println!("build-map {build_s:.2} s; cache {cache_mib:.1} MiB loads in {load_ms:.0} ms (ONNX session creation included)");
 
     let map = Map::from_csv(&args.map)?;
     let dir = std::env::temp_dir().join(format!("wildfix-bench-sim-{}", std::process::id()));
     std::fs::create_dir_all(&dir).map_err(|e| EngineError::io(&dir, e))?;
-    let cfg = SimConfig { count: args.count, seed: args.seed, ..SimConfig::default() };
+    let cfg = SimConfig {
+        count: args.count,
+        seed: args.seed,
+        ..SimConfig::default()
+    };
     let sims = simulate::simulate(&map, &cfg, &dir, |_| {})?;
     let metas = read_photo_metadata(&dir.join(simulate::METADATA_FILE))?;
     let localizable = sims.iter().filter(|s| s.localizable).count();
@@ -133,9 +179,21 @@ fn main() -> Result<(), EngineError> {
     // A tracker-like prior: centred 20 m off the truth with the given radius.
     let mut with_prior = Vec::new();
     for (meta, sim) in metas.iter().zip(&sims) {
-        let centre = sim.position.moved_by(EastNorth { east: Metres(12.0), north: Metres(-16.0) }).expect("near the map");
+        let centre = sim
+            .position
+            .moved_by(EastNorth {
+                east: Metres(12.0),
+                north: Metres(-16.0),
+            })
+            .expect("near the map");
         let one = std::slice::from_ref(meta);
-        let options = BatchOptions { prior: Some(Prior { centre, radius: Metres(args.prior_radius_m) }), ..BatchOptions::default() };
+        let options = BatchOptions {
+            prior: Some(Prior {
+                centre,
+                radius: Metres(args.prior_radius_m),
+            }),
+            ..BatchOptions::default()
+        };
         with_prior.extend(batch::run(&localizer, one, &dir, options, |_| {}));
     }
     stage_table(&format!("prior of {} m", args.prior_radius_m), &with_prior);
@@ -143,12 +201,31 @@ fn main() -> Result<(), EngineError> {
     if args.exhaustive > 0 {
         let mut rows = Vec::new();
         for meta in metas.iter().take(args.exhaustive) {
-            let bytes = std::fs::read(dir.join(&meta.filename)).map_err(|e| EngineError::io(&meta.filename, e))?;
-            let outcome = exhaustive(&map, IndexParams::default(), &PhotoRequest::from_meta(meta, bytes))?;
-            rows.push(ResultRow { filename: meta.filename.clone(), outcome, truth: meta.truth });
+            let bytes = std::fs::read(dir.join(&meta.filename))
+                .map_err(|e| EngineError::io(&meta.filename, e))?;
+            let outcome = exhaustive(
+                &map,
+                IndexParams::default(),
+                &PhotoRequest::from_meta(meta, bytes),
+            )?;
+            rows.push(ResultRow {
+                filename: meta.filename.clone(),
+                outcome,
+                truth: meta.truth,
+            });
         }
-        let p50 = percentile(rows.iter().map(|r| ms(r.outcome.times.total)).collect(), 0.5);
-        let ours = percentile(global.iter().take(rows.len()).map(|r| ms(r.outcome.times.total)).collect(), 0.5);
+        let p50 = percentile(
+            rows.iter().map(|r| ms(r.outcome.times.total)).collect(),
+            0.5,
+        );
+        let ours = percentile(
+            global
+                .iter()
+                .take(rows.len())
+                .map(|r| ms(r.outcome.times.total))
+                .collect(),
+            0.5,
+        );
         println!("\n## WildNav exhaustive per-tile mode ({} photos)\np50 {p50:.0} ms per photo vs {ours:.0} ms with the prebuilt index: {:.1}x", rows.len(), p50 / ours);
         println!("\n{}", Summary::from_rows(&rows));
     }

@@ -28,7 +28,10 @@ pub struct Features {
 impl Features {
     /// An empty set with descriptors of length `dim`.
     pub fn empty(dim: usize) -> Self {
-        Self { dim, ..Self::default() }
+        Self {
+            dim,
+            ..Self::default()
+        }
     }
 
     /// Number of keypoints.
