@@ -10,6 +10,8 @@
 //! The agent reads datasets and writes reports with `wildfix-engine` but never loads ONNX
 //! Runtime or a model: localization happens on the edge.
 
+#![warn(missing_docs)]
+
 mod error;
 pub mod link;
 pub mod net;

@@ -42,7 +42,11 @@ pub struct EdgeLink {
 impl EdgeLink {
     /// A link with these session options, giving up on a frame after `timeout`.
     pub fn new(options: ZenohOptions, timeout: Duration) -> Self {
-        Self { options, timeout, session: None }
+        Self {
+            options,
+            timeout,
+            session: None,
+        }
     }
 
     fn session(&mut self) -> Option<&Session> {
@@ -81,7 +85,10 @@ impl EdgeLink {
     pub fn send(&mut self, frame: &Frame) -> Exchange {
         let start = Instant::now();
         let answer = self.query(frame, start);
-        Exchange { answer, round_trip: start.elapsed() }
+        Exchange {
+            answer,
+            round_trip: start.elapsed(),
+        }
     }
 
     fn query(&mut self, frame: &Frame, start: Instant) -> Answer {
@@ -90,7 +97,9 @@ impl EdgeLink {
             Err(e) => return Answer::Rejected(format!("not sent: {e}")),
         };
         let timeout = self.timeout;
-        let Some(session) = self.session() else { return Answer::Unavailable };
+        let Some(session) = self.session() else {
+            return Answer::Unavailable;
+        };
         let replies = match session
             .get(keys::frame(&frame.drone_id))
             .payload(bytes)
@@ -105,16 +114,29 @@ impl EdgeLink {
         };
         let Ok(reply) = replies.recv() else {
             // The query ended without any reply: nobody serves frames right now.
-            return if start.elapsed() >= timeout { Answer::TimedOut } else { Answer::Unavailable };
+            return if start.elapsed() >= timeout {
+                Answer::TimedOut
+            } else {
+                Answer::Unavailable
+            };
         };
         match reply.result() {
             Ok(sample) => match decode_fix(&sample.payload().to_bytes()) {
-                Ok(fix) if fix.drone_id == frame.drone_id && fix.seq == frame.seq => Answer::Fix(fix),
-                Ok(fix) => Answer::Rejected(format!("answer for another frame ({} #{})", fix.drone_id, fix.seq)),
+                Ok(fix) if fix.drone_id == frame.drone_id && fix.seq == frame.seq => {
+                    Answer::Fix(fix)
+                }
+                Ok(fix) => Answer::Rejected(format!(
+                    "answer for another frame ({} #{})",
+                    fix.drone_id, fix.seq
+                )),
                 Err(e) => Answer::Rejected(format!("unreadable answer: {e}")),
             },
             Err(err) => {
-                let text = err.payload().try_to_string().map(|s| s.into_owned()).unwrap_or_else(|_| "<binary>".to_owned());
+                let text = err
+                    .payload()
+                    .try_to_string()
+                    .map(|s| s.into_owned())
+                    .unwrap_or_else(|_| "<binary>".to_owned());
                 // Zenoh's own error when the query's timeout fires.
                 if text == "Timeout" {
                     Answer::TimedOut

@@ -14,7 +14,11 @@ use wildfix_agent::{source, AgentError};
 use wildfix_protocol::DroneId;
 
 #[derive(Parser)]
-#[command(name = "drone-agent", version, about = "Sends drone frames to a wildfix edge server and records the fixes")]
+#[command(
+    name = "drone-agent",
+    version,
+    about = "Sends drone frames to a wildfix edge server and records the fixes"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -32,7 +36,11 @@ struct ReplayArgs {
     #[arg(long)]
     id: DroneId,
     /// WildNav `photo_metadata.csv`.
-    #[arg(long, conflicts_with = "dji_folder", required_unless_present = "dji_folder")]
+    #[arg(
+        long,
+        conflicts_with = "dji_folder",
+        required_unless_present = "dji_folder"
+    )]
     photos: Option<PathBuf>,
     /// Folder of the images (default: the folder of the metadata file).
     #[arg(long, requires = "photos")]
@@ -69,15 +77,28 @@ fn run(args: ReplayArgs) -> Result<(), AgentError> {
         (None, Some(dir)) => source::load_dji_folder(dir)?,
         (None, None) => return Err(AgentError::Invalid("give --photos or --dji-folder".into())),
     };
-    let link = ZenohOptions { mode: args.mode, connect: args.connect.clone(), ..ZenohOptions::default() };
+    let link = ZenohOptions {
+        mode: args.mode,
+        connect: args.connect.clone(),
+        ..ZenohOptions::default()
+    };
     let config = ReplayConfig {
         timeout: Duration::from_millis(args.timeout_ms),
-        pacing: if args.rate == 0.0 { Pacing::Lockstep } else { Pacing::Rate(args.rate) },
+        pacing: if args.rate == 0.0 {
+            Pacing::Lockstep
+        } else {
+            Pacing::Rate(args.rate)
+        },
         max_bytes: args.max_bytes,
         queue_len: args.queue,
         ..ReplayConfig::new(args.id.clone(), link)
     };
-    println!("drone {}: {} frames to {}", args.id, captures.len(), args.connect.join(", "));
+    println!(
+        "drone {}: {} frames to {}",
+        args.id,
+        captures.len(),
+        args.connect.join(", ")
+    );
     let rows = replay::replay(&captures, &config, |row| println!("{}", row.describe()))?;
     rows::write_csv(&args.out, &rows)?;
     println!("wrote {}", args.out.display());
@@ -87,10 +108,15 @@ fn run(args: ReplayArgs) -> Result<(), AgentError> {
 
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn,zenoh=error".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "warn,zenoh=error".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
-    let Cli { command: Command::Replay(args) } = Cli::parse();
+    let Cli {
+        command: Command::Replay(args),
+    } = Cli::parse();
     match run(args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -70,13 +70,18 @@ impl ZenohOptions {
     pub fn to_config(&self) -> Result<zenoh::Config, AgentError> {
         let mut config = zenoh::Config::default();
         let mut set = |key: &str, value: String| {
-            config.insert_json5(key, &value).map_err(|source| AgentError::Zenoh {
-                what: "invalid session option",
-                source,
-            })
+            config
+                .insert_json5(key, &value)
+                .map_err(|source| AgentError::Zenoh {
+                    what: "invalid session option",
+                    source,
+                })
         };
         set("mode", quoted(self.mode.as_str()))?;
-        set("scouting/multicast/enabled", self.multicast_scouting.to_string())?;
+        set(
+            "scouting/multicast/enabled",
+            self.multicast_scouting.to_string(),
+        )?;
         set("listen/endpoints", list(&self.listen))?;
         set("connect/endpoints", list(&self.connect))?;
         if let Some(lease) = self.lease_ms {
@@ -85,7 +90,10 @@ impl ZenohOptions {
         if let Some(max) = self.reconnect_max_ms {
             // Start retrying quickly: a drone that lost its edge wants it back within a frame or two.
             let init = max.min(250);
-            set("connect/retry", format!("{{period_init_ms:{init},period_max_ms:{max},period_increase_factor:2}}"))?;
+            set(
+                "connect/retry",
+                format!("{{period_init_ms:{init},period_max_ms:{max},period_increase_factor:2}}"),
+            )?;
         }
         Ok(config)
     }
@@ -97,7 +105,12 @@ impl ZenohOptions {
     /// (a listen endpoint already in use; in client mode, nothing to connect to).
     pub fn open(&self) -> Result<Session, AgentError> {
         let config = self.to_config()?;
-        zenoh::open(config).wait().map_err(|source| AgentError::Zenoh { what: "cannot open session", source })
+        zenoh::open(config)
+            .wait()
+            .map_err(|source| AgentError::Zenoh {
+                what: "cannot open session",
+                source,
+            })
     }
 }
 
@@ -109,7 +122,10 @@ impl ZenohOptions {
 pub fn free_loopback_endpoint() -> Result<String, AgentError> {
     let listener = std::net::TcpListener::bind(("127.0.0.1", 0))
         .and_then(|l| l.local_addr())
-        .map_err(|source| AgentError::Io { path: "127.0.0.1:0".into(), source })?;
+        .map_err(|source| AgentError::Io {
+            path: "127.0.0.1:0".into(),
+            source,
+        })?;
     Ok(format!("tcp/127.0.0.1:{}", listener.port()))
 }
 
@@ -128,9 +144,15 @@ mod tests {
 
     #[test]
     fn builds_config_and_rejects_bad_endpoints() {
-        let good = ZenohOptions { listen: vec!["tcp/127.0.0.1:0".into()], ..ZenohOptions::default() };
+        let good = ZenohOptions {
+            listen: vec!["tcp/127.0.0.1:0".into()],
+            ..ZenohOptions::default()
+        };
         good.to_config().unwrap();
-        let bad = ZenohOptions { connect: vec!["not an endpoint".into()], ..ZenohOptions::default() };
+        let bad = ZenohOptions {
+            connect: vec!["not an endpoint".into()],
+            ..ZenohOptions::default()
+        };
         assert!(bad.to_config().is_err());
     }
 }

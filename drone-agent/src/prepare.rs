@@ -6,8 +6,8 @@ use std::io::Cursor;
 use image::codecs::jpeg::JpegEncoder;
 use image::{imageops, DynamicImage, GrayImage};
 use wildfix_protocol::{
-    jpeg, Altitude, AltitudeSource, Attitude, Degrees, DroneId, Frame, GeoPoint, Metres, PositionPrior, MAX_IMAGE_PIXELS,
-    MAX_IMAGE_SIDE,
+    jpeg, Altitude, AltitudeSource, Attitude, Degrees, DroneId, Frame, GeoPoint, Metres,
+    PositionPrior, MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE,
 };
 
 use crate::source::Capture;
@@ -45,26 +45,45 @@ pub fn fit_jpeg(bytes: &[u8], max_bytes: usize) -> Result<FittedJpeg, String> {
     if bytes.len() <= max_bytes {
         if let Ok(info) = jpeg::parse_header(bytes) {
             if within_limits(info.width, info.height) {
-                return Ok(FittedJpeg { bytes: bytes.to_vec(), width: info.width, height: info.height });
+                return Ok(FittedJpeg {
+                    bytes: bytes.to_vec(),
+                    width: info.width,
+                    height: info.height,
+                });
             }
         }
     }
-    let gray = image::load_from_memory(bytes).map_err(|e| format!("cannot decode photo: {e}"))?.to_luma8();
+    let gray = image::load_from_memory(bytes)
+        .map_err(|e| format!("cannot decode photo: {e}"))?
+        .to_luma8();
     let (w, h) = gray.dimensions();
     // Start within the protocol's limits, then shrink until it fits.
     let side_scale = f64::from(MAX_IMAGE_SIDE) / f64::from(w.max(h));
     let area_scale = (MAX_IMAGE_PIXELS as f64 / (f64::from(w) * f64::from(h))).sqrt();
     let mut scale = side_scale.min(area_scale).min(1.0);
     loop {
-        let (sw, sh) = ((f64::from(w) * scale).round() as u32, (f64::from(h) * scale).round() as u32);
+        let (sw, sh) = (
+            (f64::from(w) * scale).round() as u32,
+            (f64::from(h) * scale).round() as u32,
+        );
         if sw.min(sh) < MIN_SIDE_PX {
-            return Err(format!("does not fit in {max_bytes} bytes even at {sw}x{sh} px"));
+            return Err(format!(
+                "does not fit in {max_bytes} bytes even at {sw}x{sh} px"
+            ));
         }
-        let resized = if (sw, sh) == (w, h) { gray.clone() } else { imageops::resize(&gray, sw, sh, imageops::FilterType::Triangle) };
+        let resized = if (sw, sh) == (w, h) {
+            gray.clone()
+        } else {
+            imageops::resize(&gray, sw, sh, imageops::FilterType::Triangle)
+        };
         for quality in QUALITIES {
             let encoded = encode_jpeg(&resized, quality)?;
             if encoded.len() <= max_bytes {
-                return Ok(FittedJpeg { bytes: encoded, width: sw, height: sh });
+                return Ok(FittedJpeg {
+                    bytes: encoded,
+                    width: sw,
+                    height: sh,
+                });
             }
         }
         scale *= SHRINK;
@@ -72,7 +91,9 @@ pub fn fit_jpeg(bytes: &[u8], max_bytes: usize) -> Result<FittedJpeg, String> {
 }
 
 fn within_limits(width: u32, height: u32) -> bool {
-    width <= MAX_IMAGE_SIDE && height <= MAX_IMAGE_SIDE && u64::from(width) * u64::from(height) <= MAX_IMAGE_PIXELS
+    width <= MAX_IMAGE_SIDE
+        && height <= MAX_IMAGE_SIDE
+        && u64::from(width) * u64::from(height) <= MAX_IMAGE_PIXELS
 }
 
 fn encode_jpeg(image: &GrayImage, quality: u8) -> Result<Vec<u8>, String> {
@@ -116,9 +137,15 @@ pub fn build_frame(
             yaw: Degrees(yaw),
             yaw_sigma: Degrees(yaw_sigma),
         },
-        altitude: Altitude { agl: Metres(agl), source: AltitudeSource::Barometric },
+        altitude: Altitude {
+            agl: Metres(agl),
+            source: AltitudeSource::Barometric,
+        },
         prior: capture.prior.map(|p| PositionPrior {
-            center: GeoPoint { lat_deg: p.centre.lat_deg(), lon_deg: p.centre.lon_deg() },
+            center: GeoPoint {
+                lat_deg: p.centre.lat_deg(),
+                lon_deg: p.centre.lon_deg(),
+            },
             radius: Metres(p.radius.0),
         }),
         jpeg: jpeg.bytes,
@@ -168,7 +195,10 @@ mod tests {
         let frame = build_frame(&capture, &id, 3, 1, DEFAULT_MAX_BYTES).unwrap();
         assert_eq!(frame.attitude.yaw_sigma, Degrees(180.0));
         assert_eq!((frame.width, frame.height), (320, 240));
-        let no_alt = Capture { altitude: None, ..capture };
+        let no_alt = Capture {
+            altitude: None,
+            ..capture
+        };
         assert!(build_frame(&no_alt, &id, 3, 1, DEFAULT_MAX_BYTES).is_err());
     }
 }

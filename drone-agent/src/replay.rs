@@ -62,11 +62,15 @@ impl ReplayConfig {
     fn validate(&self) -> Result<(), AgentError> {
         if let Pacing::Rate(hz) = self.pacing {
             if !(hz.is_finite() && hz > 0.0) {
-                return Err(AgentError::Invalid(format!("rate must be > 0 Hz, got {hz}")));
+                return Err(AgentError::Invalid(format!(
+                    "rate must be > 0 Hz, got {hz}"
+                )));
             }
         }
         if self.queue_len == 0 {
-            return Err(AgentError::Invalid("queue length must be at least 1".into()));
+            return Err(AgentError::Invalid(
+                "queue length must be at least 1".into(),
+            ));
         }
         if self.timeout.is_zero() {
             return Err(AgentError::Invalid("timeout must be > 0".into()));
@@ -94,7 +98,11 @@ impl Queue {
     /// Adds a frame, returning the one it pushed out when full.
     fn push(&self, pending: Pending, bound: usize) -> Option<Pending> {
         let mut state = self.state.lock().unwrap_or_else(|e| e.into_inner());
-        let evicted = if state.0.len() >= bound { state.0.pop_front() } else { None };
+        let evicted = if state.0.len() >= bound {
+            state.0.pop_front()
+        } else {
+            None
+        };
         state.0.push_back(pending);
         self.ready.notify_one();
         evicted
@@ -121,7 +129,9 @@ impl Queue {
 }
 
 fn now_us() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_micros() as u64)
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_micros() as u64)
 }
 
 /// Replays `captures` to the edge and returns exactly one row per capture, in capture order;
@@ -138,13 +148,33 @@ pub fn replay(
     config.validate()?;
     let mut link = EdgeLink::new(config.link.clone(), config.timeout);
     if !link.wait_for_edge(config.wait_for_edge) {
-        tracing::warn!("no edge seen within {:?}; sending anyway", config.wait_for_edge);
+        tracing::warn!(
+            "no edge seen within {:?}; sending anyway",
+            config.wait_for_edge
+        );
     }
-    let prepare = |seq: u64, capture: &Capture| -> Result<Pending, FrameRow> {
+    // A photo that cannot become a frame is a row at once; boxed, as rows are large.
+    let prepare = |seq: u64, capture: &Capture| -> Result<Pending, Box<FrameRow>> {
         let captured_at = now_us();
-        match build_frame(capture, &config.drone_id, seq, captured_at, config.max_bytes) {
-            Ok(frame) => Ok(Pending { seq, filename: capture.filename.clone(), truth: capture.truth, frame }),
-            Err(why) => Err(FrameRow::not_sent(seq, &capture.filename, capture.truth, format!("not sent: {why}"))),
+        match build_frame(
+            capture,
+            &config.drone_id,
+            seq,
+            captured_at,
+            config.max_bytes,
+        ) {
+            Ok(frame) => Ok(Pending {
+                seq,
+                filename: capture.filename.clone(),
+                truth: capture.truth,
+                frame,
+            }),
+            Err(why) => Err(Box::new(FrameRow::not_sent(
+                seq,
+                &capture.filename,
+                capture.truth,
+                format!("not sent: {why}"),
+            ))),
         }
     };
     let send = |link: &mut EdgeLink, p: Pending| {
@@ -164,7 +194,7 @@ pub fn replay(
             for (seq, capture) in (0u64..).zip(captures) {
                 match prepare(seq, capture) {
                     Ok(p) => keep(send(&mut link, p)),
-                    Err(row) => keep(row),
+                    Err(row) => keep(*row),
                 }
             }
         }
@@ -188,9 +218,14 @@ pub fn replay(
                         std::thread::sleep(due.saturating_duration_since(Instant::now()));
                         let row = match prepare(seq, capture) {
                             Ok(p) => queue.push(p, config.queue_len).map(|old| {
-                                FrameRow::not_sent(old.seq, &old.filename, old.truth, "dropped: queue full, a newer frame replaced it".into())
+                                FrameRow::not_sent(
+                                    old.seq,
+                                    &old.filename,
+                                    old.truth,
+                                    "dropped: queue full, a newer frame replaced it".into(),
+                                )
                             }),
-                            Err(row) => Some(row),
+                            Err(row) => Some(*row),
                         };
                         if let Some(row) = row {
                             let _ = tx.send(row);
@@ -210,6 +245,10 @@ pub fn replay(
         .into_iter()
         .zip(captures)
         .enumerate()
-        .map(|(i, (row, c))| row.unwrap_or_else(|| FrameRow::not_sent(i as u64, &c.filename, c.truth, "lost by the agent".into())))
+        .map(|(i, (row, c))| {
+            row.unwrap_or_else(|| {
+                FrameRow::not_sent(i as u64, &c.filename, c.truth, "lost by the agent".into())
+            })
+        })
         .collect())
 }

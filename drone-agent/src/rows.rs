@@ -34,21 +34,47 @@ impl FrameRow {
     }
 
     /// The row for a frame's exchange with the edge.
-    pub fn from_exchange(seq: u64, filename: &str, truth: Option<LatLon>, exchange: &Exchange) -> Self {
+    pub fn from_exchange(
+        seq: u64,
+        filename: &str,
+        truth: Option<LatLon>,
+        exchange: &Exchange,
+    ) -> Self {
         let rtt = exchange.round_trip;
         let fix = match &exchange.answer {
             Answer::Fix(fix) => fix,
-            Answer::Rejected(why) => return Self::no_fix(seq, filename, truth, format!("rejected: {why}"), rtt, None),
-            Answer::Unavailable => return Self::no_fix(seq, filename, truth, "edge unavailable".into(), rtt, None),
-            Answer::TimedOut => return Self::no_fix(seq, filename, truth, "timeout".into(), rtt, None),
+            Answer::Rejected(why) => {
+                return Self::no_fix(seq, filename, truth, format!("rejected: {why}"), rtt, None)
+            }
+            Answer::Unavailable => {
+                return Self::no_fix(seq, filename, truth, "edge unavailable".into(), rtt, None)
+            }
+            Answer::TimedOut => {
+                return Self::no_fix(seq, filename, truth, "timeout".into(), rtt, None)
+            }
         };
         let server = Some(fix.latency);
         let reason = match &fix.status {
             FixStatus::Fix(position) => match engine_fix(position) {
                 Some(engine) => {
-                    let times = StageTimes { total: rtt, ..StageTimes::default() };
-                    let row = ResultRow { filename: filename.to_owned(), outcome: Outcome { result: Ok(engine), times }, truth };
-                    return Self { seq, row, reason: None, server };
+                    let times = StageTimes {
+                        total: rtt,
+                        ..StageTimes::default()
+                    };
+                    let row = ResultRow {
+                        filename: filename.to_owned(),
+                        outcome: Outcome {
+                            result: Ok(engine),
+                            times,
+                        },
+                        truth,
+                    };
+                    return Self {
+                        seq,
+                        row,
+                        reason: None,
+                        server,
+                    };
                 }
                 None => "rejected: position out of range".to_owned(),
             },
@@ -70,9 +96,21 @@ impl FrameRow {
         // is written from `reason` instead (see `csv_fields`).
         let outcome = Outcome {
             result: Err(NoFixReason::InvalidMetadata(reason.clone())),
-            times: StageTimes { total: rtt, ..StageTimes::default() },
+            times: StageTimes {
+                total: rtt,
+                ..StageTimes::default()
+            },
         };
-        Self { seq, row: ResultRow { filename: filename.to_owned(), outcome, truth }, reason: Some(reason), server }
+        Self {
+            seq,
+            row: ResultRow {
+                filename: filename.to_owned(),
+                outcome,
+                truth,
+            },
+            reason: Some(reason),
+            server,
+        }
     }
 
     /// Whether the frame got a position.
@@ -92,17 +130,29 @@ impl FrameRow {
         let what = match (&self.row.outcome.result, self.row.error_m()) {
             (Ok(fix), error) => {
                 let error = error.map_or_else(String::new, |e| format!(" error {e:.1} m"));
-                format!("fix {:.7},{:.7}{error}", fix.position.lat_deg(), fix.position.lon_deg())
+                format!(
+                    "fix {:.7},{:.7}{error}",
+                    fix.position.lat_deg(),
+                    fix.position.lon_deg()
+                )
             }
             (Err(_), _) => format!("no fix: {}", self.reason.as_deref().unwrap_or("")),
         };
-        format!("#{:<4} {:<24} {what} [rtt {rtt:.1} ms]", self.seq, self.row.filename)
+        format!(
+            "#{:<4} {:<24} {what} [rtt {rtt:.1} ms]",
+            self.seq, self.row.filename
+        )
     }
 
     /// The CSV fields of this row, in [`report::results_csv_header`] order.
     pub fn csv_fields(&self) -> Vec<String> {
         let mut fields = report::row_fields(&self.row);
-        if let (Some(reason), Some(col)) = (&self.reason, report::results_csv_header().iter().position(|h| *h == "Reason")) {
+        if let (Some(reason), Some(col)) = (
+            &self.reason,
+            report::results_csv_header()
+                .iter()
+                .position(|h| *h == "Reason"),
+        ) {
             fields[col].clone_from(reason);
         }
         fields
@@ -135,11 +185,19 @@ fn engine_fix(p: &Position) -> Option<wildfix_engine::Fix> {
 /// # Errors
 /// [`AgentError::Io`] when the file cannot be written.
 pub fn write_csv(path: &Path, rows: &[FrameRow]) -> Result<(), AgentError> {
-    let io = |source| AgentError::Io { path: path.to_path_buf(), source };
+    let io = |source| AgentError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
     let file = File::create(path).map_err(io)?;
     let mut writer = csv::Writer::from_writer(BufWriter::new(file));
-    let csv_io = |e: csv::Error| AgentError::Io { path: path.to_path_buf(), source: e.into() };
-    writer.write_record(report::results_csv_header()).map_err(csv_io)?;
+    let csv_io = |e: csv::Error| AgentError::Io {
+        path: path.to_path_buf(),
+        source: e.into(),
+    };
+    writer
+        .write_record(report::results_csv_header())
+        .map_err(csv_io)?;
     for row in rows {
         writer.write_record(row.csv_fields()).map_err(csv_io)?;
     }

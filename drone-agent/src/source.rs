@@ -56,10 +56,17 @@ impl Capture {
 /// # Errors
 /// [`AgentError::Engine`] when the metadata or an image cannot be read.
 pub fn load_wildnav(metadata: &Path, images: Option<&Path>) -> Result<Vec<Capture>, AgentError> {
-    let dir = images.map(Path::to_path_buf).unwrap_or_else(|| metadata.parent().map(Path::to_path_buf).unwrap_or_default());
+    let dir = images
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| metadata.parent().map(Path::to_path_buf).unwrap_or_default());
     photo::read_photo_metadata(metadata)?
         .iter()
-        .map(|meta| Ok(Capture::from_meta(meta, photo::read_bytes(&dir.join(&meta.filename))?)))
+        .map(|meta| {
+            Ok(Capture::from_meta(
+                meta,
+                photo::read_bytes(&dir.join(&meta.filename))?,
+            ))
+        })
         .collect()
 }
 
@@ -69,25 +76,41 @@ pub fn load_wildnav(metadata: &Path, images: Option<&Path>) -> Result<Vec<Captur
 /// # Errors
 /// [`AgentError::Io`] when the folder or a file cannot be read.
 pub fn load_dji_folder(dir: &Path) -> Result<Vec<Capture>, AgentError> {
-    let io = |path: &Path, source| AgentError::Io { path: path.to_path_buf(), source };
+    let io = |path: &Path, source| AgentError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
         .map_err(|e| io(dir, e))?
         .filter_map(|entry| entry.ok().map(|e| e.path()))
-        .filter(|p| p.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("jpg") || e.eq_ignore_ascii_case("jpeg")))
+        .filter(|p| {
+            p.extension()
+                .and_then(|e| e.to_str())
+                .is_some_and(|e| e.eq_ignore_ascii_case("jpg") || e.eq_ignore_ascii_case("jpeg"))
+        })
         .collect();
     files.sort();
     files
         .iter()
         .map(|path| {
             let bytes = std::fs::read(path).map_err(|e| io(path, e))?;
-            Ok(dji_capture(path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(), bytes))
+            Ok(dji_capture(
+                path.file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+                bytes,
+            ))
         })
         .collect()
 }
 
 /// A capture from a DJI JPEG. Missing tags stay `None`; the edge then answers with the reason.
 pub fn dji_capture(filename: String, bytes: Vec<u8>) -> Capture {
-    let xmp = |name: &str| xmp_attribute(&bytes, name).and_then(|v| v.trim_start_matches('+').parse::<f64>().ok()).filter(|v| v.is_finite());
+    let xmp = |name: &str| {
+        xmp_attribute(&bytes, name)
+            .and_then(|v| v.trim_start_matches('+').parse::<f64>().ok())
+            .filter(|v| v.is_finite())
+    };
     Capture {
         filename,
         truth: exif_gps(&bytes),
@@ -106,8 +129,14 @@ pub fn dji_capture(filename: String, bytes: Vec<u8>) -> Capture {
 pub fn xmp_attribute(bytes: &[u8], name: &str) -> Option<String> {
     let needle = format!("drone-dji:{name}=\"");
     let start = find(bytes, needle.as_bytes())? + needle.len();
-    let len = bytes.get(start..)?.iter().take(64).position(|&b| b == b'"')?;
-    std::str::from_utf8(&bytes[start..start + len]).ok().map(str::to_owned)
+    let len = bytes
+        .get(start..)?
+        .iter()
+        .take(64)
+        .position(|&b| b == b'"')?;
+    std::str::from_utf8(&bytes[start..start + len])
+        .ok()
+        .map(str::to_owned)
 }
 
 fn find(haystack: &[u8], needle: &[u8]) -> Option<usize> {
@@ -116,14 +145,25 @@ fn find(haystack: &[u8], needle: &[u8]) -> Option<usize> {
 
 /// The EXIF GPS position of a JPEG, when it has one.
 fn exif_gps(bytes: &[u8]) -> Option<LatLon> {
-    let exif = exif::Reader::new().read_from_container(&mut std::io::Cursor::new(bytes)).ok()?;
+    let exif = exif::Reader::new()
+        .read_from_container(&mut std::io::Cursor::new(bytes))
+        .ok()?;
     let coordinate = |value: exif::Tag, reference: exif::Tag, negative: u8| -> Option<f64> {
         let field = exif.get_field(value, exif::In::PRIMARY)?;
-        let exif::Value::Rational(parts) = &field.value else { return None };
-        let [d, m, s] = parts.as_slice() else { return None };
+        let exif::Value::Rational(parts) = &field.value else {
+            return None;
+        };
+        let [d, m, s] = parts.as_slice() else {
+            return None;
+        };
         let deg = d.to_f64() + m.to_f64() / 60.0 + s.to_f64() / 3600.0;
-        let sign = match exif.get_field(reference, exif::In::PRIMARY).map(|f| &f.value) {
-            Some(exif::Value::Ascii(v)) if v.first().and_then(|s| s.first()) == Some(&negative) => -1.0,
+        let sign = match exif
+            .get_field(reference, exif::In::PRIMARY)
+            .map(|f| &f.value)
+        {
+            Some(exif::Value::Ascii(v)) if v.first().and_then(|s| s.first()) == Some(&negative) => {
+                -1.0
+            }
             _ => 1.0,
         };
         Some(sign * deg)

@@ -32,8 +32,12 @@ pub struct ServiceConfig {
 impl Default for ServiceConfig {
     fn default() -> Self {
         Self {
-            zenoh: ZenohOptions { listen: vec!["tcp/0.0.0.0:7447".into()], ..ZenohOptions::default() },
-            worker_id: WorkerId::new("edge-1").unwrap_or_else(|_| unreachable!("a valid literal id")),
+            zenoh: ZenohOptions {
+                listen: vec!["tcp/0.0.0.0:7447".into()],
+                ..ZenohOptions::default()
+            },
+            worker_id: WorkerId::new("edge-1")
+                .unwrap_or_else(|_| unreachable!("a valid literal id")),
             workers: 0,
             stale_after_ms: 2000,
             queue_bound: 16,
@@ -61,10 +65,14 @@ impl ServiceConfig {
     /// [`ServiceError::Config`] naming the bad value.
     pub fn validate(&self) -> Result<(), ServiceError> {
         if self.queue_bound == 0 {
-            return Err(ServiceError::Config("queue_bound must be at least 1".into()));
+            return Err(ServiceError::Config(
+                "queue_bound must be at least 1".into(),
+            ));
         }
         if self.stale_after_ms == 0 || self.status_period_ms == 0 {
-            return Err(ServiceError::Config("stale_after_ms and status_period_ms must be > 0".into()));
+            return Err(ServiceError::Config(
+                "stale_after_ms and status_period_ms must be > 0".into(),
+            ));
         }
         Ok(())
     }
@@ -96,6 +104,11 @@ mod tests {
         assert_eq!(c.zenoh.connect, ["tcp/10.0.0.1:7447"]);
         assert!(json5::from_str::<ServiceConfig>("{ queue: 4 }").is_err());
         assert!(json5::from_str::<ServiceConfig>("{ worker_id: 'bad id' }").is_err());
-        assert!(ServiceConfig { queue_bound: 0, ..ServiceConfig::default() }.validate().is_err());
+        assert!(ServiceConfig {
+            queue_bound: 0,
+            ..ServiceConfig::default()
+        }
+        .validate()
+        .is_err());
     }
 }

@@ -8,8 +8,8 @@ use wildfix_engine::localizer::PhotoRequest;
 use wildfix_engine::photo::Prior;
 use wildfix_engine::{NoFixReason, Outcome};
 use wildfix_protocol::{
-    Degrees, DropReason, Fix, FixStatus, Frame, GeoPoint, LatencyBreakdown, Metres, NoFixCode, Position, Velocity,
-    MAX_REASON_BYTES,
+    Degrees, DropReason, Fix, FixStatus, Frame, GeoPoint, LatencyBreakdown, Metres, NoFixCode,
+    Position, Velocity, MAX_REASON_BYTES,
 };
 
 /// A yaw sigma at or above this means the drone does not know its heading.
@@ -26,7 +26,12 @@ pub fn photo_request(frame: Frame) -> PhotoRequest {
         hfov_deg: frame.hfov.map(|d| d.0),
         // Validation has range-checked the centre, so this only filters what cannot happen.
         prior: frame.prior.and_then(|p| {
-            LatLon::new(p.center.lat_deg, p.center.lon_deg).ok().map(|centre| Prior { centre, radius: EngineMetres(p.radius.0) })
+            LatLon::new(p.center.lat_deg, p.center.lon_deg)
+                .ok()
+                .map(|centre| Prior {
+                    centre,
+                    radius: EngineMetres(p.radius.0),
+                })
         }),
         bytes: frame.jpeg,
     }
@@ -39,7 +44,9 @@ pub fn no_fix_code(reason: &NoFixReason) -> NoFixCode {
         NoFixReason::InvalidMetadata(_) => NoFixCode::BadAttitude,
         NoFixReason::OutOfMap => NoFixCode::OutsideMap,
         NoFixReason::TooFewInliers { .. } => NoFixCode::TooFewInliers,
-        NoFixReason::Ambiguous { .. } | NoFixReason::LowConfidence { .. } => NoFixCode::LowConfidence,
+        NoFixReason::Ambiguous { .. } | NoFixReason::LowConfidence { .. } => {
+            NoFixCode::LowConfidence
+        }
         NoFixReason::DegenerateGeometry(_) => NoFixCode::Implausible,
     }
 }
@@ -57,14 +64,23 @@ pub fn reason_text(text: &str) -> String {
 pub fn fix_status(outcome: &Outcome, velocity: Option<EastNorth>) -> FixStatus {
     match &outcome.result {
         Ok(fix) => FixStatus::Fix(Position {
-            point: GeoPoint { lat_deg: fix.position.lat_deg(), lon_deg: fix.position.lon_deg() },
+            point: GeoPoint {
+                lat_deg: fix.position.lat_deg(),
+                lon_deg: fix.position.lon_deg(),
+            },
             horizontal_error: Metres(fix.error_estimate.0),
             heading: Degrees(fix.heading.degrees()),
-            velocity: velocity.map(|v| Velocity { east_mps: v.east.0, north_mps: v.north.0 }),
+            velocity: velocity.map(|v| Velocity {
+                east_mps: v.east.0,
+                north_mps: v.north.0,
+            }),
             inliers: u32::try_from(fix.inliers).unwrap_or(u32::MAX),
             confidence: fix.confidence.clamp(0.0, 1.0) as f32,
         }),
-        Err(reason) => FixStatus::NoFix { code: no_fix_code(reason), reason: reason_text(&reason.to_string()) },
+        Err(reason) => FixStatus::NoFix {
+            code: no_fix_code(reason),
+            reason: reason_text(&reason.to_string()),
+        },
     }
 }
 
@@ -73,10 +89,16 @@ pub fn fix_status(outcome: &Outcome, velocity: Option<EastNorth>) -> FixStatus {
 pub fn sanitized(status: FixStatus) -> FixStatus {
     match status {
         FixStatus::Fix(p) if p.validate().is_err() => {
-            let without_velocity = Position { velocity: None, ..p };
+            let without_velocity = Position {
+                velocity: None,
+                ..p
+            };
             match without_velocity.validate() {
                 Ok(()) => FixStatus::Fix(without_velocity),
-                Err(e) => FixStatus::NoFix { code: NoFixCode::Internal, reason: reason_text(&format!("engine result out of range: {e}")) },
+                Err(e) => FixStatus::NoFix {
+                    code: NoFixCode::Internal,
+                    reason: reason_text(&format!("engine result out of range: {e}")),
+                },
             }
         }
         other => other,
@@ -103,7 +125,12 @@ pub fn latency(queued: Duration, outcome: Option<&Outcome>, total: Duration) -> 
 
 /// The answer for a frame that was not processed.
 pub fn dropped(frame: &Frame, reason: DropReason, latency: LatencyBreakdown) -> Fix {
-    Fix { drone_id: frame.drone_id.clone(), seq: frame.seq, status: FixStatus::Dropped { reason }, latency }
+    Fix {
+        drone_id: frame.drone_id.clone(),
+        seq: frame.seq,
+        status: FixStatus::Dropped { reason },
+        latency,
+    }
 }
 
 #[cfg(test)]
@@ -121,14 +148,37 @@ mod tests {
             heading: Heading::from_degrees(-10.0).unwrap(),
             inliers: 150,
         };
-        let outcome = Outcome { result: Ok(fix), times: StageTimes::default() };
-        let v = EastNorth { east: EngineMetres(5000.0), north: EngineMetres(0.0) };
-        let FixStatus::Fix(p) = sanitized(fix_status(&outcome, Some(v))) else { panic!("a fix") };
-        assert_eq!(p.velocity, None, "out-of-range velocity is dropped, the fix kept");
+        let outcome = Outcome {
+            result: Ok(fix),
+            times: StageTimes::default(),
+        };
+        let v = EastNorth {
+            east: EngineMetres(5000.0),
+            north: EngineMetres(0.0),
+        };
+        let FixStatus::Fix(p) = sanitized(fix_status(&outcome, Some(v))) else {
+            panic!("a fix")
+        };
+        assert_eq!(
+            p.velocity, None,
+            "out-of-range velocity is dropped, the fix kept"
+        );
         assert_eq!(p.confidence, 1.0);
         assert!((p.heading.0 - 350.0).abs() < 1e-9);
-        let no = Outcome { result: Err(NoFixReason::TooFewInliers { found: 3, needed: 30 }), times: StageTimes::default() };
-        assert!(matches!(fix_status(&no, None), FixStatus::NoFix { code: NoFixCode::TooFewInliers, .. }));
+        let no = Outcome {
+            result: Err(NoFixReason::TooFewInliers {
+                found: 3,
+                needed: 30,
+            }),
+            times: StageTimes::default(),
+        };
+        assert!(matches!(
+            fix_status(&no, None),
+            FixStatus::NoFix {
+                code: NoFixCode::TooFewInliers,
+                ..
+            }
+        ));
         let long = "é".repeat(300);
         let cut = reason_text(&long);
         assert!(cut.len() <= MAX_REASON_BYTES && cut.chars().all(|c| c == 'é'));

@@ -51,11 +51,18 @@ pub struct DemoReport {
 /// # Errors
 /// When ONNX Runtime or the models are missing, the map is unusable, the loopback session
 /// cannot open or an output file cannot be written.
-pub fn run(options: &DemoOptions, on_row: impl FnMut(&FrameRow)) -> Result<DemoReport, ServiceError> {
+pub fn run(
+    options: &DemoOptions,
+    on_row: impl FnMut(&FrameRow),
+) -> Result<DemoReport, ServiceError> {
     onnx::init_runtime()?;
     let flight = options.out.join("flight");
     let map = Map::from_csv(&options.map)?;
-    let sim = SimConfig { count: options.count, track: true, ..SimConfig::default() };
+    let sim = SimConfig {
+        count: options.count,
+        track: true,
+        ..SimConfig::default()
+    };
     simulate::simulate(&map, &sim, &flight, |_| {})?;
     let mut captures = source::load_wildnav(&flight.join(METADATA_FILE), None)?;
     if let Some(real) = &options.real {
@@ -64,7 +71,13 @@ pub fn run(options: &DemoOptions, on_row: impl FnMut(&FrameRow)) -> Result<DemoR
     let localizer = Arc::new(engine::build(&EngineConfig::new(&options.map), |_, _| {})?);
 
     let endpoint = free_loopback_endpoint()?;
-    let edge = ServiceConfig { zenoh: ZenohOptions { listen: vec![endpoint.clone()], ..ZenohOptions::default() }, ..ServiceConfig::default() };
+    let edge = ServiceConfig {
+        zenoh: ZenohOptions {
+            listen: vec![endpoint.clone()],
+            ..ZenohOptions::default()
+        },
+        ..ServiceConfig::default()
+    };
     let server = EdgeServer::start(&edge, localizer)?;
     let drone = DroneId::new("demo-1").map_err(|e| ServiceError::Config(e.to_string()))?;
     let agent = ReplayConfig {
@@ -72,7 +85,13 @@ pub fn run(options: &DemoOptions, on_row: impl FnMut(&FrameRow)) -> Result<DemoR
         // Real photos without a prior search the whole map at several headings: seconds in a
         // debug build.
         timeout: Duration::from_secs(20),
-        ..ReplayConfig::new(drone, ZenohOptions { connect: vec![endpoint], ..ZenohOptions::default() })
+        ..ReplayConfig::new(
+            drone,
+            ZenohOptions {
+                connect: vec![endpoint],
+                ..ZenohOptions::default()
+            },
+        )
     };
     let replayed = replay::replay(&captures, &agent, on_row);
     server.shutdown();

@@ -10,6 +10,8 @@
 //!
 //! See `edge-server/SERVICE.md` for the path of a frame and where each decision lives.
 
+#![warn(missing_docs)]
+
 pub mod config;
 pub mod convert;
 pub mod demo;

@@ -25,7 +25,11 @@ use wildfix_edge::ServiceError;
 use wildfix_protocol::WorkerId;
 
 #[derive(Parser)]
-#[command(name = "edge-server", version, about = "GNSS-free position fixes from drone photos and a satellite map")]
+#[command(
+    name = "edge-server",
+    version,
+    about = "GNSS-free position fixes from drone photos and a satellite map"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -184,26 +188,46 @@ struct LocalizeArgs {
 fn bar(len: u64, what: &str) -> ProgressBar {
     let pb = ProgressBar::new(len);
     pb.set_style(
-        ProgressStyle::with_template("{msg:>12} [{bar:40}] {pos}/{len} {elapsed}").expect("valid template").progress_chars("=> "),
+        ProgressStyle::with_template("{msg:>12} [{bar:40}] {pos}/{len} {elapsed}")
+            .expect("valid template")
+            .progress_chars("=> "),
     );
     pb.set_message(what.to_string());
     pb
 }
 
 fn index_params(args: &IndexArgs) -> IndexParams {
-    IndexParams { gsd: Metres(args.gsd), ..IndexParams::default() }
+    IndexParams {
+        gsd: Metres(args.gsd),
+        ..IndexParams::default()
+    }
 }
 
-fn build_map(map: &Path, out: &Path, index: &IndexArgs, kind: ExtractorKind) -> Result<(), EngineError> {
+fn build_map(
+    map: &Path,
+    out: &Path,
+    index: &IndexArgs,
+    kind: ExtractorKind,
+) -> Result<(), EngineError> {
     let extractor = engine::extractor(kind)?;
     let pb = bar(0, "map features");
-    let index = engine::build_index(map, extractor.as_ref(), index_params(index), |done, total| {
-        pb.set_length(total as u64);
-        pb.set_position(done as u64);
-    })?;
+    let index = engine::build_index(
+        map,
+        extractor.as_ref(),
+        index_params(index),
+        |done, total| {
+            pb.set_length(total as u64);
+            pb.set_position(done as u64);
+        },
+    )?;
     pb.finish();
     index.save(out)?;
-    println!("wrote {} ({} keypoints, {} tiles)", out.display(), index.features.len(), index.map.tiles.len());
+    println!(
+        "wrote {} ({} keypoints, {} tiles)",
+        out.display(),
+        index.features.len(),
+        index.map.tiles.len()
+    );
     Ok(())
 }
 
@@ -229,16 +253,43 @@ fn localize(args: &LocalizeArgs) -> Result<(), EngineError> {
     })?;
     pb.finish_and_clear();
     let photos = read_photo_metadata(&args.photos)?;
-    let images = args.images.clone().unwrap_or_else(|| args.photos.parent().map(Path::to_path_buf).unwrap_or_default());
-    let options = BatchOptions { hfov_deg: args.hfov_deg, prior, track: args.track };
-    println!("method: {}, {} photos", localizer.method_name(), photos.len());
+    let images = args.images.clone().unwrap_or_else(|| {
+        args.photos
+            .parent()
+            .map(Path::to_path_buf)
+            .unwrap_or_default()
+    });
+    let options = BatchOptions {
+        hfov_deg: args.hfov_deg,
+        prior,
+        track: args.track,
+    };
+    println!(
+        "method: {}, {} photos",
+        localizer.method_name(),
+        photos.len()
+    );
     let rows = batch::run(&localizer, &photos, &images, options, |row| {
         let what = match (&row.outcome.result, row.error_m()) {
-            (Ok(fix), Some(err)) => format!("fix {:.7},{:.7} error {err:.1} m (est. {:.1} m)", fix.position.lat_deg(), fix.position.lon_deg(), fix.error_estimate.0),
-            (Ok(fix), None) => format!("fix {:.7},{:.7} (est. {:.1} m)", fix.position.lat_deg(), fix.position.lon_deg(), fix.error_estimate.0),
+            (Ok(fix), Some(err)) => format!(
+                "fix {:.7},{:.7} error {err:.1} m (est. {:.1} m)",
+                fix.position.lat_deg(),
+                fix.position.lon_deg(),
+                fix.error_estimate.0
+            ),
+            (Ok(fix), None) => format!(
+                "fix {:.7},{:.7} (est. {:.1} m)",
+                fix.position.lat_deg(),
+                fix.position.lon_deg(),
+                fix.error_estimate.0
+            ),
             (Err(reason), _) => format!("no fix: {reason}"),
         };
-        println!("{:<24} {what} [{:.0} ms]", row.filename, row.outcome.times.total.as_secs_f64() * 1e3);
+        println!(
+            "{:<24} {what} [{:.0} ms]",
+            row.filename,
+            row.outcome.times.total.as_secs_f64() * 1e3
+        );
     });
     report::write_results_csv(&args.out, &rows)?;
     println!("{}", Summary::from_rows(&rows));
@@ -298,9 +349,16 @@ fn run_demo(args: DemoArgs) -> Result<(), ServiceError> {
         real: Some(args.real),
         out: args.out,
         count: args.count,
-        pacing: if args.rate == 0.0 { Pacing::Lockstep } else { Pacing::Rate(args.rate) },
+        pacing: if args.rate == 0.0 {
+            Pacing::Lockstep
+        } else {
+            Pacing::Rate(args.rate)
+        },
     };
-    println!("rendering a {}-frame flight, starting the edge and a drone on loopback...", options.count);
+    println!(
+        "rendering a {}-frame flight, starting the edge and a drone on loopback...",
+        options.count
+    );
     let report = demo::run(&options, |row| println!("{}", row.describe()))?;
     println!("{}", wildfix_agent::rows::summary(&report.rows));
     println!("wrote {}", report.csv.display());
@@ -312,11 +370,24 @@ fn run_demo(args: DemoArgs) -> Result<(), ServiceError> {
 
 fn run(cli: Cli) -> Result<(), ServiceError> {
     match cli.command {
-        Command::BuildMap { map, out, index, extractor } => Ok(build_map(&map, &out, &index, extractor)?),
+        Command::BuildMap {
+            map,
+            out,
+            index,
+            extractor,
+        } => Ok(build_map(&map, &out, &index, extractor)?),
         Command::Localize(args) => Ok(localize(&args)?),
         Command::Serve(args) => serve(args),
         Command::Demo(args) => run_demo(args),
-        Command::Simulate { map, out, count, seed, track, out_of_map_fraction, heading_bias_deg } => {
+        Command::Simulate {
+            map,
+            out,
+            count,
+            seed,
+            track,
+            out_of_map_fraction,
+            heading_bias_deg,
+        } => {
             let defaults = SimConfig::default();
             let cfg = SimConfig {
                 count,
@@ -331,7 +402,11 @@ fn run(cli: Cli) -> Result<(), ServiceError> {
             let pb = bar(count as u64, "rendering");
             let photos = simulate::simulate(&map, &cfg, &out, |done| pb.set_position(done as u64))?;
             pb.finish();
-            println!("wrote {} photos and photo_metadata.csv to {}", photos.len(), out.display());
+            println!(
+                "wrote {} photos and photo_metadata.csv to {}",
+                photos.len(),
+                out.display()
+            );
             Ok(())
         }
     }
@@ -339,7 +414,10 @@ fn run(cli: Cli) -> Result<(), ServiceError> {
 
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn,zenoh=error".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "warn,zenoh=error".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
     match run(Cli::parse()) {

@@ -18,8 +18,8 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use wildfix_engine::localizer::Localizer;
 use wildfix_engine::tracking::{Tracker, TrackerParams};
 use wildfix_protocol::{
-    decode_frame, encode, keys, DropReason, DroneId, EdgeStatus, Fix, FixStatus, Frame, LatencyPercentiles, NoFixCode,
-    MAX_FRAME_BYTES,
+    decode_frame, encode, keys, DroneId, DropReason, EdgeStatus, Fix, FixStatus, Frame,
+    LatencyPercentiles, NoFixCode, MAX_FRAME_BYTES,
 };
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::liveliness::LivelinessToken;
@@ -74,7 +74,9 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 }
 
 fn now_us() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| u64::try_from(d.as_micros()).unwrap_or(u64::MAX))
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_micros()).unwrap_or(u64::MAX))
 }
 
 /// A running edge server. Stop it with [`EdgeServer::shutdown`] (dropping it does the same).
@@ -98,7 +100,10 @@ impl EdgeServer {
         config.validate()?;
         let session = config.zenoh.open()?;
         let zenoh = |what| move |source| ServiceError::Zenoh { what, source };
-        let queryable = session.declare_queryable(keys::ALL_FRAMES).wait().map_err(zenoh("cannot declare the frame queryable"))?;
+        let queryable = session
+            .declare_queryable(keys::ALL_FRAMES)
+            .wait()
+            .map_err(zenoh("cannot declare the frame queryable"))?;
         let token = session
             .liveliness()
             .declare_token(keys::edge(&config.worker_id))
@@ -116,17 +121,33 @@ impl EdgeServer {
         let (jobs_tx, jobs_rx) = mpsc::sync_channel::<Job>(config.queue_bound);
         let jobs_rx = Arc::new(Mutex::new(jobs_rx));
         let spawn = |name: String, f: Box<dyn FnOnce() + Send>| {
-            std::thread::Builder::new().name(name).spawn(f).map_err(|e| ServiceError::Config(format!("cannot start a thread: {e}")))
+            std::thread::Builder::new()
+                .name(name)
+                .spawn(f)
+                .map_err(|e| ServiceError::Config(format!("cannot start a thread: {e}")))
         };
         let mut threads = Vec::new();
         for i in 0..config.worker_threads() {
             let (shared, rx) = (shared.clone(), jobs_rx.clone());
-            threads.push(spawn(format!("engine-{i}"), Box::new(move || work(&shared, &rx)))?);
+            threads.push(spawn(
+                format!("engine-{i}"),
+                Box::new(move || work(&shared, &rx)),
+            )?);
         }
         let dispatcher_shared = shared.clone();
-        threads.push(spawn("dispatch".into(), Box::new(move || dispatch(&dispatcher_shared, &queryable, &jobs_tx)))?);
+        threads.push(spawn(
+            "dispatch".into(),
+            Box::new(move || dispatch(&dispatcher_shared, &queryable, &jobs_tx)),
+        )?);
         let (stop_status, stop_rx) = mpsc::channel();
-        let mut server = Self { shared, config: config.clone(), started: Instant::now(), threads, stop_status: Some(stop_status), token: Some(token) };
+        let mut server = Self {
+            shared,
+            config: config.clone(),
+            started: Instant::now(),
+            threads,
+            stop_status: Some(stop_status),
+            token: Some(token),
+        };
         let publisher = server
             .shared
             .session
@@ -150,13 +171,23 @@ impl EdgeServer {
                 }
             }),
         )?);
-        tracing::info!("edge {} serving {} with {} engine threads", config.worker_id, keys::ALL_FRAMES, config.worker_threads());
+        tracing::info!(
+            "edge {} serving {} with {} engine threads",
+            config.worker_id,
+            keys::ALL_FRAMES,
+            config.worker_threads()
+        );
         Ok(server)
     }
 
     /// A heartbeat source whose first frame rate is counted from the server's start.
     fn status_source(&self) -> StatusSource {
-        StatusSource { shared: self.shared.clone(), config: self.config.clone(), started: self.started, last: Mutex::new((self.started, 0)) }
+        StatusSource {
+            shared: self.shared.clone(),
+            config: self.config.clone(),
+            started: self.started,
+            last: Mutex::new((self.started, 0)),
+        }
     }
 
     /// The heartbeat as it would be published now (frame rate since the server started).
@@ -214,24 +245,41 @@ impl StatusSource {
             let mut sorted: Vec<u64> = stats.latencies_us.iter().copied().collect();
             sorted.sort_unstable();
             let pct = |p: f64| -> f32 {
-                let Some(last) = sorted.len().checked_sub(1) else { return 0.0 };
+                let Some(last) = sorted.len().checked_sub(1) else {
+                    return 0.0;
+                };
                 sorted[((last as f64) * p).round() as usize] as f32 / 1000.0
             };
-            (stats.processed, LatencyPercentiles { p50: pct(0.50), p95: pct(0.95), p99: pct(0.99) })
+            (
+                stats.processed,
+                LatencyPercentiles {
+                    p50: pct(0.50),
+                    p95: pct(0.95),
+                    p99: pct(0.99),
+                },
+            )
         };
         let now = Instant::now();
         let frames_per_s = {
             let mut last = lock(&self.last);
             let dt = now.duration_since(last.0).as_secs_f64();
-            let rate = if dt > 0.0 { (processed - last.1) as f64 / dt } else { 0.0 };
+            let rate = if dt > 0.0 {
+                (processed - last.1) as f64 / dt
+            } else {
+                0.0
+            };
             *last = (now, processed);
             rate as f32
         };
-        let drones_served = lock(&self.shared.tracks).values().filter(|t| now.duration_since(*lock(&t.last_seen)) < DRONE_IDLE).count();
+        let drones_served = lock(&self.shared.tracks)
+            .values()
+            .filter(|t| now.duration_since(*lock(&t.last_seen)) < DRONE_IDLE)
+            .count();
         EdgeStatus {
             worker_id: self.config.worker_id.clone(),
             frames_per_s,
-            queue_depth: u32::try_from(self.shared.queue_depth.load(Ordering::Relaxed)).unwrap_or(u32::MAX),
+            queue_depth: u32::try_from(self.shared.queue_depth.load(Ordering::Relaxed))
+                .unwrap_or(u32::MAX),
             latency_ms,
             drones_served: u32::try_from(drones_served).unwrap_or(u32::MAX),
             uptime_s: self.started.elapsed().as_secs(),
@@ -240,7 +288,11 @@ impl StatusSource {
 }
 
 /// The dispatcher: takes queries off the queryable, refuses what is malformed, queues the rest.
-fn dispatch(shared: &Shared, queryable: &Queryable<FifoChannelHandler<Query>>, jobs: &SyncSender<Job>) {
+fn dispatch(
+    shared: &Shared,
+    queryable: &Queryable<FifoChannelHandler<Query>>,
+    jobs: &SyncSender<Job>,
+) {
     while !shared.stopping.load(Ordering::SeqCst) {
         match queryable.recv_timeout(POLL) {
             Ok(Some(query)) => admit(shared, query, jobs),
@@ -273,27 +325,45 @@ fn checked_frame(query: &Query) -> Option<Frame> {
         Ok(id) => id,
         Err(e) => return refuse(e.to_string()),
     };
-    let Some(payload) = query.payload() else { return refuse("malformed frame: no payload".into()) };
+    let Some(payload) = query.payload() else {
+        return refuse("malformed frame: no payload".into());
+    };
     // Checked before touching the bytes: a huge payload must not be copied into one buffer.
     if payload.len() > MAX_FRAME_BYTES {
-        return refuse(format!("malformed frame: {} bytes exceed the limit of {MAX_FRAME_BYTES}", payload.len()));
+        return refuse(format!(
+            "malformed frame: {} bytes exceed the limit of {MAX_FRAME_BYTES}",
+            payload.len()
+        ));
     }
     match decode_frame(&payload.to_bytes()) {
         Ok(frame) if frame.drone_id == key_drone => Some(frame),
-        Ok(frame) => refuse(format!("malformed frame: drone {} sent on the key of drone {key_drone}", frame.drone_id)),
+        Ok(frame) => refuse(format!(
+            "malformed frame: drone {} sent on the key of drone {key_drone}",
+            frame.drone_id
+        )),
         Err(e) => refuse(format!("malformed frame: {e}")),
     }
 }
 
 fn admit(shared: &Shared, query: Query, jobs: &SyncSender<Job>) {
     let received = Instant::now();
-    let Some(frame) = checked_frame(&query) else { return };
+    let Some(frame) = checked_frame(&query) else {
+        return;
+    };
     shared.queue_depth.fetch_add(1, Ordering::SeqCst);
-    match jobs.try_send(Job { query, frame, received }) {
+    match jobs.try_send(Job {
+        query,
+        frame,
+        received,
+    }) {
         Ok(()) => {}
         Err(TrySendError::Full(job) | TrySendError::Disconnected(job)) => {
             shared.queue_depth.fetch_sub(1, Ordering::SeqCst);
-            let fix = convert::dropped(&job.frame, DropReason::QueueFull, convert::latency(Duration::ZERO, None, received.elapsed()));
+            let fix = convert::dropped(
+                &job.frame,
+                DropReason::QueueFull,
+                convert::latency(Duration::ZERO, None, received.elapsed()),
+            );
             answer(shared, &job.query, &fix);
         }
     }
@@ -303,7 +373,10 @@ fn shutting_down(frame: &Frame, received: Instant) -> Fix {
     Fix {
         drone_id: frame.drone_id.clone(),
         seq: frame.seq,
-        status: FixStatus::NoFix { code: NoFixCode::Internal, reason: "edge shutting down".into() },
+        status: FixStatus::NoFix {
+            code: NoFixCode::Internal,
+            reason: "edge shutting down".into(),
+        },
         latency: convert::latency(Duration::ZERO, None, received.elapsed()),
     }
 }
@@ -326,7 +399,11 @@ fn process(shared: &Shared, frame: Frame, received: Instant) -> Fix {
     }
     let age = Duration::from_micros(now_us().saturating_sub(frame.capture_time_us));
     if age > shared.stale_after {
-        return convert::dropped(&frame, DropReason::Stale, convert::latency(queued, None, received.elapsed()));
+        return convert::dropped(
+            &frame,
+            DropReason::Stale,
+            convert::latency(queued, None, received.elapsed()),
+        );
     }
     let (drone_id, seq) = (frame.drone_id.clone(), frame.seq);
     let t = frame.capture_time_us as f64 / 1e6;
@@ -343,7 +420,13 @@ fn process(shared: &Shared, frame: Frame, received: Instant) -> Fix {
         Ok((outcome, status)) => (Some(outcome), status),
         Err(_) => {
             tracing::error!("engine panicked on {drone_id} #{seq}");
-            (None, FixStatus::NoFix { code: NoFixCode::Internal, reason: "engine failure".into() })
+            (
+                None,
+                FixStatus::NoFix {
+                    code: NoFixCode::Internal,
+                    reason: "engine failure".into(),
+                },
+            )
         }
     };
     let total = received.elapsed();
@@ -353,9 +436,16 @@ fn process(shared: &Shared, frame: Frame, received: Instant) -> Fix {
         if stats.latencies_us.len() == LATENCY_WINDOW {
             stats.latencies_us.pop_front();
         }
-        stats.latencies_us.push_back(u64::try_from(total.as_micros()).unwrap_or(u64::MAX));
+        stats
+            .latencies_us
+            .push_back(u64::try_from(total.as_micros()).unwrap_or(u64::MAX));
     }
-    Fix { drone_id, seq, status, latency: convert::latency(queued, outcome.as_ref(), total) }
+    Fix {
+        drone_id,
+        seq,
+        status,
+        latency: convert::latency(queued, outcome.as_ref(), total),
+    }
 }
 
 /// The drone's track, created on its first frame; tracks idle for long are forgotten.
@@ -365,7 +455,12 @@ fn track_of(shared: &Shared, drone: &DroneId) -> Arc<Track> {
     tracks.retain(|_, t| now.duration_since(*lock(&t.last_seen)) < DRONE_IDLE);
     let track = tracks
         .entry(drone.clone())
-        .or_insert_with(|| Arc::new(Track { tracker: Mutex::new(Tracker::new(TrackerParams::default())), last_seen: Mutex::new(now) }))
+        .or_insert_with(|| {
+            Arc::new(Track {
+                tracker: Mutex::new(Tracker::new(TrackerParams::default())),
+                last_seen: Mutex::new(now),
+            })
+        })
         .clone();
     *lock(&track.last_seen) = now;
     track

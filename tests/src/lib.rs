@@ -1,6 +1,8 @@
 //! Shared fixtures of the end-to-end tests (in `tests/`) and the transport benchmark: the
 //! bundled sample map, simulated flights, engines and loopback edge/agent configurations.
 
+#![warn(missing_docs)]
+
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -34,9 +36,23 @@ pub fn sample_localizer() -> Result<Localizer, EngineError> {
 
 /// A simulated, tracked flight of `count` frames over the sample map rendered into `dir`,
 /// with the simulator's truth and the agent's captures of it.
-pub fn sample_flight(dir: &Path, count: usize, seed: u64) -> Result<(Vec<SimPhoto>, Vec<Capture>), Box<dyn std::error::Error>> {
+pub fn sample_flight(
+    dir: &Path,
+    count: usize,
+    seed: u64,
+) -> Result<(Vec<SimPhoto>, Vec<Capture>), Box<dyn std::error::Error>> {
     let map = Map::from_csv(&sample_map())?;
-    let sims = simulate::simulate(&map, &SimConfig { count, seed, track: true, ..SimConfig::default() }, dir, |_| {})?;
+    let sims = simulate::simulate(
+        &map,
+        &SimConfig {
+            count,
+            seed,
+            track: true,
+            ..SimConfig::default()
+        },
+        dir,
+        |_| {},
+    )?;
     let captures = source::load_wildnav(&dir.join(METADATA_FILE), None)?;
     Ok((sims, captures))
 }
@@ -44,7 +60,10 @@ pub fn sample_flight(dir: &Path, count: usize, seed: u64) -> Result<(Vec<SimPhot
 /// An edge listening on `endpoint` only, without multicast scouting.
 pub fn edge_config(endpoint: &str, worker: &str) -> ServiceConfig {
     ServiceConfig {
-        zenoh: ZenohOptions { listen: vec![endpoint.to_owned()], ..ZenohOptions::default() },
+        zenoh: ZenohOptions {
+            listen: vec![endpoint.to_owned()],
+            ..ZenohOptions::default()
+        },
         worker_id: WorkerId::new(worker).unwrap_or_else(|e| panic!("test worker id {worker}: {e}")),
         ..ServiceConfig::default()
     }
@@ -52,11 +71,23 @@ pub fn edge_config(endpoint: &str, worker: &str) -> ServiceConfig {
 
 /// A session connecting to `endpoint` only.
 pub fn client_options(endpoint: &str) -> ZenohOptions {
-    ZenohOptions { connect: vec![endpoint.to_owned()], ..ZenohOptions::default() }
+    ZenohOptions {
+        connect: vec![endpoint.to_owned()],
+        ..ZenohOptions::default()
+    }
 }
 
 /// A drone replaying to `endpoint` with the given pacing and per-frame timeout.
-pub fn agent_config(drone: &str, endpoint: &str, pacing: Pacing, timeout: Duration) -> ReplayConfig {
+pub fn agent_config(
+    drone: &str,
+    endpoint: &str,
+    pacing: Pacing,
+    timeout: Duration,
+) -> ReplayConfig {
     let id = DroneId::new(drone).unwrap_or_else(|e| panic!("test drone id {drone}: {e}"));
-    ReplayConfig { pacing, timeout, ..ReplayConfig::new(id, client_options(endpoint)) }
+    ReplayConfig {
+        pacing,
+        timeout,
+        ..ReplayConfig::new(id, client_options(endpoint))
+    }
 }

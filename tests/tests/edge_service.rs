@@ -16,8 +16,8 @@ use wildfix_engine::report::LOCALIZED_THRESHOLD_M;
 use wildfix_engine::simulate::SimPhoto;
 use wildfix_protocol::wire::MAGIC;
 use wildfix_protocol::{
-    decode_fix, decode_status, encode, keys, Altitude, AltitudeSource, Attitude, Degrees, DroneId, FixStatus, Frame,
-    Metres, MessageKind,
+    decode_fix, decode_status, encode, keys, Altitude, AltitudeSource, Attitude, Degrees, DroneId,
+    FixStatus, Frame, MessageKind, Metres,
 };
 use zenoh::{Session, Wait};
 
@@ -36,10 +36,17 @@ struct Fixture {
 fn fixture() -> &'static Fixture {
     static FIXTURE: OnceLock<Fixture> = OnceLock::new();
     FIXTURE.get_or_init(|| {
-        let localizer = sample_localizer().expect("ONNX Runtime and the models must be installed (scripts/setup-onnxruntime.sh)");
+        let localizer = sample_localizer()
+            .expect("ONNX Runtime and the models must be installed (scripts/setup-onnxruntime.sh)");
         let dir = tempfile::tempdir().expect("temp dir");
-        let (sims, captures) = sample_flight(dir.path(), FLIGHT_FRAMES, 3).expect("render the flight");
-        Fixture { _dir: dir, sims, captures, localizer: Arc::new(localizer) }
+        let (sims, captures) =
+            sample_flight(dir.path(), FLIGHT_FRAMES, 3).expect("render the flight");
+        Fixture {
+            _dir: dir,
+            sims,
+            captures,
+            localizer: Arc::new(localizer),
+        }
     })
 }
 
@@ -69,7 +76,12 @@ fn raw_session(endpoint: &str) -> Session {
     // Wait until the edge's queryable is reachable.
     let deadline = Instant::now() + Duration::from_secs(10);
     while Instant::now() < deadline {
-        let replies = session.liveliness().get(keys::ALL_EDGES).timeout(Duration::from_millis(300)).wait().expect("liveliness get");
+        let replies = session
+            .liveliness()
+            .get(keys::ALL_EDGES)
+            .timeout(Duration::from_millis(300))
+            .wait()
+            .expect("liveliness get");
         if replies.recv().is_ok_and(|r| r.result().is_ok()) {
             return session;
         }
@@ -78,7 +90,10 @@ fn raw_session(endpoint: &str) -> Session {
 }
 
 fn is_link_failure(row: &FrameRow) -> bool {
-    matches!(row.reason.as_deref(), Some("edge unavailable" | "timeout" | "edge shutting down"))
+    matches!(
+        row.reason.as_deref(),
+        Some("edge unavailable" | "timeout" | "edge shutting down")
+    )
 }
 
 #[test]
@@ -89,30 +104,64 @@ fn flight_over_zenoh_localizes_like_the_engine() {
     let server = start_edge(&endpoint, "edge-a");
     let observer = raw_session(&endpoint);
     let drone = DroneId::new("flight-a").expect("id");
-    let fixes = observer.declare_subscriber(keys::fix(&drone)).wait().expect("fix subscriber");
-    let statuses = observer.declare_subscriber(keys::ALL_EDGE_STATUS).wait().expect("status subscriber");
+    let fixes = observer
+        .declare_subscriber(keys::fix(&drone))
+        .wait()
+        .expect("fix subscriber");
+    let statuses = observer
+        .declare_subscriber(keys::ALL_EDGE_STATUS)
+        .wait()
+        .expect("status subscriber");
 
-    let config = agent_config("flight-a", &endpoint, Pacing::Lockstep, Duration::from_secs(30));
-    let rows = replay(&fx.captures, &config, |row| eprintln!("{}", row.describe())).expect("replay");
+    let config = agent_config(
+        "flight-a",
+        &endpoint,
+        Pacing::Lockstep,
+        Duration::from_secs(30),
+    );
+    let rows =
+        replay(&fx.captures, &config, |row| eprintln!("{}", row.describe())).expect("replay");
 
     assert_eq!(rows.len(), FLIGHT_FRAMES, "one row per frame");
     let mut localizable = 0;
     let mut good = 0;
     for (row, sim) in rows.iter().zip(&fx.sims) {
-        assert!(!(row.is_fix() && row.reason.is_some()), "reason only on no-fixes");
-        assert!(row.is_fix() || row.reason.as_deref().is_some_and(|r| !r.is_empty()), "#{}: no reason", row.seq);
-        assert!(!is_link_failure(row), "#{}: every frame answered, got {:?}", row.seq, row.reason);
+        assert!(
+            !(row.is_fix() && row.reason.is_some()),
+            "reason only on no-fixes"
+        );
+        assert!(
+            row.is_fix() || row.reason.as_deref().is_some_and(|r| !r.is_empty()),
+            "#{}: no reason",
+            row.seq
+        );
+        assert!(
+            !is_link_failure(row),
+            "#{}: every frame answered, got {:?}",
+            row.seq,
+            row.reason
+        );
         let error = row.row.error_m();
         if let Some(e) = error {
-            assert!(e < LOCALIZED_THRESHOLD_M, "#{}: wrong fix, {e:.1} m off", row.seq);
+            assert!(
+                e < LOCALIZED_THRESHOLD_M,
+                "#{}: wrong fix, {e:.1} m off",
+                row.seq
+            );
         }
         if sim.localizable {
             localizable += 1;
             good += usize::from(error.is_some());
         }
     }
-    assert!(localizable >= 30, "the flight should be mostly over the map ({localizable})");
-    assert!(good * 100 >= localizable * 95, "{good}/{localizable} localizable frames within 50 m");
+    assert!(
+        localizable >= 30,
+        "the flight should be mostly over the map ({localizable})"
+    );
+    assert!(
+        good * 100 >= localizable * 95,
+        "{good}/{localizable} localizable frames within 50 m"
+    );
     // Every answer was also published on the drone's fix key.
     let deadline = Instant::now() + Duration::from_secs(2);
     let mut published = 0;
@@ -122,12 +171,23 @@ fn flight_over_zenoh_localizes_like_the_engine() {
             published += 1;
         }
     }
-    assert_eq!(published, FLIGHT_FRAMES, "fixes published on {}", keys::fix(&drone));
-    let status = statuses.recv_timeout(Duration::from_secs(3)).expect("status channel").expect("a status within 3 s");
+    assert_eq!(
+        published,
+        FLIGHT_FRAMES,
+        "fixes published on {}",
+        keys::fix(&drone)
+    );
+    let status = statuses
+        .recv_timeout(Duration::from_secs(3))
+        .expect("status channel")
+        .expect("a status within 3 s");
     let status = decode_status(&status.payload().to_bytes()).expect("status decodes");
     assert_eq!(status.worker_id.as_str(), "edge-a");
     assert_eq!(status.drones_served, 1);
-    assert!(status.latency_ms.p50 > 0.0 && status.latency_ms.p99 >= status.latency_ms.p50, "{status:?}");
+    assert!(
+        status.latency_ms.p50 > 0.0 && status.latency_ms.p99 >= status.latency_ms.p50,
+        "{status:?}"
+    );
     drop(observer);
     server.shutdown();
 }
@@ -140,7 +200,12 @@ fn agent_survives_an_edge_restart() {
     let frames = &fx.captures[..24];
     let server = start_edge(&endpoint, "edge-b");
     let fixes_seen = AtomicUsize::new(0);
-    let config = agent_config("flight-b", &endpoint, Pacing::Rate(3.0), Duration::from_millis(1500));
+    let config = agent_config(
+        "flight-b",
+        &endpoint,
+        Pacing::Rate(3.0),
+        Duration::from_millis(1500),
+    );
     let rows = std::thread::scope(|scope| {
         let replaying = scope.spawn(|| {
             replay(frames, &config, |row| {
@@ -164,12 +229,28 @@ fn agent_survives_an_edge_restart() {
     assert_eq!(rows.len(), frames.len(), "no frame disappears");
     for (i, row) in rows.iter().enumerate() {
         assert_eq!(row.seq, i as u64);
-        assert!(row.is_fix() || row.reason.is_some(), "#{i} has neither fix nor reason");
+        assert!(
+            row.is_fix() || row.reason.is_some(),
+            "#{i} has neither fix nor reason"
+        );
     }
-    let first_failure = rows.iter().position(is_link_failure).expect("frames in the gap are reported as no-fix");
-    assert!(rows[..first_failure].iter().any(FrameRow::is_fix), "fixes before the gap");
-    let gap_end = rows[first_failure..].iter().position(|r| !is_link_failure(r)).map(|i| first_failure + i).expect("the gap ends");
-    assert!(rows[gap_end..].iter().filter(|r| r.is_fix()).count() >= 3, "fixes resume after the restart");
+    let first_failure = rows
+        .iter()
+        .position(is_link_failure)
+        .expect("frames in the gap are reported as no-fix");
+    assert!(
+        rows[..first_failure].iter().any(FrameRow::is_fix),
+        "fixes before the gap"
+    );
+    let gap_end = rows[first_failure..]
+        .iter()
+        .position(|r| !is_link_failure(r))
+        .map(|i| first_failure + i)
+        .expect("the gap ends");
+    assert!(
+        rows[gap_end..].iter().filter(|r| r.is_fix()).count() >= 3,
+        "fixes resume after the restart"
+    );
 }
 
 /// A frame as the drone would send it, but serialised without validation, so it can carry
@@ -190,7 +271,9 @@ fn jpeg_header(width: u16, height: u16) -> Vec<u8> {
     j.extend_from_slice(&height.to_be_bytes());
     j.extend_from_slice(&width.to_be_bytes());
     j.extend_from_slice(&[3, 1, 0x22, 0, 2, 0x11, 0, 3, 0x11, 0]);
-    j.extend_from_slice(&[0xFF, 0xDA, 0x00, 0x0C, 3, 1, 0, 2, 0x11, 3, 0x11, 0, 63, 0, 0xFF, 0xD9]);
+    j.extend_from_slice(&[
+        0xFF, 0xDA, 0x00, 0x0C, 3, 1, 0, 2, 0x11, 3, 0x11, 0, 63, 0, 0xFF, 0xD9,
+    ]);
     j
 }
 
@@ -202,8 +285,16 @@ fn small_frame(seq: u64) -> Frame {
         width: 64,
         height: 48,
         hfov: None,
-        attitude: Attitude { roll: Degrees(0.0), pitch: Degrees(-90.0), yaw: Degrees(0.0), yaw_sigma: Degrees(10.0) },
-        altitude: Altitude { agl: Metres(100.0), source: AltitudeSource::Unknown },
+        attitude: Attitude {
+            roll: Degrees(0.0),
+            pitch: Degrees(-90.0),
+            yaw: Degrees(0.0),
+            yaw_sigma: Degrees(10.0),
+        },
+        altitude: Altitude {
+            agl: Metres(100.0),
+            source: AltitudeSource::Unknown,
+        },
         prior: None,
         jpeg: jpeg_header(64, 48),
     }
@@ -211,11 +302,23 @@ fn small_frame(seq: u64) -> Frame {
 
 /// Sends `payload` on `key`; the rejection's text (or a description of what came instead).
 fn rejection(session: &Session, key: &str, payload: Vec<u8>) -> Result<String, String> {
-    let replies = session.get(key).payload(payload).timeout(Duration::from_secs(10)).wait().map_err(|e| e.to_string())?;
+    let replies = session
+        .get(key)
+        .payload(payload)
+        .timeout(Duration::from_secs(10))
+        .wait()
+        .map_err(|e| e.to_string())?;
     let reply = replies.recv().map_err(|_| "no reply at all".to_owned())?;
     match reply.result() {
-        Err(err) => Ok(err.payload().try_to_string().map(|s| s.into_owned()).unwrap_or_default()),
-        Ok(sample) => Err(format!("accepted: {:?}", decode_fix(&sample.payload().to_bytes()))),
+        Err(err) => Ok(err
+            .payload()
+            .try_to_string()
+            .map(|s| s.into_owned())
+            .unwrap_or_default()),
+        Ok(sample) => Err(format!(
+            "accepted: {:?}",
+            decode_fix(&sample.payload().to_bytes())
+        )),
     }
 }
 
@@ -229,7 +332,12 @@ fn bad_input_is_refused_and_others_are_served() {
     let key = keys::frame(&DroneId::new("mallory").expect("id"));
 
     let good_frames = &fx.captures[..8];
-    let config = agent_config("honest", &endpoint, Pacing::Lockstep, Duration::from_secs(30));
+    let config = agent_config(
+        "honest",
+        &endpoint,
+        Pacing::Lockstep,
+        Duration::from_secs(30),
+    );
     let (rows, refusals) = std::thread::scope(|scope| {
         let honest = scope.spawn(|| replay(good_frames, &config, |_| {}));
         let valid = encode(&small_frame(1)).expect("valid frame encodes");
@@ -241,35 +349,96 @@ fn bad_input_is_refused_and_others_are_served() {
         let mut huge_claim = small_frame(3);
         (huge_claim.width, huge_claim.height) = (100_000, 100_000);
         let cases: Vec<(&str, String, Vec<u8>, &str)> = vec![
-            ("garbage", key.clone(), b"definitely not a frame".to_vec(), "malformed"),
-            ("truncated", key.clone(), valid[..valid.len() / 2].to_vec(), "malformed"),
+            (
+                "garbage",
+                key.clone(),
+                b"definitely not a frame".to_vec(),
+                "malformed",
+            ),
+            (
+                "truncated",
+                key.clone(),
+                valid[..valid.len() / 2].to_vec(),
+                "malformed",
+            ),
             ("wrong version", key.clone(), wrong_version, "version"),
             ("50 MB", key.clone(), vec![0x42; 50 * 1024 * 1024], "exceed"),
-            ("65535x65535 JPEG", key.clone(), unchecked(&bomb), "exceeds the limit of 8192"),
-            ("100000x100000 frame", key.clone(), unchecked(&huge_claim), "exceeds the limit of 8192"),
+            (
+                "65535x65535 JPEG",
+                key.clone(),
+                unchecked(&bomb),
+                "exceeds the limit of 8192",
+            ),
+            (
+                "100000x100000 frame",
+                key.clone(),
+                unchecked(&huge_claim),
+                "exceeds the limit of 8192",
+            ),
             ("empty", key.clone(), Vec::new(), "malformed"),
-            ("bad drone id", "wildfix/uav/a-drone-id-that-is-far-too-long-to-be-valid/frame".into(), valid.clone(), "longer"),
+            (
+                "bad drone id",
+                "wildfix/uav/a-drone-id-that-is-far-too-long-to-be-valid/frame".into(),
+                valid.clone(),
+                "longer",
+            ),
         ];
-        let refusals: Vec<(String, Result<String, String>, &str)> =
-            cases.into_iter().map(|(name, key, payload, expect)| (name.to_owned(), rejection(&attacker, &key, payload), expect)).collect();
-        (honest.join().expect("honest thread").expect("replay"), refusals)
+        let refusals: Vec<(String, Result<String, String>, &str)> = cases
+            .into_iter()
+            .map(|(name, key, payload, expect)| {
+                (name.to_owned(), rejection(&attacker, &key, payload), expect)
+            })
+            .collect();
+        (
+            honest.join().expect("honest thread").expect("replay"),
+            refusals,
+        )
     });
     for (name, result, expect) in &refusals {
-        let text = result.as_ref().unwrap_or_else(|e| panic!("{name}: expected a rejection, got {e}"));
+        let text = result
+            .as_ref()
+            .unwrap_or_else(|e| panic!("{name}: expected a rejection, got {e}"));
         eprintln!("{name}: {text}");
-        assert!(text.to_lowercase().contains(expect), "{name}: rejection {text:?} should mention {expect:?}");
+        assert!(
+            text.to_lowercase().contains(expect),
+            "{name}: rejection {text:?} should mention {expect:?}"
+        );
     }
     assert_eq!(rows.len(), good_frames.len());
     for (row, sim) in rows.iter().zip(&fx.sims) {
-        assert!(!is_link_failure(row), "#{}: the honest drone was affected: {:?}", row.seq, row.reason);
+        assert!(
+            !is_link_failure(row),
+            "#{}: the honest drone was affected: {:?}",
+            row.seq,
+            row.reason
+        );
         if sim.localizable {
-            assert!(row.row.error_m().is_some_and(|e| e < LOCALIZED_THRESHOLD_M), "#{}: {}", row.seq, row.describe());
+            assert!(
+                row.row.error_m().is_some_and(|e| e < LOCALIZED_THRESHOLD_M),
+                "#{}: {}",
+                row.seq,
+                row.describe()
+            );
         }
     }
     // A valid frame from the attacker, finally, is served normally (here: dropped as stale,
     // since it claims to be from 1970).
-    let replies = attacker.get(&key).payload(encode(&small_frame(9)).expect("encode")).timeout(Duration::from_secs(10)).wait().expect("get");
-    let fix = decode_fix(&replies.recv().expect("reply").result().expect("ok reply").payload().to_bytes()).expect("fix");
+    let replies = attacker
+        .get(&key)
+        .payload(encode(&small_frame(9)).expect("encode"))
+        .timeout(Duration::from_secs(10))
+        .wait()
+        .expect("get");
+    let fix = decode_fix(
+        &replies
+            .recv()
+            .expect("reply")
+            .result()
+            .expect("ok reply")
+            .payload()
+            .to_bytes(),
+    )
+    .expect("fix");
     assert!(matches!(fix.status, FixStatus::Dropped { .. }), "{fix:?}");
     drop(attacker);
     server.shutdown();

@@ -87,6 +87,15 @@ pub fn extractor(kind: ExtractorKind) -> Result<Box<dyn Extractor>, EngineError>
     })
 }
 
+/// The matcher that searches the map: mutual nearest neighbour. Cross-season imagery rarely
+/// reaches XFeat's own 0.82 similarity; RANSAC handles the extra outliers of 0.75.
+pub fn search_matcher() -> MutualNearest {
+    MutualNearest {
+        min_similarity: 0.75,
+        ..MutualNearest::default()
+    }
+}
+
 /// The cheap search matcher, and the learned one for small regions when asked for.
 fn matchers(
     kind: MatcherKind,

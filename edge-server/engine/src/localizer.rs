@@ -79,6 +79,8 @@ pub struct LocalizerParams {
     pub ambiguity_ratio: f64,
     /// Accepted range of the homography's scale relative to the expected one.
     pub scale_range: (f64, f64),
+    /// Scale factors tried, after the compass headings, on a photo still weak.
+    pub scale_factors: Vec<f64>,
     /// Largest accepted ratio of the local affine's singular values.
     pub max_anisotropy: f64,
     /// Largest accepted projective distortion (see [`crate::geometry::HomographyShape`]).
@@ -108,7 +110,8 @@ impl Default for LocalizerParams {
             half_confidence_inliers: 28.0,
             min_confidence: 0.5,
             ambiguity_ratio: 0.5,
-            scale_range: (0.7, 1.45),
+            scale_range: (0.6, 1.65),
+            scale_factors: vec![0.8, 1.25],
             max_anisotropy: 1.35,
             max_perspective: 0.35,
             max_heading_error_deg: 75.0,
@@ -127,9 +130,20 @@ pub struct Localizer {
     params: LocalizerParams,
 }
 
+/// Which metadata values were given rather than assumed.
+#[derive(Debug, Clone, Copy)]
+struct Known {
+    /// A compass heading was given.
+    yaw: bool,
+    /// The field of view came from the request or EXIF, not the default.
+    hfov: bool,
+}
+
 /// One heading tried: the normalised photo, its correspondences and the best model.
 struct Attempt {
     photo: NormalisedPhoto,
+    /// Normalisation scale relative to what altitude and field of view predict.
+    scale_factor: f64,
     corr: Correspondences,
     fit: Option<HomographyFit>,
 }
@@ -178,10 +192,8 @@ impl Localizer {
                     .to_string(),
             )
         })?;
-        let hfov = req
-            .hfov_deg
-            .or_else(|| photo::exif_hfov_deg(&req.bytes))
-            .unwrap_or(self.params.default_hfov_deg);
+        let given_hfov = req.hfov_deg.or_else(|| photo::exif_hfov_deg(&req.bytes));
+        let hfov = given_hfov.unwrap_or(self.params.default_hfov_deg);
         let (geom, yaw_known) = PhotoGeometry::new(
             gray.dimensions(),
             hfov,
@@ -216,14 +228,24 @@ impl Localizer {
                 .collect()
         };
 
+        // Compass headings at the metadata's scale first; then, for a photo still weak, the
+        // nearest headings at scales 20% off (barometric altitude over uneven ground, an
+        // unknown lens).
+        let nearest = headings.len().min(3);
+        let candidates = headings.iter().map(|&h| (h, 1.0)).chain(
+            self.params
+                .scale_factors
+                .iter()
+                .flat_map(|&f| headings[..nearest].iter().map(move |&h| (h, f))),
+        );
         let mut attempts: Vec<Attempt> = Vec::new();
-        for heading in headings {
-            let attempt =
-                self.attempt(&gray, heading, scale, region, times)
-                    .map_err(|e| match e {
-                        EngineError::Image { reason, .. } => NoFixReason::UnreadableImage(reason),
-                        other => NoFixReason::DegenerateGeometry(other.to_string()),
-                    })?;
+        for (heading, factor) in candidates {
+            let attempt = self
+                .attempt(&gray, heading, scale * factor, scale, region, times)
+                .map_err(|e| match e {
+                    EngineError::Image { reason, .. } => NoFixReason::UnreadableImage(reason),
+                    other => NoFixReason::DegenerateGeometry(other.to_string()),
+                })?;
             if attempt.corr.photo_points < self.params.min_inliers {
                 return Err(NoFixReason::NoFeatures {
                     found: attempt.corr.photo_points,
@@ -279,7 +301,16 @@ impl Localizer {
             _ => &attempts[best_i],
         };
         let t = Instant::now();
-        let verdict = self.judge(&geom, yaw_known, chosen, found, second);
+        let verdict = self.judge(
+            &geom,
+            Known {
+                yaw: yaw_known,
+                hfov: given_hfov.is_some(),
+            },
+            chosen,
+            found,
+            second,
+        );
         times.ransac += t.elapsed();
         verdict
     }
@@ -338,9 +369,16 @@ impl Localizer {
             },
             radius_px: reach_px * 1.1,
         };
-        self.attempt(gray, heading, scale * shape.scale, Some(region), times)
-            .map(Some)
-            .map_err(|e| NoFixReason::DegenerateGeometry(e.to_string()))
+        self.attempt(
+            gray,
+            heading,
+            scale * best.scale_factor * shape.scale,
+            scale,
+            Some(region),
+            times,
+        )
+        .map(Some)
+        .map_err(|e| NoFixReason::DegenerateGeometry(e.to_string()))
     }
 
     /// The search region for a prior: the prior circle widened by the photo's reach.
@@ -357,17 +395,20 @@ impl Localizer {
         Ok(Region { centre, radius_px })
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn attempt(
         &self,
         gray: &image::GrayImage,
         heading: Heading,
         scale: f64,
+        expected_scale: f64,
         region: Option<Region>,
         times: &mut StageTimes,
     ) -> Result<Attempt, EngineError> {
         let t = Instant::now();
         let photo = NormalisedPhoto::new(gray, heading, scale);
         times.decode += t.elapsed();
+        let scale_factor = scale / expected_scale;
         let corr = self.method.correspond(&photo, region)?;
         times.extract += corr.extract;
         times.matching += corr.matching;
@@ -387,7 +428,12 @@ impl Localizer {
             inliers = fit.as_ref().map_or(0, |f| f.inliers.len()),
             "attempt"
         );
-        Ok(Attempt { photo, corr, fit })
+        Ok(Attempt {
+            photo,
+            scale_factor,
+            corr,
+            fit,
+        })
     }
 
     /// Sanity checks and the position below the drone. `found` and `second` are the global
@@ -395,7 +441,7 @@ impl Localizer {
     fn judge(
         &self,
         geom: &PhotoGeometry,
-        yaw_known: bool,
+        known: Known,
         best: &Attempt,
         found: usize,
         second: usize,
@@ -424,10 +470,11 @@ impl Localizer {
         if shape.reflected {
             return degenerate("mirrored homography".into());
         }
-        if !(p.scale_range.0..=p.scale_range.1).contains(&shape.scale) {
+        // Scale relative to what altitude and field of view predict.
+        let scale = shape.scale * best.scale_factor;
+        if !(p.scale_range.0..=p.scale_range.1).contains(&scale) {
             return degenerate(format!(
-                "scale {:.2} inconsistent with altitude and field of view",
-                shape.scale
+                "scale {scale:.2} inconsistent with altitude and field of view"
             ));
         }
         if shape.anisotropy > p.max_anisotropy {
@@ -444,7 +491,7 @@ impl Localizer {
         let photo_to_map = photo_to_map(best);
         let heading = recovered_heading(&photo_to_map, Point2::new(w / 2.0, h / 2.0))
             .ok_or_else(|| NoFixReason::DegenerateGeometry("heading undefined".into()))?;
-        if yaw_known && heading.difference(geom.attitude.yaw).abs() > p.max_heading_error_deg {
+        if known.yaw && heading.difference(geom.attitude.yaw).abs() > p.max_heading_error_deg {
             return degenerate(format!(
                 "recovered heading {:.0} deg is {:.0} deg from the compass",
                 heading.degrees(),
@@ -456,8 +503,19 @@ impl Localizer {
             yaw: heading,
             ..geom.attitude
         };
-        let nadir = geom
-            .camera
+        // With a guessed field of view, the match's measured metres per pixel and the altitude
+        // give the focal length instead, so the guess does not shift the nadir.
+        let camera = if known.hfov {
+            geom.camera
+        } else {
+            let map_px_per_photo_px = shape_at(&photo_to_map, Point2::new(w / 2.0, h / 2.0)).scale;
+            let focal_px = geom.altitude.0 / (self.index.georef.gsd().0 * map_px_per_photo_px);
+            crate::camera::Camera {
+                hfov_deg: 2.0 * (w / 2.0 / focal_px).atan().to_degrees(),
+                ..geom.camera
+            }
+        };
+        let nadir = camera
             .nadir_pixel(&attitude, geom.altitude)
             .ok_or_else(|| NoFixReason::DegenerateGeometry("no ground below the camera".into()))?;
         let nadir_map = photo_to_map

@@ -14,7 +14,6 @@ use wildfix_engine::geo::{EastNorth, Metres};
 use wildfix_engine::localizer::{Localizer, LocalizerParams, PhotoRequest};
 use wildfix_engine::map::Map;
 use wildfix_engine::map_index::{IndexParams, MapIndex};
-use wildfix_engine::matching::mnn::MutualNearest;
 use wildfix_engine::method::DeepFeatures;
 use wildfix_engine::photo::{read_photo_metadata, Prior};
 use wildfix_engine::report::{ResultRow, Summary};
@@ -113,7 +112,7 @@ fn exhaustive(
         )?);
         let method = DeepFeatures::new(
             extractor,
-            Box::new(MutualNearest::default()),
+            Box::new(engine::search_matcher()),
             None,
             index.clone(),
             1024,

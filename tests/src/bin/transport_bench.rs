@@ -27,7 +27,11 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 
 fn ms_stats(mut values: Vec<f64>) -> (f64, f64, usize) {
     values.sort_by(f64::total_cmp);
-    (percentile(&values, 0.5), percentile(&values, 0.99), values.len())
+    (
+        percentile(&values, 0.5),
+        percentile(&values, 0.99),
+        values.len(),
+    )
 }
 
 /// A capture of about `bytes` bytes of incompressible JPEG data (noise), which the agent
@@ -44,7 +48,11 @@ fn noise_capture(template: &Capture, bytes: usize) -> Result<Capture, String> {
             .map_err(|e| e.to_string())?;
         let jpeg = out.into_inner();
         if jpeg.len() >= bytes * 9 / 10 || side > 4000 {
-            return Ok(Capture { bytes: jpeg, prior: None::<Prior>, ..template.clone() });
+            return Ok(Capture {
+                bytes: jpeg,
+                prior: None::<Prior>,
+                ..template.clone()
+            });
         }
         side = (f64::from(side) * (bytes as f64 / jpeg.len() as f64).sqrt()).ceil() as u32 + 8;
     }
@@ -56,26 +64,56 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
     let (_, flight) = sample_flight(dir.path(), FLIGHT_FRAMES, 5)?;
     let endpoint = free_loopback_endpoint()?;
     // Stale after 1 ms: every overhead frame is answered without running the engine.
-    let fast = wildfix_edge::config::ServiceConfig { stale_after_ms: 1, ..edge_config(&endpoint, "bench-fast") };
+    let fast = wildfix_edge::config::ServiceConfig {
+        stale_after_ms: 1,
+        ..edge_config(&endpoint, "bench-fast")
+    };
     let server = EdgeServer::start(&fast, localizer.clone())?;
     let frame = noise_capture(&flight[0], 140_000)?;
     let frame_bytes = frame.bytes.len();
     let captures = vec![frame; OVERHEAD_FRAMES];
-    let rows = replay(&captures, &agent_config("bench", &endpoint, Pacing::Lockstep, Duration::from_secs(5)), |_| {})?;
+    let rows = replay(
+        &captures,
+        &agent_config("bench", &endpoint, Pacing::Lockstep, Duration::from_secs(5)),
+        |_| {},
+    )?;
     server.shutdown();
     let overhead: Vec<f64> = rows
         .iter()
         .skip(10) // warm-up
-        .filter_map(|r: &FrameRow| Some(r.round_trip().as_secs_f64() * 1e3 - r.server?.total_us as f64 / 1e3))
+        .filter_map(|r: &FrameRow| {
+            Some(r.round_trip().as_secs_f64() * 1e3 - r.server?.total_us as f64 / 1e3)
+        })
         .collect();
-    let rtt_fast: Vec<f64> = rows.iter().skip(10).map(|r| r.round_trip().as_secs_f64() * 1e3).collect();
+    let rtt_fast: Vec<f64> = rows
+        .iter()
+        .skip(10)
+        .map(|r| r.round_trip().as_secs_f64() * 1e3)
+        .collect();
 
     let endpoint = free_loopback_endpoint()?;
     let server = EdgeServer::start(&edge_config(&endpoint, "bench-engine"), localizer)?;
-    let rows = replay(&flight, &agent_config("bench", &endpoint, Pacing::Lockstep, Duration::from_secs(30)), |_| {})?;
+    let rows = replay(
+        &flight,
+        &agent_config(
+            "bench",
+            &endpoint,
+            Pacing::Lockstep,
+            Duration::from_secs(30),
+        ),
+        |_| {},
+    )?;
     server.shutdown();
-    let e2e: Vec<f64> = rows.iter().filter(|r| r.is_fix()).map(|r| r.round_trip().as_secs_f64() * 1e3).collect();
-    let server_ms: Vec<f64> = rows.iter().filter(|r| r.is_fix()).filter_map(|r| Some(r.server?.total_us as f64 / 1e3)).collect();
+    let e2e: Vec<f64> = rows
+        .iter()
+        .filter(|r| r.is_fix())
+        .map(|r| r.round_trip().as_secs_f64() * 1e3)
+        .collect();
+    let server_ms: Vec<f64> = rows
+        .iter()
+        .filter(|r| r.is_fix())
+        .filter_map(|r| Some(r.server?.total_us as f64 / 1e3))
+        .collect();
     let flight_overhead: Vec<f64> = rows
         .iter()
         .filter_map(|r| Some(r.round_trip().as_secs_f64() * 1e3 - r.server?.total_us as f64 / 1e3))
@@ -84,9 +122,18 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
     println!("| measurement (loopback, ms) | p50 | p99 | n |");
     println!("| --- | ---: | ---: | ---: |");
     for (name, values) in [
-        (format!("transport overhead, {frame_bytes} B frame"), overhead),
-        (format!("round trip, {frame_bytes} B frame, no engine"), rtt_fast),
-        ("transport overhead, flight frames".to_owned(), flight_overhead),
+        (
+            format!("transport overhead, {frame_bytes} B frame"),
+            overhead,
+        ),
+        (
+            format!("round trip, {frame_bytes} B frame, no engine"),
+            rtt_fast,
+        ),
+        (
+            "transport overhead, flight frames".to_owned(),
+            flight_overhead,
+        ),
         ("server time (engine), fixes".to_owned(), server_ms),
         ("end to end with engine, fixes".to_owned(), e2e),
     ] {
