@@ -96,17 +96,12 @@ pub fn search_matcher() -> MutualNearest {
     }
 }
 
-/// The cheap search matcher, and the learned one for small regions when asked for.
-fn matchers(
+/// The learned matcher for small regions, when asked for.
+fn learned_matcher(
     kind: MatcherKind,
     extractor: ExtractorKind,
-) -> Result<(Box<dyn Matcher>, Option<Box<dyn Matcher>>), EngineError> {
-    // Cross-season imagery rarely reaches XFeat's own 0.82; RANSAC handles the extra outliers.
-    let mnn = Box::new(MutualNearest {
-        min_similarity: 0.75,
-        ..MutualNearest::default()
-    });
-    let learned: Option<Box<dyn Matcher>> = match (kind, extractor) {
+) -> Result<Option<Box<dyn Matcher>>, EngineError> {
+    Ok(match (kind, extractor) {
         (MatcherKind::Mnn, _) => None,
         (MatcherKind::Lightglue, ExtractorKind::Xfeat) => {
             Some(Box::new(LightGlue::load_lighterglue()?))
@@ -114,8 +109,7 @@ fn matchers(
         (MatcherKind::Lightglue, ExtractorKind::Aliked) => {
             Some(Box::new(LightGlue::load_aliked()?))
         }
-    };
-    Ok((mnn, learned))
+    })
 }
 
 fn is_csv(path: &Path) -> bool {
@@ -150,7 +144,8 @@ pub fn build(
     let index = Arc::new(index);
     let (method, params): (Box<dyn Method>, LocalizerParams) = match config.method {
         MethodKind::Deep => {
-            let (matcher, learned) = matchers(config.matcher, config.extractor)?;
+            let learned = learned_matcher(config.matcher, config.extractor)?;
+            let matcher: Box<dyn Matcher> = Box::new(search_matcher());
             let deep = DeepFeatures::new(
                 extractor,
                 matcher,
