@@ -243,26 +243,18 @@ fn bad_photos_end_as_reasoned_no_fixes() {
         "{out:?}"
     );
     // Missing or NaN altitude cannot be normalised.
-    let out = l
-        .localize(&PhotoRequest {
-            altitude: None,
-            ..request(flat.clone())
-        })
-        .result;
-    assert!(
-        matches!(out, Err(NoFixReason::InvalidMetadata(_))),
-        "{out:?}"
-    );
-    let out = l
-        .localize(&PhotoRequest {
-            altitude: Some(f64::NAN),
-            ..request(flat.clone())
-        })
-        .result;
-    assert!(
-        matches!(out, Err(NoFixReason::InvalidMetadata(_))),
-        "{out:?}"
-    );
+    for altitude in [None, Some(f64::NAN)] {
+        let out = l
+            .localize(&PhotoRequest {
+                altitude,
+                ..request(flat.clone())
+            })
+            .result;
+        assert!(
+            matches!(out, Err(NoFixReason::InvalidMetadata(_))),
+            "{altitude:?}: {out:?}"
+        );
+    }
     // NaN heading is treated as unknown, never as a number.
     let out = l
         .localize(&PhotoRequest {

@@ -15,8 +15,9 @@ use crate::method::{Correspondences, Method, Region};
 use crate::photo::NormalisedPhoto;
 use crate::EngineError;
 
-/// Patch grid over the photo and patch side in coarse pixels.
-const GRID: (u32, u32) = (6, 4);
+/// Patch grid over the normalised photo's bounding box (patches off the rotated photo are
+/// skipped) and patch side in coarse pixels.
+const GRID: (u32, u32) = (8, 6);
 const PATCH: u32 = 24;
 /// Patches flatter than this (grey-level standard deviation) carry no position information.
 const MIN_PATCH_STD: f64 = 3.0;
