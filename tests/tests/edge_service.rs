@@ -177,6 +177,8 @@ fn flight_over_zenoh_localizes_like_the_engine() {
         "fixes published on {}",
         keys::fix(&drone)
     );
+    // Heartbeats from before the flight are still queued; judge a fresh one.
+    while let Ok(Some(_)) = statuses.try_recv() {}
     let status = statuses
         .recv_timeout(Duration::from_secs(3))
         .expect("status channel")

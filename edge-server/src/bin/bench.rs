@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use clap::Parser;
 use wildfix_engine::batch::{self, BatchOptions};
-use wildfix_engine::engine::{self, EngineConfig};
+use wildfix_engine::engine::{self, EngineConfig, MatcherKind, MethodKind};
 use wildfix_engine::geo::{EastNorth, Metres};
 use wildfix_engine::localizer::{Localizer, LocalizerParams, PhotoRequest};
 use wildfix_engine::map::Map;
@@ -31,6 +31,9 @@ struct Args {
     /// Photos also run in WildNav's exhaustive per-tile mode (slow).
     #[arg(long, default_value_t = 5)]
     exhaustive: usize,
+    /// Photos also run through the template-matching baseline and with LighterGlue refinement.
+    #[arg(long, default_value_t = 5)]
+    methods: usize,
     /// Random seed of the simulated flight.
     #[arg(long, default_value_t = 42)]
     seed: u64,
@@ -196,6 +199,31 @@ fn main() -> Result<(), EngineError> {
         with_prior.extend(batch::run(&localizer, one, &dir, options, |_| {}));
     }
     stage_table(&format!("prior of {} m", args.prior_radius_m), &with_prior);
+
+    if args.methods > 0 {
+        let first = &metas[..args.methods.min(metas.len())];
+        for (title, config) in [
+            (
+                "xfeat+mnn, lighterglue on the refinement region",
+                EngineConfig {
+                    matcher: MatcherKind::Lightglue,
+                    ..EngineConfig::new(&cache)
+                },
+            ),
+            (
+                "template matching baseline",
+                EngineConfig {
+                    method: MethodKind::Template,
+                    ..EngineConfig::new(&cache)
+                },
+            ),
+        ] {
+            let other = engine::build(&config, |_, _| {})?;
+            let rows = batch::run(&other, first, &dir, BatchOptions::default(), |_| {});
+            stage_table(title, &rows);
+        }
+        stage_table("default method, same photos", &global[..first.len()]);
+    }
 
     if args.exhaustive > 0 {
         let mut rows = Vec::new();

@@ -2,8 +2,8 @@
 //! trip with the engine. `cargo run --release -p tests --bin transport_bench`.
 //!
 //! Transport overhead = agent send -> fix received, minus the server's own time on the frame
-//! (`LatencyBreakdown::total_us`, receipt to reply). It is measured on frames the server
-//! answers at once (dropped as stale, so the engine does not run) carrying a ~150 kB JPEG;
+//! (`LatencyBreakdown::total_us`, receipt to reply). It is measured on frames the engine
+//! refuses right after decoding (camera at the horizon) carrying a ~150 kB JPEG;
 //! end to end is a tracked flight through the real engine.
 
 use std::time::Duration;
@@ -17,8 +17,8 @@ use wildfix_engine::photo::Prior;
 
 use tests::{agent_config, edge_config, sample_flight, sample_localizer};
 
-const OVERHEAD_FRAMES: usize = 300;
-const FLIGHT_FRAMES: usize = 40;
+const OVERHEAD_FRAMES: usize = 200;
+const FLIGHT_FRAMES: usize = 30;
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
     let rank = ((sorted.len().saturating_sub(1)) as f64 * p).round() as usize;
@@ -71,6 +71,9 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
     let server = EdgeServer::start(&fast, localizer.clone())?;
     let frame = noise_capture(&flight[0], 140_000)?;
     let frame_bytes = frame.bytes.len();
+    eprintln!(
+        "{OVERHEAD_FRAMES} frames of {frame_bytes} B, then a {FLIGHT_FRAMES}-frame flight..."
+    );
     let captures = vec![frame; OVERHEAD_FRAMES];
     let rows = replay(
         &captures,
@@ -127,7 +130,7 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
             overhead,
         ),
         (
-            format!("round trip, {frame_bytes} B frame, no engine"),
+            format!("round trip, {frame_bytes} B frame, decode only"),
             rtt_fast,
         ),
         (
