@@ -92,10 +92,8 @@ impl FrameRow {
         rtt: Duration,
         server: Option<LatencyBreakdown>,
     ) -> Self {
-        // The engine's reason type has no variant for "the network said so"; the Reason column
-        // is written from `reason` instead (see `csv_fields`).
         let outcome = Outcome {
-            result: Err(NoFixReason::InvalidMetadata(reason.clone())),
+            result: Err(NoFixReason::Remote(reason.clone())),
             times: StageTimes {
                 total: rtt,
                 ..StageTimes::default()
@@ -146,16 +144,7 @@ impl FrameRow {
 
     /// The CSV fields of this row, in [`report::results_csv_header`] order.
     pub fn csv_fields(&self) -> Vec<String> {
-        let mut fields = report::row_fields(&self.row);
-        if let (Some(reason), Some(col)) = (
-            &self.reason,
-            report::results_csv_header()
-                .iter()
-                .position(|h| *h == "Reason"),
-        ) {
-            fields[col].clone_from(reason);
-        }
-        fields
+        report::row_fields(&self.row)
     }
 }
 

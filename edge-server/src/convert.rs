@@ -48,6 +48,7 @@ pub fn no_fix_code(reason: &NoFixReason) -> NoFixCode {
             NoFixCode::LowConfidence
         }
         NoFixReason::DegenerateGeometry(_) => NoFixCode::Implausible,
+        NoFixReason::Remote(_) => NoFixCode::Internal,
     }
 }
 

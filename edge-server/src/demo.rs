@@ -58,9 +58,12 @@ pub fn run(
     onnx::init_runtime()?;
     let flight = options.out.join("flight");
     let map = Map::from_csv(&options.map)?;
+    // Waypoints stay on the map, so the flight shows tracking; off-map photos are covered
+    // by the tests.
     let sim = SimConfig {
         count: options.count,
         track: true,
+        out_of_map_fraction: 0.0,
         ..SimConfig::default()
     };
     simulate::simulate(&map, &sim, &flight, |_| {})?;

@@ -58,6 +58,9 @@ pub enum NoFixReason {
         /// The confidence reached.
         confidence: f64,
     },
+    /// Reported from elsewhere: the edge server's reason, a dropped frame or a link failure,
+    /// as the drone agent records it.
+    Remote(String),
 }
 
 impl fmt::Display for NoFixReason {
@@ -76,6 +79,7 @@ impl fmt::Display for NoFixReason {
             ),
             Self::DegenerateGeometry(why) => write!(f, "degenerate geometry: {why}"),
             Self::LowConfidence { confidence } => write!(f, "low confidence ({confidence:.2})"),
+            Self::Remote(why) => f.write_str(why),
         }
     }
 }

@@ -36,26 +36,33 @@ fn ms_stats(mut values: Vec<f64>) -> (f64, f64, usize) {
 
 /// A capture of about `bytes` bytes of incompressible JPEG data (noise), which the agent
 /// sends unchanged because it fits the budget.
+/// A frame of about `bytes` bytes: pseudo-random texture (which JPEG cannot shrink much) at the
+/// highest quality that fits the budget, with the camera at the horizon so the engine refuses
+/// it right after decoding and the round trip is almost all transport.
 fn noise_capture(template: &Capture, bytes: usize) -> Result<Capture, String> {
-    let mut side = 600u32;
-    loop {
-        let img = image::GrayImage::from_fn(side, side * 3 / 4, |x, y| {
-            image::Luma([((x.wrapping_mul(2_654_435_761) ^ y.wrapping_mul(40_503)) >> 7) as u8])
-        });
+    let mut state = 0x2545_f491_u32;
+    let img = image::GrayImage::from_fn(640, 480, |_, _| {
+        state ^= state << 13;
+        state ^= state >> 17;
+        state ^= state << 5;
+        image::Luma([(state >> 24) as u8])
+    });
+    for quality in (20..=95).rev().step_by(5) {
         let mut out = std::io::Cursor::new(Vec::new());
-        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 80)
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, quality)
             .encode_image(&img)
             .map_err(|e| e.to_string())?;
         let jpeg = out.into_inner();
-        if jpeg.len() >= bytes * 9 / 10 || side > 4000 {
+        if jpeg.len() <= bytes {
             return Ok(Capture {
                 bytes: jpeg,
                 prior: None::<Prior>,
+                pitch_deg: Some(0.0),
                 ..template.clone()
             });
         }
-        side = (f64::from(side) * (bytes as f64 / jpeg.len() as f64).sqrt()).ceil() as u32 + 8;
     }
+    Err(format!("cannot fit a 640x480 frame into {bytes} B"))
 }
 
 fn run() -> Result<(), Box<dyn std::error::Error>> {
@@ -63,7 +70,7 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
     let dir = tempfile::tempdir()?;
     let (_, flight) = sample_flight(dir.path(), FLIGHT_FRAMES, 5)?;
     let endpoint = free_loopback_endpoint()?;
-    // Stale after 1 ms: every overhead frame is answered without running the engine.
+    // Stale after 1 ms, camera at the horizon: overhead frames never reach the matcher.
     let fast = wildfix_edge::config::ServiceConfig {
         stale_after_ms: 1,
         ..edge_config(&endpoint, "bench-fast")
