@@ -8,7 +8,8 @@
 //! - [`service`]: the Zenoh queryable, the engine worker pool, per-drone tracking, status.
 //! - [`demo`]: an edge and a drone agent in one process over loopback.
 //!
-//! See `edge-server/SERVICE.md` for the path of a frame and where each decision lives.
+//! See `docs/ARCHITECTURE.md` ("Edge offload over Zenoh") for the path of a frame and where
+//! each decision lives.
 
 #![warn(missing_docs)]
 
