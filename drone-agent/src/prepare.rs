@@ -117,23 +117,26 @@ pub fn build_frame(
     capture_time_us: u64,
     max_bytes: usize,
 ) -> Result<Frame, String> {
-    let agl = capture.altitude.ok_or("no altitude in the metadata")?;
-    let (yaw, yaw_sigma) = match capture.yaw_deg {
+    let agl = capture
+        .request
+        .altitude
+        .ok_or("no altitude in the metadata")?;
+    let (yaw, yaw_sigma) = match capture.request.yaw_deg {
         Some(yaw) => (yaw.rem_euclid(360.0), COMPASS_SIGMA_DEG),
         // Heading unknown: the protocol's way of saying so is a sigma of 180 deg.
         None => (0.0, 180.0),
     };
-    let jpeg = fit_jpeg(&capture.bytes, max_bytes)?;
+    let jpeg = fit_jpeg(&capture.request.bytes, max_bytes)?;
     let frame = Frame {
         drone_id: drone_id.clone(),
         seq,
         capture_time_us,
         width: jpeg.width,
         height: jpeg.height,
-        hfov: capture.hfov_deg.map(Degrees),
+        hfov: capture.request.hfov_deg.map(Degrees),
         attitude: Attitude {
-            roll: Degrees(capture.roll_deg.unwrap_or(0.0)),
-            pitch: Degrees(capture.pitch_deg.unwrap_or(-90.0)),
+            roll: Degrees(capture.request.roll_deg.unwrap_or(0.0)),
+            pitch: Degrees(capture.request.pitch_deg.unwrap_or(-90.0)),
             yaw: Degrees(yaw),
             yaw_sigma: Degrees(yaw_sigma),
         },
@@ -141,7 +144,7 @@ pub fn build_frame(
             agl: Metres(agl),
             source: AltitudeSource::Barometric,
         },
-        prior: capture.prior.map(|p| PositionPrior {
+        prior: capture.request.prior.map(|p| PositionPrior {
             center: GeoPoint {
                 lat_deg: p.centre.lat_deg(),
                 lon_deg: p.centre.lon_deg(),
@@ -158,6 +161,7 @@ pub fn build_frame(
 mod tests {
     use super::*;
     use image::Luma;
+    use wildfix_engine::localizer::PhotoRequest;
 
     fn noisy_jpeg(w: u32, h: u32) -> Vec<u8> {
         let img = GrayImage::from_fn(w, h, |x, y| Luma([((x * 7919 + y * 104_729) % 251) as u8]));
@@ -182,23 +186,19 @@ mod tests {
     fn frame_needs_altitude_and_marks_unknown_heading() {
         let capture = Capture {
             filename: "a.jpg".into(),
-            bytes: noisy_jpeg(320, 240),
             truth: None,
-            altitude: Some(120.0),
-            yaw_deg: None,
-            pitch_deg: None,
-            roll_deg: None,
-            hfov_deg: None,
-            prior: None,
+            request: PhotoRequest {
+                bytes: noisy_jpeg(320, 240),
+                altitude: Some(120.0),
+                ..PhotoRequest::default()
+            },
         };
         let id = DroneId::new("d1").unwrap();
         let frame = build_frame(&capture, &id, 3, 1, DEFAULT_MAX_BYTES).unwrap();
         assert_eq!(frame.attitude.yaw_sigma, Degrees(180.0));
         assert_eq!((frame.width, frame.height), (320, 240));
-        let no_alt = Capture {
-            altitude: None,
-            ..capture
-        };
+        let mut no_alt = capture.clone();
+        no_alt.request.altitude = None;
         assert!(build_frame(&no_alt, &id, 3, 1, DEFAULT_MAX_BYTES).is_err());
     }
 }

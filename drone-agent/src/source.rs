@@ -4,7 +4,8 @@
 use std::path::{Path, PathBuf};
 
 use wildfix_engine::geo::LatLon;
-use wildfix_engine::photo::{self, PhotoMeta, Prior};
+use wildfix_engine::localizer::PhotoRequest;
+use wildfix_engine::photo::{self, PhotoMeta};
 
 use crate::AgentError;
 
@@ -13,39 +14,24 @@ use crate::AgentError;
 pub struct Capture {
     /// File name, used as the row name in the results.
     pub filename: String,
-    /// Encoded image as it came off the camera.
-    pub bytes: Vec<u8>,
     /// True position (evaluation only; never sent).
     pub truth: Option<LatLon>,
-    /// Height above ground, metres.
-    pub altitude: Option<f64>,
-    /// Camera heading, degrees clockwise from north.
-    pub yaw_deg: Option<f64>,
-    /// Gimbal pitch, -90 = nadir.
-    pub pitch_deg: Option<f64>,
-    /// Gimbal roll.
-    pub roll_deg: Option<f64>,
-    /// Horizontal field of view, degrees.
-    pub hfov_deg: Option<f64>,
-    /// Position prior.
-    pub prior: Option<Prior>,
+    /// The image as it came off the camera and the drone's own estimates, in the engine's terms.
+    pub request: PhotoRequest,
 }
 
 impl Capture {
     /// A capture from a WildNav metadata row and its image bytes.
     pub fn from_meta(meta: &PhotoMeta, bytes: Vec<u8>) -> Self {
+        let mut request = PhotoRequest::from_meta(meta, bytes);
         // Re-encoding on the drone drops EXIF, so read the field of view now.
-        let hfov_deg = meta.hfov_deg.or_else(|| photo::exif_hfov_deg(&bytes));
+        request.hfov_deg = request
+            .hfov_deg
+            .or_else(|| photo::exif_hfov_deg(&request.bytes));
         Self {
             filename: meta.filename.clone(),
-            bytes,
             truth: meta.truth,
-            altitude: meta.altitude,
-            yaw_deg: meta.gimbal_yaw,
-            pitch_deg: meta.gimbal_pitch,
-            roll_deg: meta.gimbal_roll,
-            hfov_deg,
-            prior: meta.prior,
+            request,
         }
     }
 }
@@ -114,13 +100,15 @@ pub fn dji_capture(filename: String, bytes: Vec<u8>) -> Capture {
     Capture {
         filename,
         truth: exif_gps(&bytes),
-        altitude: xmp("RelativeAltitude"),
-        yaw_deg: xmp("GimbalYawDegree").or_else(|| xmp("FlightYawDegree")),
-        pitch_deg: xmp("GimbalPitchDegree"),
-        roll_deg: xmp("GimbalRollDegree"),
-        hfov_deg: photo::exif_hfov_deg(&bytes),
-        prior: None,
-        bytes,
+        request: PhotoRequest {
+            altitude: xmp("RelativeAltitude"),
+            yaw_deg: xmp("GimbalYawDegree").or_else(|| xmp("FlightYawDegree")),
+            pitch_deg: xmp("GimbalPitchDegree"),
+            roll_deg: xmp("GimbalRollDegree"),
+            hfov_deg: photo::exif_hfov_deg(&bytes),
+            prior: None,
+            bytes,
+        },
     }
 }
 
@@ -184,10 +172,10 @@ mod tests {
             br#"<rdf:Description drone-dji:RelativeAltitude="+119.98" drone-dji:GimbalYawDegree="-4.70" drone-dji:GimbalPitchDegree="-90.30" drone-dji:GimbalRollDegree="+0.00" drone-dji:FlightYawDegree="+1.60"/>"#,
         );
         let c = dji_capture("a.jpg".into(), bytes);
-        assert_eq!(c.altitude, Some(119.98));
-        assert_eq!(c.yaw_deg, Some(-4.7));
-        assert_eq!(c.pitch_deg, Some(-90.3));
-        assert_eq!(c.roll_deg, Some(0.0));
+        assert_eq!(c.request.altitude, Some(119.98));
+        assert_eq!(c.request.yaw_deg, Some(-4.7));
+        assert_eq!(c.request.pitch_deg, Some(-90.3));
+        assert_eq!(c.request.roll_deg, Some(0.0));
         assert_eq!(c.truth, None);
         assert_eq!(xmp_attribute(b"drone-dji:X=\"unterminated", "X"), None);
     }

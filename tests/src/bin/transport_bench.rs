@@ -13,7 +13,7 @@ use wildfix_agent::replay::{replay, Pacing};
 use wildfix_agent::rows::FrameRow;
 use wildfix_agent::source::Capture;
 use wildfix_edge::service::EdgeServer;
-use wildfix_engine::photo::Prior;
+use wildfix_engine::localizer::PhotoRequest;
 
 use tests::{agent_config, edge_config, sample_flight, sample_localizer};
 
@@ -54,12 +54,14 @@ fn noise_capture(template: &Capture, bytes: usize) -> Result<Capture, String> {
             .map_err(|e| e.to_string())?;
         let jpeg = out.into_inner();
         if jpeg.len() <= bytes {
-            return Ok(Capture {
+            let mut capture = template.clone();
+            capture.request = PhotoRequest {
                 bytes: jpeg,
-                prior: None::<Prior>,
+                prior: None,
                 pitch_deg: Some(0.0),
-                ..template.clone()
-            });
+                ..capture.request
+            };
+            return Ok(capture);
         }
     }
     Err(format!("cannot fit a 640x480 frame into {bytes} B"))
@@ -77,7 +79,7 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
     };
     let server = EdgeServer::start(&fast, localizer.clone())?;
     let frame = noise_capture(&flight[0], 140_000)?;
-    let frame_bytes = frame.bytes.len();
+    let frame_bytes = frame.request.bytes.len();
     eprintln!(
         "{OVERHEAD_FRAMES} frames of {frame_bytes} B, then a {FLIGHT_FRAMES}-frame flight..."
     );
