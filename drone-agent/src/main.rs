@@ -107,13 +107,7 @@ fn run(args: ReplayArgs) -> Result<(), AgentError> {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "warn,zenoh=error".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    wildfix_agent::net::init_logging();
     let Cli {
         command: Command::Replay(args),
     } = Cli::parse();

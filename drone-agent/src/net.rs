@@ -138,6 +138,18 @@ fn list(items: &[String]) -> String {
     format!("[{}]", quoted.join(","))
 }
 
+/// Logs to stderr for both ends' binaries: `RUST_LOG` when set, else warnings only, with
+/// Zenoh's own reconnect chatter limited to errors.
+pub fn init_logging() {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "warn,zenoh=error".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -122,28 +122,31 @@ impl Map {
         self.tiles.iter().any(|t| t.contains(p))
     }
 
+    /// The bounding box of all tiles: `(north-west, south-east)` corners.
+    pub fn bounds(&self) -> (LatLon, LatLon) {
+        let lat = |t: &Tile| (t.bottom_right.lat_deg(), t.top_left.lat_deg());
+        let lon = |t: &Tile| (t.top_left.lon_deg(), t.bottom_right.lon_deg());
+        let (south, north) = self
+            .tiles
+            .iter()
+            .map(lat)
+            .fold((f64::MAX, f64::MIN), |(s, n), (a, b)| (s.min(a), n.max(b)));
+        let (west, east) = self
+            .tiles
+            .iter()
+            .map(lon)
+            .fold((f64::MAX, f64::MIN), |(w, e), (a, b)| (w.min(a), e.max(b)));
+        // Tile corners are valid positions, so their extremes are too.
+        (
+            LatLon::new(north, west).expect("valid by construction"),
+            LatLon::new(south, east).expect("valid by construction"),
+        )
+    }
+
     /// The mosaic grid at `gsd` metres per pixel spanning all tiles.
     pub fn georef(&self, gsd: Metres) -> Georef {
-        let north = self
-            .tiles
-            .iter()
-            .map(|t| t.top_left.lat_deg())
-            .fold(f64::MIN, f64::max);
-        let south = self
-            .tiles
-            .iter()
-            .map(|t| t.bottom_right.lat_deg())
-            .fold(f64::MAX, f64::min);
-        let west = self
-            .tiles
-            .iter()
-            .map(|t| t.top_left.lon_deg())
-            .fold(f64::MAX, f64::min);
-        let east = self
-            .tiles
-            .iter()
-            .map(|t| t.bottom_right.lon_deg())
-            .fold(f64::MIN, f64::max);
+        let (nw, se) = self.bounds();
+        let (north, west, south, east) = (nw.lat_deg(), nw.lon_deg(), se.lat_deg(), se.lon_deg());
         // Pixel scale is fixed at the map's central latitude; over a few km the metric scale
         // varies by far less than a pixel.
         let centre =

@@ -3,6 +3,7 @@
 //! and the template-matching baseline ([`crate::template::TemplateMatching`]) both implement
 //! [`Method`], so they run through the same geometry, checks and report.
 
+use std::borrow::Cow;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -126,12 +127,13 @@ impl Method for DeepFeatures {
 
         let t = Instant::now();
         let map = &self.index.features;
+        // The whole map is borrowed; only a region is copied out.
         let train = match region {
-            None => map.clone(),
+            None => Cow::Borrowed(map),
             Some(r) => {
                 let r2 = (r.radius_px * r.radius_px) as f32;
                 let (cx, cy) = (r.centre.x as f32, r.centre.y as f32);
-                map.filter(|_, [x, y]| (x - cx).powi(2) + (y - cy).powi(2) <= r2)
+                Cow::Owned(map.filter(|_, [x, y]| (x - cx).powi(2) + (y - cy).powi(2) <= r2))
             }
         };
         let size = photo.image.dimensions();
@@ -148,7 +150,7 @@ impl Method for DeepFeatures {
                     .keypoints
                     .iter()
                     .fold((f32::MIN, f32::MIN), |(x, y), k| (x.max(k[0]), y.max(k[1])));
-                let mut local = train.clone();
+                let mut local = train.clone().into_owned();
                 local
                     .keypoints
                     .iter_mut()

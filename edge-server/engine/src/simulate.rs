@@ -707,26 +707,8 @@ struct Planner<'a> {
 
 impl<'a> Planner<'a> {
     fn new(map: &'a Map, cfg: &SimConfig) -> Result<Self, EngineError> {
-        let north = map
-            .tiles
-            .iter()
-            .map(|t| t.top_left.lat_deg())
-            .fold(f64::MIN, f64::max);
-        let south = map
-            .tiles
-            .iter()
-            .map(|t| t.bottom_right.lat_deg())
-            .fold(f64::MAX, f64::min);
-        let west = map
-            .tiles
-            .iter()
-            .map(|t| t.top_left.lon_deg())
-            .fold(f64::MAX, f64::min);
-        let east = map
-            .tiles
-            .iter()
-            .map(|t| t.bottom_right.lon_deg())
-            .fold(f64::MIN, f64::max);
+        let (nw, se) = map.bounds();
+        let (north, west, south, east) = (nw.lat_deg(), nw.lon_deg(), se.lat_deg(), se.lon_deg());
         let corner = |lat, lon| LatLon::new(lat, lon).map_err(|e| EngineError::Map(e.to_string()));
         let origin = corner((north + south) / 2.0, (west + east) / 2.0)?;
         let camera = cfg.camera();
