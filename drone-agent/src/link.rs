@@ -1,10 +1,20 @@
 //! The drone's link to the edge: one Zenoh query per frame, answered by a [`Fix`] or by why
-//! there is none.
+//! there is none. The link also follows the swarm coordinator: it declares the drone's
+//! presence token, takes the [`Assignment`] published for it, and sends to the assigned worker
+//! while that worker's liveliness token is up — to any worker otherwise, so a dead worker or a
+//! silent coordinator never leaves the drone without a route.
 
+use std::collections::HashSet;
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::time::{Duration, Instant};
 
-use wildfix_protocol::{decode_fix, encode, keys, Fix, Frame};
+use wildfix_protocol::{
+    decode_assignment, decode_fix, encode, keys, Assignment, DroneId, Fix, Frame, WorkerId,
+};
+use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::Subscriber;
 use zenoh::query::{ConsolidationMode, QueryTarget};
+use zenoh::sample::{Sample, SampleKind};
 use zenoh::{Session, Wait};
 
 use crate::net::ZenohOptions;
@@ -31,12 +41,88 @@ pub struct Exchange {
     pub round_trip: Duration,
 }
 
+/// What the coordinator last told this drone, and which workers are alive: where its next
+/// frame goes and how fast it may send.
+#[derive(Debug, Default)]
+pub struct Routing {
+    assignment: Mutex<Option<Assignment>>,
+    live_workers: Mutex<HashSet<WorkerId>>,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+impl Routing {
+    /// The frame rate the coordinator granted, if it has spoken.
+    pub fn granted_rate_hz(&self) -> Option<f64> {
+        lock(&self.assignment)
+            .as_ref()
+            .map(|a| f64::from(a.max_frame_rate_hz))
+    }
+
+    /// The worker frames go to now: the assigned one, while its liveliness token is up.
+    pub fn worker(&self) -> Option<WorkerId> {
+        let assigned = lock(&self.assignment)
+            .as_ref()
+            .and_then(|a| a.worker_id.clone())?;
+        lock(&self.live_workers)
+            .contains(&assigned)
+            .then_some(assigned)
+    }
+
+    /// The key the next frame of `drone` is sent on.
+    fn frame_key(&self, drone: &DroneId) -> String {
+        match self.worker() {
+            Some(worker) => keys::frame_to(drone, &worker),
+            None => keys::frame(drone),
+        }
+    }
+
+    fn assigned(&self, sample: &Sample, drone: &DroneId) {
+        match decode_assignment(&sample.payload().to_bytes()) {
+            Ok(a) if &a.drone_id == drone => {
+                let mut current = lock(&self.assignment);
+                if current.as_ref() != Some(&a) {
+                    tracing::info!(
+                        "{drone}: assigned to {} at {:.2} Hz",
+                        a.worker_id.as_ref().map_or("any worker", WorkerId::as_str),
+                        a.max_frame_rate_hz
+                    );
+                }
+                *current = Some(a);
+            }
+            Ok(a) => tracing::warn!("{drone}: ignored an assignment for {}", a.drone_id),
+            Err(e) => tracing::warn!("{drone}: unreadable assignment: {e}"),
+        }
+    }
+
+    fn worker_token(&self, sample: &Sample) {
+        if let Ok((worker, _)) = keys::parse_edge_key(sample.key_expr().as_str()) {
+            let mut live = lock(&self.live_workers);
+            if sample.kind() == SampleKind::Put {
+                live.insert(worker);
+            } else {
+                live.remove(&worker);
+            }
+        }
+    }
+}
+
+/// The session and what it declared for the drone; dropping it undeclares them.
+struct Open {
+    session: Session,
+    /// Declared on the first frame, when the drone's id is known.
+    declared: Option<(DroneId, LivelinessToken, Subscriber<()>, Subscriber<()>)>,
+}
+
 /// A lazily opened session to the edge. Zenoh reconnects a lost link by itself; when the
 /// session could not be opened at all (client mode with the edge down), every frame tries again.
 pub struct EdgeLink {
     options: ZenohOptions,
     timeout: Duration,
-    session: Option<Session>,
+    open: Option<Open>,
+    routing: Arc<Routing>,
 }
 
 impl EdgeLink {
@@ -45,18 +131,72 @@ impl EdgeLink {
         Self {
             options,
             timeout,
-            session: None,
+            open: None,
+            routing: Arc::default(),
         }
     }
 
+    /// The routing state the link follows (shared, so a capture loop can read the granted rate).
+    pub fn routing(&self) -> Arc<Routing> {
+        self.routing.clone()
+    }
+
     fn session(&mut self) -> Option<&Session> {
-        if self.session.is_none() {
+        if self.open.is_none() {
             match self.options.open() {
-                Ok(session) => self.session = Some(session),
+                Ok(session) => {
+                    self.open = Some(Open {
+                        session,
+                        declared: None,
+                    })
+                }
                 Err(e) => tracing::warn!("edge link: {e}"),
             }
         }
-        self.session.as_ref()
+        self.open.as_ref().map(|o| &o.session)
+    }
+
+    /// Opens the session if needed, declares `drone`'s presence and follows its assignments
+    /// (once per session; the first [`EdgeLink::send`] does it otherwise).
+    pub fn announce(&mut self, drone: &DroneId) {
+        if self.session().is_none() {
+            return;
+        }
+        let Some(open) = self.open.as_mut() else {
+            return;
+        };
+        if open.declared.as_ref().is_some_and(|d| &d.0 == drone) {
+            return;
+        }
+        let session = &open.session;
+        let routing = self.routing.clone();
+        let assignments = {
+            let (routing, drone) = (routing.clone(), drone.clone());
+            session
+                .declare_subscriber(keys::assignment(&drone))
+                .callback(move |s: Sample| routing.assigned(&s, &drone))
+                .wait()
+        };
+        let workers = session
+            .liveliness()
+            .declare_subscriber(keys::ALL_EDGES)
+            .history(true)
+            .callback(move |s: Sample| routing.worker_token(&s))
+            .wait();
+        let token = session
+            .liveliness()
+            .declare_token(keys::presence(drone))
+            .wait();
+        match (token, assignments, workers) {
+            (Ok(t), Ok(a), Ok(w)) => open.declared = Some((drone.clone(), t, a, w)),
+            (t, a, w) => {
+                let e = [t.err(), a.err(), w.err()].into_iter().flatten().next();
+                tracing::warn!(
+                    "{drone}: not following the coordinator: {}",
+                    e.map_or_else(String::new, |e| e.to_string())
+                );
+            }
+        }
     }
 
     /// Waits up to `patience` for an edge's liveliness token; whether one was seen.
@@ -69,7 +209,14 @@ impl EdgeLink {
                     .get(keys::ALL_EDGES)
                     .timeout(Duration::from_millis(200))
                     .wait()
-                    .is_ok_and(|replies| replies.recv().is_ok_and(|r| r.result().is_ok()));
+                    // Every reply is read: dropping the channel early makes Zenoh log an error
+                    // for each further worker's token.
+                    .is_ok_and(|replies| {
+                        std::iter::from_fn(|| replies.recv().ok())
+                            .filter(|r| r.result().is_ok())
+                            .count()
+                            > 0
+                    });
                 if seen {
                     return true;
                 }
@@ -97,11 +244,13 @@ impl EdgeLink {
             Err(e) => return Answer::Rejected(format!("not sent: {e}")),
         };
         let timeout = self.timeout;
-        let Some(session) = self.session() else {
+        self.announce(&frame.drone_id);
+        let key = self.routing.frame_key(&frame.drone_id);
+        let Some(session) = self.open.as_ref().map(|o| &o.session) else {
             return Answer::Unavailable;
         };
         let replies = match session
-            .get(keys::frame(&frame.drone_id))
+            .get(key)
             .payload(bytes)
             // Deliver the first answer at once rather than after every edge has finished.
             .consolidation(ConsolidationMode::None)

@@ -1,10 +1,23 @@
-//! `drone-agent`: replays a flight to a wildfix edge server over Zenoh.
+//! `drone-agent`: replays a flight to a wildfix edge server over Zenoh, forwards the fixes
+//! to a flight controller over MAVLink, flies live, and flies offboard missions.
 
+use std::error::Error;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::Arc;
 use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand};
+
+use wildfix_agent::autopilot::connection::{FcLink, MavAddress};
+use wildfix_agent::autopilot::forward::{ForwardConfig, Forwarder};
+use wildfix_agent::autopilot::gate::GateConfig;
+use wildfix_agent::autopilot::gps_input::GpsInputConfig;
+use wildfix_agent::autopilot::modes::Autopilot;
+use wildfix_agent::autopilot::offboard::{self, OffboardConfig, OnFailure};
+use wildfix_agent::autopilot::safety::Profile;
+use wildfix_agent::autopilot::{live, mission};
+use wildfix_protocol::Metres;
 
 use wildfix_agent::net::{Mode, ZenohOptions};
 use wildfix_agent::prepare::DEFAULT_MAX_BYTES;
@@ -26,12 +39,79 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Replay a recorded flight (WildNav dataset or DJI photo folder) as live frames.
-    Replay(ReplayArgs),
+    /// Replay a recorded flight (WildNav dataset or DJI photo folder) as live frames;
+    /// with --mavlink, the fixes also go to a flight controller as GPS_INPUT.
+    Replay {
+        #[command(flatten)]
+        flight: FlightArgs,
+        #[command(flatten)]
+        mavlink: MavlinkArgs,
+    },
+    /// Fly live: photos from the source, attitude and height from the flight controller's
+    /// telemetry, every fix to the flight controller.
+    Fly {
+        #[command(flatten)]
+        flight: FlightArgs,
+        #[command(flatten)]
+        mavlink: MavlinkArgs,
+    },
+    /// Fly a local waypoint mission in PX4 offboard / ArduPilot GUIDED behind the safety
+    /// relay, once the pilot has armed.
+    Offboard(OffboardArgs),
 }
 
 #[derive(Args)]
-struct ReplayArgs {
+struct MavlinkArgs {
+    /// Flight controller: udpout:HOST:PORT, udpin:HOST:PORT or serial:DEVICE:BAUD.
+    #[arg(long)]
+    mavlink: Option<MavAddress>,
+    /// Most GPS_INPUT messages per second.
+    #[arg(long, default_value_t = 5.0, requires = "mavlink")]
+    mavlink_rate: f64,
+    /// Never send a fix older than this (capture to send).
+    #[arg(long, default_value_t = 1000, requires = "mavlink")]
+    max_fix_age_ms: u64,
+    /// GPS_INPUT gps_id (0 = GPS1).
+    #[arg(long, default_value_t = 0, requires = "mavlink")]
+    gps_id: u8,
+    /// Also send NMEA GGA/RMC to udpout:HOST:PORT or serial:DEVICE:BAUD.
+    #[arg(long, requires = "mavlink")]
+    nmea: Option<MavAddress>,
+}
+
+#[derive(Args)]
+struct OffboardArgs {
+    /// Flight controller: udpout:HOST:PORT, udpin:HOST:PORT or serial:DEVICE:BAUD.
+    #[arg(long)]
+    mavlink: MavAddress,
+    /// The flight controller's firmware.
+    #[arg(long, value_enum)]
+    autopilot: Autopilot,
+    /// Waypoints, one per line: north_m,east_m,up_m from the take-off point.
+    #[arg(long)]
+    mission: PathBuf,
+    /// Safety relay limits.
+    #[arg(long, value_enum, default_value_t)]
+    profile: Profile,
+    /// Fraction of the relay's step limit the setpoint moves per tick, in (0, 1].
+    #[arg(long, default_value_t = 0.5)]
+    speed_factor: f64,
+    /// Setpoints per second (PX4 leaves offboard below 2).
+    #[arg(long, default_value_t = 5.0)]
+    setpoint_rate: f64,
+    /// Take-off height above the arming point, metres.
+    #[arg(long, default_value_t = 1.0)]
+    takeoff_m: f64,
+    /// What to command when a safety check fails.
+    #[arg(long, value_enum, default_value_t)]
+    on_failure: OnFailure,
+    /// Hold and give up after this many seconds.
+    #[arg(long, default_value_t = 600)]
+    max_duration_s: u64,
+}
+
+#[derive(Args)]
+struct FlightArgs {
     /// This drone's id (A-Z, a-z, 0-9, '_', '-').
     #[arg(long)]
     id: DroneId,
@@ -71,7 +151,17 @@ struct ReplayArgs {
     out: PathBuf,
 }
 
-fn run(args: ReplayArgs) -> Result<(), AgentError> {
+/// Where the fixes of a flight go besides the results CSV.
+enum Output<'a> {
+    /// Nowhere.
+    Csv,
+    /// A replay's fixes to a flight controller.
+    Replay(&'a Forwarder),
+    /// Live: attitude from the flight controller, fixes back to it.
+    Live(&'a FcLink, &'a Forwarder),
+}
+
+fn run(args: &FlightArgs, output: Output<'_>) -> Result<(), AgentError> {
     let captures = match (&args.photos, &args.dji_folder) {
         (Some(csv), _) => source::load_wildnav(csv, args.images.as_deref())?,
         (None, Some(dir)) => source::load_dji_folder(dir)?,
@@ -99,19 +189,96 @@ fn run(args: ReplayArgs) -> Result<(), AgentError> {
         captures.len(),
         args.connect.join(", ")
     );
-    let rows = replay::replay(&captures, &config, |row| println!("{}", row.describe()))?;
+    let print = |row: &rows::FrameRow| println!("{}", row.describe());
+    let (rows, forward) = match output {
+        Output::Csv => (replay::replay(&captures, &config, print)?, None),
+        Output::Replay(forward) => {
+            let rows = replay::replay(&captures, &config, |row| {
+                forward.on_row(row);
+                print(row);
+            })?;
+            (rows, Some(forward))
+        }
+        Output::Live(fc, forward) => (
+            live::fly(&captures, &config, fc, forward, print)?,
+            Some(forward),
+        ),
+    };
+    if let Some(forward) = forward {
+        println!("GPS_INPUT: {:?}", forward.stats());
+    }
     rows::write_csv(&args.out, &rows)?;
     println!("wrote {}", args.out.display());
     println!("{}", rows::summary(&rows));
     Ok(())
 }
 
+/// Opens the flight controller link and the forwarder for `args`.
+fn forwarder(
+    address: &MavAddress,
+    args: &MavlinkArgs,
+) -> Result<(Arc<FcLink>, Forwarder), Box<dyn Error>> {
+    let fc = Arc::new(FcLink::open(address)?);
+    let config = ForwardConfig {
+        gate: GateConfig::new(
+            args.mavlink_rate,
+            Duration::from_millis(args.max_fix_age_ms),
+        )?,
+        gps: GpsInputConfig {
+            gps_id: args.gps_id,
+            ..GpsInputConfig::default()
+        },
+        nmea: args.nmea.clone(),
+    };
+    let forward = Forwarder::new(fc.clone(), &config)?;
+    Ok((fc, forward))
+}
+
+fn fly_offboard(args: &OffboardArgs) -> Result<(), Box<dyn Error>> {
+    let waypoints = mission::load(&args.mission)?;
+    let config = OffboardConfig {
+        speed_factor: args.speed_factor,
+        setpoint_rate_hz: args.setpoint_rate,
+        takeoff_height: Metres(args.takeoff_m),
+        on_failure: args.on_failure,
+        max_duration: Duration::from_secs(args.max_duration_s),
+        ..OffboardConfig::new(args.autopilot, args.profile)
+    };
+    config.nav_config()?;
+    let fc = FcLink::open(&args.mavlink)?;
+    println!(
+        "offboard: {} waypoints, {} on {}; waiting for the pilot to arm",
+        waypoints.len(),
+        args.autopilot,
+        args.mavlink
+    );
+    let end = offboard::run(&fc, waypoints, &config)?;
+    println!("offboard: {end:?}");
+    Ok(())
+}
+
+fn dispatch(command: Command) -> Result<(), Box<dyn Error>> {
+    match command {
+        Command::Replay { flight, mavlink } => match &mavlink.mavlink {
+            Some(address) => {
+                let (_fc, forward) = forwarder(address, &mavlink)?;
+                Ok(run(&flight, Output::Replay(&forward))?)
+            }
+            None => Ok(run(&flight, Output::Csv)?),
+        },
+        Command::Fly { flight, mavlink } => {
+            let address = mavlink.mavlink.as_ref().ok_or("fly needs --mavlink")?;
+            let (fc, forward) = forwarder(address, &mavlink)?;
+            fc.wait_for_heartbeat(Duration::from_secs(10))?;
+            Ok(run(&flight, Output::Live(&fc, &forward))?)
+        }
+        Command::Offboard(args) => fly_offboard(&args),
+    }
+}
+
 fn main() -> ExitCode {
     wildfix_agent::net::init_logging();
-    let Cli {
-        command: Command::Replay(args),
-    } = Cli::parse();
-    match run(args) {
+    match dispatch(Cli::parse().command) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");

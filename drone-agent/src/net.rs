@@ -1,6 +1,8 @@
 //! Zenoh session settings shared by the drone agent and the edge server, so both ends build
 //! their `zenoh::Config` the same way from a handful of options.
 
+use std::path::{Path, PathBuf};
+
 use serde::{Deserialize, Serialize};
 use zenoh::{Session, Wait};
 
@@ -47,6 +49,51 @@ pub struct ZenohOptions {
     pub lease_ms: Option<u64>,
     /// Longest wait between two attempts to reconnect a lost `connect` endpoint, milliseconds.
     pub reconnect_max_ms: Option<u64>,
+    /// Certificates for `tls/` endpoints (mutual TLS); `None`: plain links. With it, every
+    /// endpoint must be `tls/`, so a typo cannot silently fall back to clear text.
+    pub tls: Option<TlsFiles>,
+}
+
+/// The PEM files of one mutual-TLS identity: the site CA that signs both ends, and this
+/// end's certificate (its common name is the access-control subject) and private key.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TlsFiles {
+    /// CA certificate the other end's certificate must chain to.
+    pub root_ca: PathBuf,
+    /// This end's certificate.
+    pub cert: PathBuf,
+    /// This end's private key.
+    pub key: PathBuf,
+}
+
+impl TlsFiles {
+    /// The files `deploy/make-test-pki.sh DIR <id>` writes for `id`: `DIR/ca.crt`,
+    /// `DIR/<id>.crt`, `DIR/<id>.key`.
+    pub fn in_pki_dir(dir: &Path, id: &str) -> Self {
+        Self {
+            root_ca: dir.join("ca.crt"),
+            cert: dir.join(format!("{id}.crt")),
+            key: dir.join(format!("{id}.key")),
+        }
+    }
+
+    /// Checks that each file can be opened, so a wrong path is reported as such rather than
+    /// as a failed handshake.
+    ///
+    /// # Errors
+    /// [`AgentError::Invalid`] naming the file, what it is for and why it cannot be read.
+    pub fn check_readable(&self) -> Result<(), AgentError> {
+        for (what, path) in [
+            ("CA certificate", &self.root_ca),
+            ("certificate", &self.cert),
+            ("private key", &self.key),
+        ] {
+            std::fs::File::open(path)
+                .map_err(|e| AgentError::Invalid(format!("TLS {what} {}: {e}", path.display())))?;
+        }
+        Ok(())
+    }
 }
 
 impl Default for ZenohOptions {
@@ -58,6 +105,7 @@ impl Default for ZenohOptions {
             multicast_scouting: false,
             lease_ms: None,
             reconnect_max_ms: Some(1000),
+            tls: None,
         }
     }
 }
@@ -66,7 +114,9 @@ impl ZenohOptions {
     /// The Zenoh configuration these options describe.
     ///
     /// # Errors
-    /// [`AgentError::Zenoh`] when Zenoh refuses a value (e.g. a malformed endpoint).
+    /// [`AgentError::Zenoh`] when Zenoh refuses a value (e.g. a malformed endpoint);
+    /// [`AgentError::Invalid`] when a TLS file cannot be read or, with `tls`, an endpoint is
+    /// not `tls/`.
     pub fn to_config(&self) -> Result<zenoh::Config, AgentError> {
         let mut config = zenoh::Config::default();
         let mut set = |key: &str, value: String| {
@@ -94,6 +144,27 @@ impl ZenohOptions {
                 "connect/retry",
                 format!("{{period_init_ms:{init},period_max_ms:{max},period_increase_factor:2}}"),
             )?;
+        }
+        if let Some(tls) = &self.tls {
+            if let Some(plain) = self
+                .listen
+                .iter()
+                .chain(&self.connect)
+                .find(|e| !e.starts_with("tls/"))
+            {
+                return Err(AgentError::Invalid(format!(
+                    "endpoint {plain} is not tls/ although TLS certificates are set"
+                )));
+            }
+            tls.check_readable()?;
+            let path = |p: &Path| quoted(&p.to_string_lossy());
+            // One identity for both directions: a worker or router may also accept links.
+            set("transport/link/tls/root_ca_certificate", path(&tls.root_ca))?;
+            set("transport/link/tls/connect_certificate", path(&tls.cert))?;
+            set("transport/link/tls/connect_private_key", path(&tls.key))?;
+            set("transport/link/tls/listen_certificate", path(&tls.cert))?;
+            set("transport/link/tls/listen_private_key", path(&tls.key))?;
+            set("transport/link/tls/enable_mtls", "true".into())?;
         }
         Ok(config)
     }
@@ -127,6 +198,14 @@ pub fn free_loopback_endpoint() -> Result<String, AgentError> {
             source,
         })?;
     Ok(format!("tcp/127.0.0.1:{}", listener.port()))
+}
+
+/// [`free_loopback_endpoint`] as a `tls/` endpoint, for secured loopback tests.
+///
+/// # Errors
+/// [`AgentError::Io`] when no loopback port can be bound.
+pub fn free_loopback_tls_endpoint() -> Result<String, AgentError> {
+    free_loopback_endpoint().map(|e| e.replacen("tcp/", "tls/", 1))
 }
 
 fn quoted(s: &str) -> String {
@@ -166,5 +245,59 @@ mod tests {
             ..ZenohOptions::default()
         };
         assert!(bad.to_config().is_err());
+    }
+
+    #[test]
+    fn maps_tls_files_to_mutual_tls() {
+        let dir = std::env::temp_dir().join(format!("wildfix-net-tls-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let tls = TlsFiles::in_pki_dir(&dir, "d1");
+        for f in [&tls.root_ca, &tls.cert, &tls.key] {
+            std::fs::write(f, "pem").unwrap();
+        }
+        let options = ZenohOptions {
+            mode: Mode::Client,
+            connect: vec!["tls/localhost:7447".into()],
+            tls: Some(tls.clone()),
+            ..ZenohOptions::default()
+        };
+        let config = options.to_config().unwrap();
+        let get = |key: &str| config.get_json(key).unwrap();
+        let json = |p: &Path| format!("{:?}", p.to_string_lossy());
+        assert_eq!(
+            get("transport/link/tls/root_ca_certificate"),
+            json(&tls.root_ca)
+        );
+        assert_eq!(
+            get("transport/link/tls/connect_certificate"),
+            json(&tls.cert)
+        );
+        assert_eq!(
+            get("transport/link/tls/connect_private_key"),
+            json(&tls.key)
+        );
+        assert_eq!(
+            get("transport/link/tls/listen_certificate"),
+            json(&tls.cert)
+        );
+        assert_eq!(get("transport/link/tls/listen_private_key"), json(&tls.key));
+        assert_eq!(get("transport/link/tls/enable_mtls"), "true");
+
+        // A clear-text endpoint next to certificates is refused, not silently unencrypted.
+        let mixed = ZenohOptions {
+            listen: vec!["tcp/127.0.0.1:0".into()],
+            ..options.clone()
+        };
+        let err = mixed.to_config().unwrap_err().to_string();
+        assert!(err.contains("tcp/127.0.0.1:0 is not tls/"), "{err}");
+
+        // A missing file is named, with what it was for.
+        std::fs::remove_file(&tls.key).unwrap();
+        let err = options.to_config().unwrap_err().to_string();
+        assert!(
+            err.contains("TLS private key") && err.contains(&tls.key.display().to_string()),
+            "{err}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use wildfix_engine::geo::LatLon;
 use wildfix_protocol::{DroneId, Frame};
 
-use crate::link::EdgeLink;
+use crate::link::{EdgeLink, Routing};
 use crate::net::ZenohOptions;
 use crate::prepare::{build_frame, DEFAULT_MAX_BYTES};
 use crate::rows::FrameRow;
@@ -20,9 +20,10 @@ use crate::AgentError;
 /// When frames are captured.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Pacing {
-    /// At this rate in Hz, whatever the link does.
+    /// At this rate in Hz, whatever the link does; frames beyond the rate the coordinator
+    /// grants are skipped as "throttled" rows.
     Rate(f64),
-    /// Each frame right after the previous one was answered (benchmarks, tests).
+    /// Each frame right after the previous one was answered (benchmarks, tests); no throttling.
     Lockstep,
 }
 
@@ -77,6 +78,15 @@ impl ReplayConfig {
         }
         Ok(())
     }
+}
+
+/// The granted rate when the coordinator allows less than `hz` and the previous frame went
+/// out too recently for another one; `None` when this frame may go.
+fn throttled(routing: &Routing, hz: f64, last_sent: Option<Instant>) -> Option<f64> {
+    let granted = routing.granted_rate_hz().filter(|&g| g < hz)?;
+    // 5% slack: capture jitter must not skip frames the grant allows.
+    let early = last_sent.is_some_and(|t| t.elapsed().as_secs_f64() < 0.95 / granted);
+    early.then_some(granted)
 }
 
 /// A prepared frame waiting for the link.
@@ -147,6 +157,8 @@ pub fn replay(
 ) -> Result<Vec<FrameRow>, AgentError> {
     config.validate()?;
     let mut link = EdgeLink::new(config.link.clone(), config.timeout);
+    link.announce(&config.drone_id);
+    let routing = link.routing();
     if !link.wait_for_edge(config.wait_for_edge) {
         tracing::warn!(
             "no edge seen within {:?}; sending anyway",
@@ -213,9 +225,20 @@ pub fn replay(
                 scope.spawn(move || {
                     let start = Instant::now();
                     let period = Duration::from_secs_f64(1.0 / hz);
+                    let mut last_sent: Option<Instant> = None;
                     for (seq, capture) in (0u64..).zip(captures) {
                         let due = start + period.mul_f64(seq as f64);
                         std::thread::sleep(due.saturating_duration_since(Instant::now()));
+                        if let Some(granted) = throttled(&routing, hz, last_sent) {
+                            let _ = tx.send(FrameRow::not_sent(
+                                seq,
+                                &capture.filename,
+                                capture.truth,
+                                format!("throttled: the coordinator grants {granted:.2} Hz"),
+                            ));
+                            continue;
+                        }
+                        last_sent = Some(Instant::now());
                         let row = match prepare(seq, capture) {
                             Ok(p) => queue.push(p, config.queue_len).map(|old| {
                                 FrameRow::not_sent(

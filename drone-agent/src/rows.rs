@@ -4,7 +4,7 @@
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::Path;
-use std::time::Duration;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use wildfix_engine::geo::{Heading, LatLon, Metres};
 use wildfix_engine::report::{self, ResultRow, Summary};
@@ -25,6 +25,12 @@ pub struct FrameRow {
     pub reason: Option<String>,
     /// The edge's own time on the frame, when it answered.
     pub server: Option<LatencyBreakdown>,
+    /// The edge's position as received (with its tracked velocity), for fixes only: what
+    /// goes on to the flight controller.
+    pub position: Option<Position>,
+    /// When the frame was sent to the edge (or, for frames never sent, given up on),
+    /// microseconds since the Unix epoch: its capture time plus preparation and queueing.
+    pub sent_at_us: u64,
 }
 
 impl FrameRow {
@@ -74,6 +80,8 @@ impl FrameRow {
                         row,
                         reason: None,
                         server,
+                        position: Some(*position),
+                        sent_at_us: sent_at_us(rtt),
                     };
                 }
                 None => "rejected: position out of range".to_owned(),
@@ -108,6 +116,8 @@ impl FrameRow {
             },
             reason: Some(reason),
             server,
+            position: None,
+            sent_at_us: sent_at_us(rtt),
         }
     }
 
@@ -146,6 +156,14 @@ impl FrameRow {
     pub fn csv_fields(&self) -> Vec<String> {
         report::row_fields(&self.row)
     }
+}
+
+/// Now minus the round trip, in microseconds since the Unix epoch.
+fn sent_at_us(round_trip: Duration) -> u64 {
+    let now = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_micros() as u64);
+    now.saturating_sub(round_trip.as_micros() as u64)
 }
 
 /// Short text of a drop reason for the Reason column.

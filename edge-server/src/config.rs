@@ -21,10 +21,18 @@ pub struct ServiceConfig {
     /// Engine threads; 0 = one per CPU core.
     pub workers: usize,
     /// A frame captured longer ago than this when a worker picks it up is dropped as stale:
-    /// a position that old is of no use to the drone's navigation filter.
+    /// a position that old is of no use to the drone's navigation filter. Kept below the
+    /// agent's 2 s answer timeout, so a frame that could no longer be answered in time is
+    /// dropped with a reason instead of costing engine time for an answer nobody waits for.
     pub stale_after_ms: u64,
     /// Frames waiting for a worker at most; beyond it new frames are dropped as queue-full.
     pub queue_bound: usize,
+    /// Frames of one drone waiting at most; a newer frame pushes its oldest out (answered
+    /// queue-full), so a drone that floods cannot take the others' slots.
+    pub per_drone_queue: usize,
+    /// Frames per second this worker announces it can serve; `None`: measured (engine
+    /// threads over the median engine time).
+    pub capacity_fps: Option<f32>,
     /// Period of the status heartbeat.
     pub status_period_ms: u64,
 }
@@ -32,15 +40,17 @@ pub struct ServiceConfig {
 impl Default for ServiceConfig {
     fn default() -> Self {
         Self {
-            zenoh: ZenohOptions {
-                listen: vec!["tcp/0.0.0.0:7447".into()],
-                ..ZenohOptions::default()
-            },
+            // No endpoint by default: a standalone edge listens (`--listen`), a site worker
+            // connects to its router (`--connect`), and a default port would clash with a
+            // router on the same host.
+            zenoh: ZenohOptions::default(),
             worker_id: WorkerId::new("edge-1")
                 .unwrap_or_else(|_| unreachable!("a valid literal id")),
             workers: 0,
-            stale_after_ms: 2000,
+            stale_after_ms: 1500,
             queue_bound: 16,
+            per_drone_queue: 2,
+            capacity_fps: None,
             status_period_ms: 1000,
         }
     }
@@ -64,9 +74,22 @@ impl ServiceConfig {
     /// # Errors
     /// [`ServiceError::Config`] naming the bad value.
     pub fn validate(&self) -> Result<(), ServiceError> {
-        if self.queue_bound == 0 {
+        if self.zenoh.listen.is_empty() && self.zenoh.connect.is_empty() {
             return Err(ServiceError::Config(
-                "queue_bound must be at least 1".into(),
+                "give an endpoint to listen on (--listen tcp/0.0.0.0:7447) or a router to connect to (--connect)".into(),
+            ));
+        }
+        if self.queue_bound == 0 || self.per_drone_queue == 0 {
+            return Err(ServiceError::Config(
+                "queue_bound and per_drone_queue must be at least 1".into(),
+            ));
+        }
+        if self
+            .capacity_fps
+            .is_some_and(|c| !(c.is_finite() && c > 0.0))
+        {
+            return Err(ServiceError::Config(
+                "capacity_fps must be a positive number".into(),
             ));
         }
         if self.stale_after_ms == 0 || self.status_period_ms == 0 {
@@ -100,15 +123,18 @@ mod tests {
         let c: ServiceConfig = json5::from_str("{ worker_id: 'edge-b', zenoh: { mode: 'router', connect: ['tcp/10.0.0.1:7447'] }, queue_bound: 4 }").unwrap();
         assert_eq!(c.worker_id.as_str(), "edge-b");
         assert_eq!(c.queue_bound, 4);
-        assert_eq!(c.stale_after_ms, 2000);
+        assert_eq!(c.stale_after_ms, 1500);
         assert_eq!(c.zenoh.connect, ["tcp/10.0.0.1:7447"]);
         assert!(json5::from_str::<ServiceConfig>("{ queue: 4 }").is_err());
         assert!(json5::from_str::<ServiceConfig>("{ worker_id: 'bad id' }").is_err());
         assert!(ServiceConfig {
             queue_bound: 0,
-            ..ServiceConfig::default()
+            ..c.clone()
         }
         .validate()
         .is_err());
+        c.validate().unwrap();
+        // Neither listening nor connecting is a configuration mistake, not a silent edge.
+        assert!(ServiceConfig::default().validate().is_err());
     }
 }

@@ -5,7 +5,10 @@
 //!
 //! - [`config`]: the service's settings (JSON5 file + command-line overrides).
 //! - [`convert`]: protocol frame -> engine request, engine outcome -> protocol fix.
-//! - [`service`]: the Zenoh queryable, the engine worker pool, per-drone tracking, status.
+//! - [`service`]: the Zenoh queryables, the drone-fair queue, the engine worker pool,
+//!   per-drone tracking, status.
+//! - [`coordinator`]: the swarm coordinator (who serves which drone, how fast) and the
+//!   operators' fleet report.
 //! - [`demo`]: an edge and a drone agent in one process over loopback.
 //!
 //! See `docs/ARCHITECTURE.md` ("Edge offload over Zenoh") for the path of a frame and where
@@ -15,8 +18,11 @@
 
 pub mod config;
 pub mod convert;
+pub mod coordinator;
 pub mod demo;
 mod error;
+mod fair_queue;
 pub mod service;
+pub mod site;
 
 pub use error::ServiceError;

@@ -2,6 +2,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -16,13 +17,16 @@ use wildfix_engine::report::{self, Summary};
 use wildfix_engine::simulate::{self, SimConfig};
 use wildfix_engine::EngineError;
 
-use wildfix_agent::net::Mode;
+use wildfix_agent::net::{Mode, ZenohOptions};
 use wildfix_agent::replay::Pacing;
 use wildfix_edge::config::ServiceConfig;
+use wildfix_edge::coordinator::{self, Coordinator, CoordinatorConfig};
 use wildfix_edge::demo::{self, DemoOptions};
 use wildfix_edge::service::EdgeServer;
+use wildfix_edge::site::{self, Roster, SiteConfig};
 use wildfix_edge::ServiceError;
-use wildfix_protocol::WorkerId;
+use wildfix_protocol::{DroneId, WorkerId};
+use zenoh::Wait;
 
 #[derive(Parser)]
 #[command(
@@ -81,6 +85,27 @@ enum Command {
     Serve(ServeArgs),
     /// Edge server and drone agent in one process over loopback, on the bundled sample flight.
     Demo(DemoArgs),
+    /// Coordinate the swarm until Ctrl-C: assign drones to workers, share capacity as frame
+    /// rates, answer fleet queries.
+    Coordinate(SessionArgs),
+    /// Print the fleet as the coordinator sees it: drones, their worker, last fix, worker load.
+    Fleet {
+        #[command(flatten)]
+        session: SessionArgs,
+        /// Give up after this long without an answer, milliseconds.
+        #[arg(long, default_value_t = 3000)]
+        timeout_ms: u64,
+    },
+    /// Run a Zenoh router until Ctrl-C from a zenohd-format JSON5 file (the one `zenohd -c`
+    /// takes, e.g. from `site-config`).
+    Router {
+        /// Router configuration file.
+        #[arg(long)]
+        config: PathBuf,
+    },
+    /// Write the router configuration of a secured site: mutual TLS and per-drone,
+    /// per-worker access control.
+    SiteConfig(SiteConfigArgs),
 }
 
 #[derive(Args)]
@@ -112,6 +137,69 @@ struct ServeArgs {
     /// Frames waiting for a worker at most.
     #[arg(long)]
     queue_bound: Option<usize>,
+}
+
+/// How a coordinator or operator console joins the site.
+#[derive(Args)]
+struct SessionArgs {
+    /// JSON5 session options (mode, listen, connect, TLS); the options below override it.
+    #[arg(long)]
+    session: Option<PathBuf>,
+    /// Endpoint(s) to connect to, e.g. the site router tls/10.0.0.2:7447.
+    #[arg(long)]
+    connect: Vec<String>,
+    /// Endpoint(s) to listen on.
+    #[arg(long)]
+    listen: Vec<String>,
+    /// Zenoh role.
+    #[arg(long, value_enum)]
+    mode: Option<Mode>,
+}
+
+impl SessionArgs {
+    fn options(self) -> Result<ZenohOptions, ServiceError> {
+        let mut options = match &self.session {
+            Some(path) => {
+                let bad = |e: String| ServiceError::Config(format!("{}: {e}", path.display()));
+                let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+                json5::from_str(&text).map_err(|e| bad(e.to_string()))?
+            }
+            None => ZenohOptions::default(),
+        };
+        if !self.connect.is_empty() {
+            options.connect = self.connect;
+        }
+        if !self.listen.is_empty() {
+            options.listen = self.listen;
+        }
+        options.mode = self.mode.unwrap_or(options.mode);
+        Ok(options)
+    }
+}
+
+#[derive(Args)]
+struct SiteConfigArgs {
+    /// Drone ids (certificate common names), comma-separated.
+    #[arg(long, value_delimiter = ',', required = true)]
+    drones: Vec<DroneId>,
+    /// Edge worker ids, comma-separated.
+    #[arg(long, value_delimiter = ',', required = true)]
+    workers: Vec<WorkerId>,
+    /// Coordinator name(s).
+    #[arg(long, value_delimiter = ',')]
+    coordinator: Vec<String>,
+    /// Operator console names.
+    #[arg(long, value_delimiter = ',')]
+    operators: Vec<String>,
+    /// Folder of ca.crt, router.crt and router.key on the router's host.
+    #[arg(long)]
+    pki: PathBuf,
+    /// TLS endpoint(s) to listen on.
+    #[arg(long, default_value = "tls/0.0.0.0:7447")]
+    listen: Vec<String>,
+    /// Configuration file to write.
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Args)]
@@ -330,16 +418,80 @@ fn serve(args: ServeArgs) -> Result<(), ServiceError> {
         config.zenoh.listen.join(", "),
         config.worker_threads()
     );
-    let ctrl_c = tokio::runtime::Builder::new_current_thread()
+    wait_for_ctrl_c()?;
+    println!("stopping: answering the frames in flight");
+    server.shutdown();
+    Ok(())
+}
+
+/// Blocks until Ctrl-C or SIGTERM (systemd's and podman's stop), or until they cannot be
+/// waited for, which is reported.
+fn wait_for_ctrl_c() -> Result<(), ServiceError> {
+    let waited = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .map_err(|e| ServiceError::Config(format!("cannot wait for Ctrl-C: {e}")))?
-        .block_on(tokio::signal::ctrl_c());
-    if let Err(e) = ctrl_c {
+        .block_on(async {
+            let mut term =
+                tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+            tokio::select! {
+                r = tokio::signal::ctrl_c() => r,
+                _ = term.recv() => Ok(()),
+            }
+        });
+    if let Err(e) = waited {
         eprintln!("cannot wait for Ctrl-C ({e}); stopping");
     }
-    println!("stopping: answering the frames in flight");
-    server.shutdown();
+    Ok(())
+}
+
+fn coordinate(session: SessionArgs) -> Result<(), ServiceError> {
+    let config = CoordinatorConfig {
+        zenoh: session.options()?,
+        ..CoordinatorConfig::default()
+    };
+    let coordinator = Coordinator::start(&config)?;
+    println!("coordinator running; Ctrl-C to stop (drones keep their assignments)");
+    wait_for_ctrl_c()?;
+    coordinator.shutdown();
+    Ok(())
+}
+
+fn fleet(session: SessionArgs, timeout: Duration) -> Result<(), ServiceError> {
+    let session = session.options()?.open()?;
+    let report = coordinator::fetch_fleet(&session, timeout);
+    if let Err(e) = session.close().wait() {
+        tracing::warn!("session not closed cleanly: {e}");
+    }
+    print!("{}", coordinator::render_fleet(&report?));
+    Ok(())
+}
+
+fn run_router(config: &Path) -> Result<(), ServiceError> {
+    let router = site::run_router(site::load_router_config(config)?)?;
+    println!(
+        "router {} running {}; Ctrl-C to stop",
+        router.zid(),
+        config.display()
+    );
+    wait_for_ctrl_c()?;
+    router.close().wait().map_err(|source| ServiceError::Zenoh {
+        what: "cannot close the router",
+        source,
+    })
+}
+
+fn write_site_config(args: SiteConfigArgs) -> Result<(), ServiceError> {
+    let roster = Roster {
+        drones: args.drones,
+        workers: args.workers,
+        coordinators: args.coordinator,
+        operators: args.operators,
+    };
+    let text = SiteConfig::new(roster, args.listen, &args.pki).to_json5()?;
+    std::fs::write(&args.out, text)
+        .map_err(|e| ServiceError::Config(format!("{}: {e}", args.out.display())))?;
+    println!("wrote {}", args.out.display());
     Ok(())
 }
 
@@ -379,6 +531,13 @@ fn run(cli: Cli) -> Result<(), ServiceError> {
         Command::Localize(args) => Ok(localize(&args)?),
         Command::Serve(args) => serve(args),
         Command::Demo(args) => run_demo(args),
+        Command::Coordinate(session) => coordinate(session),
+        Command::Fleet {
+            session,
+            timeout_ms,
+        } => fleet(session, Duration::from_millis(timeout_ms)),
+        Command::Router { config } => run_router(&config),
+        Command::SiteConfig(args) => write_site_config(args),
         Command::Simulate {
             map,
             out,

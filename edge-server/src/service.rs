@@ -1,16 +1,17 @@
-//! The Zenoh side of the edge: frames arrive as queries on `wildfix/uav/*/frame`, are queued
-//! for a pool of engine threads, and each is answered exactly once, by its fix or by why
+//! The Zenoh side of the edge: frames arrive as queries on `wildfix/uav/*/frame` (drones not
+//! assigned to anyone) and `wildfix/uav/*/frame/<this worker>` (drones assigned here), wait in
+//! a queue that is fair across drones, and each is answered exactly once, by its fix or by why
 //! there is none.
 //!
-//! Threads: one dispatcher drains the queryable (decoding is cheap, so malformed frames are
+//! Threads: one dispatcher drains both queryables (decoding is cheap, so malformed frames are
 //! refused there and never take a queue slot), N workers run the engine (blocking, CPU-bound:
 //! never on an async reactor), one thread publishes the status heartbeat. Zenoh's own runtime
 //! does the networking; every call into it here is a blocking `wait()` from our threads.
 
 use std::collections::{HashMap, VecDeque};
 use std::panic::{catch_unwind, AssertUnwindSafe};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -18,24 +19,29 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use wildfix_engine::localizer::Localizer;
 use wildfix_engine::tracking::{Tracker, TrackerParams};
 use wildfix_protocol::{
-    decode_frame, encode, keys, DroneId, DropReason, EdgeStatus, Fix, FixStatus, Frame,
-    LatencyPercentiles, NoFixCode, MAX_FRAME_BYTES,
+    decode_frame, encode, keys, DroneId, DropReason, EdgeStatus, Fix, FixStatus, Frame, GeoBox,
+    GeoPoint, LatencyPercentiles, NoFixCode, MAX_FRAME_BYTES, MAX_LISTED_DRONES,
 };
-use zenoh::handlers::FifoChannelHandler;
 use zenoh::liveliness::LivelinessToken;
 use zenoh::query::{Query, Queryable};
 use zenoh::{Session, Wait};
 
 use crate::config::ServiceConfig;
 use crate::convert;
+use crate::fair_queue::{Admitted, FairQueue};
 use crate::ServiceError;
 
 /// How often the dispatcher looks up from an empty queryable to check for shutdown.
 const POLL: Duration = Duration::from_millis(50);
 /// Processed frames the latency percentiles are taken over.
 const LATENCY_WINDOW: usize = 512;
-/// A drone unseen for this long no longer counts as served, and its track is forgotten.
+/// A drone unseen for this long has its track forgotten.
 const DRONE_IDLE: Duration = Duration::from_secs(60);
+/// A drone seen within this window is listed in the heartbeat as served here: short, so a
+/// drone moved to another worker stops being listed here within a few heartbeats.
+const DRONE_ACTIVE: Duration = Duration::from_secs(5);
+/// Frames per second assumed per engine thread before any frame has been timed.
+const UNMEASURED_FPS_PER_THREAD: f32 = 2.0;
 
 /// A frame waiting for a worker, with the query to answer.
 struct Job {
@@ -53,8 +59,27 @@ struct Track {
 /// Counters behind the status heartbeat.
 #[derive(Default)]
 struct Stats {
+    /// Receipt to reply, for the latency percentiles.
     latencies_us: VecDeque<u64>,
+    /// Engine time alone, for the capacity estimate.
+    engine_us: VecDeque<u64>,
     processed: u64,
+}
+
+/// Appends to a window of the last [`LATENCY_WINDOW`] values.
+fn record(window: &mut VecDeque<u64>, d: Duration) {
+    if window.len() == LATENCY_WINDOW {
+        window.pop_front();
+    }
+    window.push_back(u64::try_from(d.as_micros()).unwrap_or(u64::MAX));
+}
+
+/// The `p` quantile of a sorted window, in milliseconds (0 when empty).
+fn quantile_ms(sorted: &[u64], p: f64) -> f32 {
+    let Some(last) = sorted.len().checked_sub(1) else {
+        return 0.0;
+    };
+    sorted[((last as f64) * p).round() as usize] as f32 / 1000.0
 }
 
 /// State the threads share.
@@ -63,7 +88,7 @@ struct Shared {
     session: Session,
     stale_after: Duration,
     stopping: AtomicBool,
-    queue_depth: AtomicUsize,
+    queue: FairQueue<Job>,
     stats: Mutex<Stats>,
     tracks: Mutex<HashMap<DroneId, Arc<Track>>>,
 }
@@ -100,10 +125,29 @@ impl EdgeServer {
         config.validate()?;
         let session = config.zenoh.open()?;
         let zenoh = |what| move |source| ServiceError::Zenoh { what, source };
-        let queryable = session
-            .declare_queryable(keys::ALL_FRAMES)
-            .wait()
-            .map_err(zenoh("cannot declare the frame queryable"))?;
+        // Both queryables feed one channel, so the dispatcher serves them in arrival order.
+        let (queries_tx, queries_rx) = mpsc::channel::<Query>();
+        let mut queryables = Vec::new();
+        for key in [
+            keys::ALL_FRAMES.to_owned(),
+            keys::frames_to(&config.worker_id),
+        ] {
+            let tx = queries_tx.clone();
+            queryables.push(
+                session
+                    .declare_queryable(key)
+                    // Any worker can answer any frame on these keys: complete queryables let a
+                    // best-matching query go to one worker instead of all of them.
+                    .complete(true)
+                    .callback(move |query| {
+                        // Only fails once the dispatcher is gone, i.e. during shutdown.
+                        let _ = tx.send(query);
+                    })
+                    .wait()
+                    .map_err(zenoh("cannot declare a frame queryable"))?,
+            );
+        }
+        drop(queries_tx);
         let token = session
             .liveliness()
             .declare_token(keys::edge(&config.worker_id))
@@ -114,12 +158,10 @@ impl EdgeServer {
             session,
             stale_after: config.stale_after(),
             stopping: AtomicBool::new(false),
-            queue_depth: AtomicUsize::new(0),
+            queue: FairQueue::new(config.per_drone_queue, config.queue_bound),
             stats: Mutex::new(Stats::default()),
             tracks: Mutex::new(HashMap::new()),
         });
-        let (jobs_tx, jobs_rx) = mpsc::sync_channel::<Job>(config.queue_bound);
-        let jobs_rx = Arc::new(Mutex::new(jobs_rx));
         let spawn = |name: String, f: Box<dyn FnOnce() + Send>| {
             std::thread::Builder::new()
                 .name(name)
@@ -128,16 +170,16 @@ impl EdgeServer {
         };
         let mut threads = Vec::new();
         for i in 0..config.worker_threads() {
-            let (shared, rx) = (shared.clone(), jobs_rx.clone());
+            let shared = shared.clone();
             threads.push(spawn(
                 format!("engine-{i}"),
-                Box::new(move || work(&shared, &rx)),
+                Box::new(move || work(&shared)),
             )?);
         }
         let dispatcher_shared = shared.clone();
         threads.push(spawn(
             "dispatch".into(),
-            Box::new(move || dispatch(&dispatcher_shared, &queryable, &jobs_tx)),
+            Box::new(move || dispatch(&dispatcher_shared, queryables, &queries_rx)),
         )?);
         let (stop_status, stop_rx) = mpsc::channel();
         let mut server = Self {
@@ -185,6 +227,7 @@ impl EdgeServer {
         StatusSource {
             shared: self.shared.clone(),
             config: self.config.clone(),
+            coverage: coverage(&self.shared.localizer),
             started: self.started,
             last: Mutex::new((self.started, 0)),
         }
@@ -234,29 +277,29 @@ impl Drop for EdgeServer {
 struct StatusSource {
     shared: Arc<Shared>,
     config: ServiceConfig,
+    coverage: GeoBox,
     started: Instant,
     last: Mutex<(Instant, u64)>,
 }
 
 impl StatusSource {
     fn status(&self) -> EdgeStatus {
-        let (processed, latency_ms) = {
+        let (processed, latency_ms, engine_p50_ms) = {
             let stats = lock(&self.shared.stats);
-            let mut sorted: Vec<u64> = stats.latencies_us.iter().copied().collect();
-            sorted.sort_unstable();
-            let pct = |p: f64| -> f32 {
-                let Some(last) = sorted.len().checked_sub(1) else {
-                    return 0.0;
-                };
-                sorted[((last as f64) * p).round() as usize] as f32 / 1000.0
+            let sorted = |w: &VecDeque<u64>| {
+                let mut v: Vec<u64> = w.iter().copied().collect();
+                v.sort_unstable();
+                v
             };
+            let total = sorted(&stats.latencies_us);
             (
                 stats.processed,
                 LatencyPercentiles {
-                    p50: pct(0.50),
-                    p95: pct(0.95),
-                    p99: pct(0.99),
+                    p50: quantile_ms(&total, 0.50),
+                    p95: quantile_ms(&total, 0.95),
+                    p99: quantile_ms(&total, 0.99),
                 },
+                quantile_ms(&sorted(&stats.engine_us), 0.50),
             )
         };
         let now = Instant::now();
@@ -271,40 +314,52 @@ impl StatusSource {
             *last = (now, processed);
             rate as f32
         };
-        let drones_served = lock(&self.shared.tracks)
-            .values()
-            .filter(|t| now.duration_since(*lock(&t.last_seen)) < DRONE_IDLE)
-            .count();
+        let threads = self.config.worker_threads() as f32;
+        let capacity_fps = self.config.capacity_fps.unwrap_or(if engine_p50_ms > 0.0 {
+            threads * 1000.0 / engine_p50_ms
+        } else {
+            threads * UNMEASURED_FPS_PER_THREAD
+        });
+        let mut drones: Vec<DroneId> = lock(&self.shared.tracks)
+            .iter()
+            .filter(|(_, t)| now.duration_since(*lock(&t.last_seen)) < DRONE_ACTIVE)
+            .map(|(id, _)| id.clone())
+            .collect();
+        drones.sort_unstable_by(|a, b| a.as_str().cmp(b.as_str()));
+        drones.truncate(MAX_LISTED_DRONES);
         EdgeStatus {
             worker_id: self.config.worker_id.clone(),
+            capacity_fps,
+            coverage: self.coverage,
             frames_per_s,
-            queue_depth: u32::try_from(self.shared.queue_depth.load(Ordering::Relaxed))
-                .unwrap_or(u32::MAX),
+            queue_depth: u32::try_from(self.shared.queue.len()).unwrap_or(u32::MAX),
             latency_ms,
-            drones_served: u32::try_from(drones_served).unwrap_or(u32::MAX),
+            drones,
             uptime_s: self.started.elapsed().as_secs(),
         }
     }
 }
 
-/// The dispatcher: takes queries off the queryable, refuses what is malformed, queues the rest.
-fn dispatch(
-    shared: &Shared,
-    queryable: &Queryable<FifoChannelHandler<Query>>,
-    jobs: &SyncSender<Job>,
-) {
+/// The dispatcher: takes queries off the queryables, refuses what is malformed, queues the rest.
+fn dispatch(shared: &Shared, queryables: Vec<Queryable<()>>, queries: &Receiver<Query>) {
     while !shared.stopping.load(Ordering::SeqCst) {
-        match queryable.recv_timeout(POLL) {
-            Ok(Some(query)) => admit(shared, query, jobs),
-            Ok(None) => {}
-            Err(e) => {
-                tracing::warn!("frame queryable closed: {e}");
-                return;
+        match queries.recv_timeout(POLL) {
+            Ok(query) => admit(shared, query),
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => {
+                tracing::warn!("frame queryables closed");
+                break;
             }
         }
     }
-    // Frames that arrived before the stop still get their one answer.
-    while let Ok(Some(query)) = queryable.try_recv() {
+    // No new frames from here on; those that arrived before the stop still get their one answer.
+    for queryable in queryables {
+        if let Err(e) = queryable.undeclare().wait() {
+            tracing::warn!("frame queryable not undeclared: {e}");
+        }
+    }
+    shared.queue.close();
+    while let Ok(query) = queries.try_recv() {
         if let Some(frame) = checked_frame(&query) {
             let fix = shutting_down(&frame, Instant::now());
             answer(shared, &query, &fix);
@@ -345,28 +400,28 @@ fn checked_frame(query: &Query) -> Option<Frame> {
     }
 }
 
-fn admit(shared: &Shared, query: Query, jobs: &SyncSender<Job>) {
+fn admit(shared: &Shared, query: Query) {
     let received = Instant::now();
     let Some(frame) = checked_frame(&query) else {
         return;
     };
-    shared.queue_depth.fetch_add(1, Ordering::SeqCst);
-    match jobs.try_send(Job {
+    let drone = frame.drone_id.clone();
+    let job = Job {
         query,
         frame,
         received,
-    }) {
-        Ok(()) => {}
-        Err(TrySendError::Full(job) | TrySendError::Disconnected(job)) => {
-            shared.queue_depth.fetch_sub(1, Ordering::SeqCst);
-            let fix = convert::dropped(
-                &job.frame,
-                DropReason::QueueFull,
-                convert::latency(Duration::ZERO, None, received.elapsed()),
-            );
-            answer(shared, &job.query, &fix);
-        }
-    }
+    };
+    let refused = match shared.queue.push(&drone, job) {
+        Admitted::Queued => return,
+        // The drone's own older frame made way: a newer position is worth more to it.
+        Admitted::Displaced(old) | Admitted::Full(old) => old,
+    };
+    let fix = convert::dropped(
+        &refused.frame,
+        DropReason::QueueFull,
+        convert::latency(refused.received.elapsed(), None, refused.received.elapsed()),
+    );
+    answer(shared, &refused.query, &fix);
 }
 
 fn shutting_down(frame: &Frame, received: Instant) -> Fix {
@@ -381,12 +436,22 @@ fn shutting_down(frame: &Frame, received: Instant) -> Fix {
     }
 }
 
-/// An engine thread: runs queued frames until the dispatcher is gone.
-fn work(shared: &Shared, jobs: &Mutex<Receiver<Job>>) {
-    loop {
-        let job = lock(jobs).recv();
-        let Ok(job) = job else { return };
-        shared.queue_depth.fetch_sub(1, Ordering::SeqCst);
+/// The part of the map this worker's engine holds.
+fn coverage(localizer: &Localizer) -> GeoBox {
+    let (nw, se) = localizer.index().map.bounds();
+    let point = |p: wildfix_engine::geo::LatLon| GeoPoint {
+        lat_deg: p.lat_deg(),
+        lon_deg: p.lon_deg(),
+    };
+    GeoBox {
+        north_west: point(nw),
+        south_east: point(se),
+    }
+}
+
+/// An engine thread: runs queued frames until the queue is closed and empty.
+fn work(shared: &Shared) {
+    while let Some(job) = shared.queue.pop() {
         let fix = process(shared, job.frame, job.received);
         answer(shared, &job.query, &fix);
     }
@@ -433,12 +498,8 @@ fn process(shared: &Shared, frame: Frame, received: Instant) -> Fix {
     {
         let mut stats = lock(&shared.stats);
         stats.processed += 1;
-        if stats.latencies_us.len() == LATENCY_WINDOW {
-            stats.latencies_us.pop_front();
-        }
-        stats
-            .latencies_us
-            .push_back(u64::try_from(total.as_micros()).unwrap_or(u64::MAX));
+        record(&mut stats.latencies_us, total);
+        record(&mut stats.engine_us, total.saturating_sub(queued));
     }
     Fix {
         drone_id,

@@ -103,6 +103,16 @@ pub enum ProtocolError {
         /// The limit.
         max: usize,
     },
+    /// A list holds more entries than allowed.
+    #[error("{field} has {len} entries, over the limit of {max}")]
+    TooMany {
+        /// The field.
+        field: &'static str,
+        /// How many entries it has.
+        len: usize,
+        /// The limit.
+        max: usize,
+    },
     /// The frame's image payload is not an acceptable JPEG header.
     #[error("bad JPEG: {0}")]
     Jpeg(#[from] crate::jpeg::JpegError),
@@ -179,6 +189,22 @@ pub(crate) fn check_f32(
 ) -> Result<(), ProtocolError> {
     let v = value;
     check_f64(field, f64::from(value), |_| ok(v), expected)
+}
+
+/// Refuse lists longer than `max` entries.
+pub(crate) fn check_len<T>(
+    field: &'static str,
+    items: &[T],
+    max: usize,
+) -> Result<(), ProtocolError> {
+    if items.len() > max {
+        return Err(ProtocolError::TooMany {
+            field,
+            len: items.len(),
+            max,
+        });
+    }
+    Ok(())
 }
 
 /// Refuse free text longer than `max` bytes.

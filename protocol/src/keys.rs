@@ -2,11 +2,18 @@
 //!
 //! | key | what travels on it |
 //! | --- | --- |
-//! | `wildfix/uav/<drone>/frame` | [`crate::Frame`] as a Zenoh query; the reply is the [`crate::Fix`] |
+//! | `wildfix/uav/<drone>/frame` | [`crate::Frame`] as a Zenoh query to any worker; the reply is the [`crate::Fix`] |
+//! | `wildfix/uav/<drone>/frame/<worker>` | the same, to the worker the drone is assigned to |
 //! | `wildfix/uav/<drone>/fix` | [`crate::Fix`] published for observers |
 //! | `wildfix/uav/<drone>/assignment` | [`crate::Assignment`] from the coordinator |
+//! | `wildfix/uav/<drone>/presence` | a drone's liveliness token while it flies |
 //! | `wildfix/edge/<worker>` | a worker's liveliness token |
 //! | `wildfix/edge/<worker>/status` | [`crate::EdgeStatus`] heartbeats |
+//! | `wildfix/coordinator` | the coordinator's liveliness token |
+//! | `wildfix/coordinator/fleet` | queryable: the [`crate::FleetReport`] |
+//!
+//! Every per-drone key starts `wildfix/uav/<drone>/`, so access control can give a drone
+//! exactly its own keys.
 //!
 //! Builders take validated ids, so the result is always a concrete key with no
 //! wildcards; parsers accept only these exact shapes.
@@ -16,8 +23,16 @@ use crate::{DroneId, WorkerId};
 
 /// First chunk of every wildfix key.
 pub const ROOT: &str = "wildfix";
-/// What the edge server's queryable declares: frames from any drone.
+/// What every edge worker's queryable declares: frames from any unassigned drone.
 pub const ALL_FRAMES: &str = "wildfix/uav/*/frame";
+/// Presence tokens of every drone.
+pub const ALL_PRESENCE: &str = "wildfix/uav/*/presence";
+/// Assignments of every drone.
+pub const ALL_ASSIGNMENTS: &str = "wildfix/uav/*/assignment";
+/// The coordinator's liveliness token.
+pub const COORDINATOR: &str = "wildfix/coordinator";
+/// The coordinator's queryable for the [`crate::FleetReport`].
+pub const FLEET: &str = "wildfix/coordinator/fleet";
 /// Fixes for every drone, for observers.
 pub const ALL_FIXES: &str = "wildfix/uav/*/fix";
 /// Liveliness tokens of every edge worker.
@@ -34,6 +49,8 @@ pub enum UavChannel {
     Fix,
     /// `.../assignment`: worker assignments.
     Assignment,
+    /// `.../presence`: the drone's liveliness token.
+    Presence,
 }
 
 impl UavChannel {
@@ -43,6 +60,7 @@ impl UavChannel {
             Self::Frame => "frame",
             Self::Fix => "fix",
             Self::Assignment => "assignment",
+            Self::Presence => "presence",
         }
     }
 }
@@ -76,6 +94,22 @@ pub fn assignment(drone: &DroneId) -> String {
     uav(drone, UavChannel::Assignment)
 }
 
+/// `wildfix/uav/<drone>/presence`: the drone's liveliness token while it flies.
+pub fn presence(drone: &DroneId) -> String {
+    uav(drone, UavChannel::Presence)
+}
+
+/// `wildfix/uav/<drone>/frame/<worker>`: frames of a drone to the worker it is assigned to.
+pub fn frame_to(drone: &DroneId, worker: &WorkerId) -> String {
+    format!("{}/{worker}", frame(drone))
+}
+
+/// `wildfix/uav/*/frame/<worker>`: what a worker's second queryable declares, for the drones
+/// assigned to it.
+pub fn frames_to(worker: &WorkerId) -> String {
+    format!("{ALL_FRAMES}/{worker}")
+}
+
 /// `wildfix/edge/<worker>`: the worker's liveliness token.
 pub fn edge(worker: &WorkerId) -> String {
     format!("{ROOT}/edge/{worker}")
@@ -106,21 +140,39 @@ pub fn parse_uav_key(key: &str) -> Result<(DroneId, UavChannel), ProtocolError> 
         "frame" => UavChannel::Frame,
         "fix" => UavChannel::Fix,
         "assignment" => UavChannel::Assignment,
-        _ => return Err(bad("unknown channel (expected frame, fix or assignment)")),
+        "presence" => UavChannel::Presence,
+        _ => {
+            return Err(bad(
+                "unknown channel (expected frame, fix, assignment or presence)",
+            ))
+        }
     };
     Ok((DroneId::new(id)?, channel))
 }
 
-/// The drone id from a concrete `wildfix/uav/<drone>/frame` key: what the edge
-/// server's queryable needs for each incoming query.
-pub fn drone_id_from_frame_key(key: &str) -> Result<DroneId, ProtocolError> {
-    match parse_uav_key(key)? {
-        (id, UavChannel::Frame) => Ok(id),
+/// The drone id and, when addressed to one, the worker of a concrete
+/// `wildfix/uav/<drone>/frame[/<worker>]` key: what a worker's queryables need for each query.
+pub fn parse_frame_key(key: &str) -> Result<(DroneId, Option<WorkerId>), ProtocolError> {
+    let (head, worker) = match key.strip_prefix(ROOT).and_then(|k| k.strip_prefix("/uav/")) {
+        // `<drone>/frame/<worker>`: split off the worker, if there are four chunks.
+        Some(rest) if rest.split('/').count() == 3 => match key.rsplit_once('/') {
+            Some((head, worker)) => (head, Some(WorkerId::new(worker)?)),
+            None => (key, None),
+        },
+        _ => (key, None),
+    };
+    match parse_uav_key(head)? {
+        (id, UavChannel::Frame) => Ok((id, worker)),
         _ => Err(ProtocolError::InvalidKey {
             key: echo(key),
             reason: "not a frame key",
         }),
     }
+}
+
+/// The drone id of a concrete `wildfix/uav/<drone>/frame[/<worker>]` key.
+pub fn drone_id_from_frame_key(key: &str) -> Result<DroneId, ProtocolError> {
+    parse_frame_key(key).map(|(id, _)| id)
 }
 
 /// Split a concrete `wildfix/edge/<worker>[/status]` key into its worker id and channel.
@@ -165,6 +217,12 @@ mod tests {
         assert_eq!(assignment(&drone()), "wildfix/uav/m30t-07/assignment");
         assert_eq!(edge(&worker()), "wildfix/edge/edge-a1");
         assert_eq!(edge_status(&worker()), "wildfix/edge/edge-a1/status");
+        assert_eq!(presence(&drone()), "wildfix/uav/m30t-07/presence");
+        assert_eq!(
+            frame_to(&drone(), &worker()),
+            "wildfix/uav/m30t-07/frame/edge-a1"
+        );
+        assert_eq!(frames_to(&worker()), "wildfix/uav/*/frame/edge-a1");
     }
 
     #[test]
@@ -181,10 +239,28 @@ mod tests {
 
     #[test]
     fn parses_round_trip() {
-        for ch in [UavChannel::Frame, UavChannel::Fix, UavChannel::Assignment] {
+        for ch in [
+            UavChannel::Frame,
+            UavChannel::Fix,
+            UavChannel::Assignment,
+            UavChannel::Presence,
+        ] {
             assert_eq!(parse_uav_key(&uav(&drone(), ch)).unwrap(), (drone(), ch));
         }
         assert_eq!(drone_id_from_frame_key(&frame(&drone())).unwrap(), drone());
+        assert_eq!(
+            parse_frame_key(&frame_to(&drone(), &worker())).unwrap(),
+            (drone(), Some(worker()))
+        );
+        assert_eq!(parse_frame_key(&frame(&drone())).unwrap(), (drone(), None));
+        for key in [
+            "wildfix/uav/m30t-07/fix/edge-a1",
+            "wildfix/uav/m30t-07/frame/edge a1",
+            "wildfix/uav/m30t-07/frame/*",
+            "wildfix/uav/m30t-07/frame/a/b",
+        ] {
+            assert!(parse_frame_key(key).is_err(), "{key:?}");
+        }
         assert_eq!(
             parse_edge_key(&edge(&worker())).unwrap(),
             (worker(), EdgeChannel::Liveliness)
@@ -202,7 +278,6 @@ mod tests {
             "wildfix",
             "wildfix/uav",
             "wildfix/uav/m30t-07",
-            "wildfix/uav/m30t-07/frame/extra",
             "wildfix/uav/m30t-07/frame/",
             "/wildfix/uav/m30t-07/frame",
             "other/uav/m30t-07/frame",
@@ -219,6 +294,8 @@ mod tests {
             assert!(parse_uav_key(key).is_err(), "{key:?}");
             assert!(drone_id_from_frame_key(key).is_err(), "{key:?}");
         }
+        // A worker chunk makes a frame key, never another channel's key.
+        assert!(parse_uav_key("wildfix/uav/m30t-07/frame/edge-a1").is_err());
         assert!(matches!(
             drone_id_from_frame_key("wildfix/uav/m30t-07/fix"),
             Err(ProtocolError::InvalidKey {

@@ -3,11 +3,12 @@
 //!
 //! - [`Frame`] (drone -> edge): a JPEG with the attitude and altitude it was taken at.
 //! - [`Fix`] (edge -> drone): a position, or why there is none.
-//! - [`EdgeStatus`]: an edge worker's heartbeat; [`Assignment`]: coordinator -> drone.
+//! - [`EdgeStatus`]: an edge worker's heartbeat; [`Assignment`]: coordinator -> drone;
+//!   [`FleetReport`]: the coordinator's view, for operators.
 //! - [`keys`]: the Zenoh key expressions they travel on.
 //!
 //! [`encode`] validates and writes a message; [`decode_frame`], [`decode_fix`],
-//! [`decode_status`] and [`decode_assignment`] are the trust boundary: they
+//! [`decode_status`], [`decode_assignment`] and [`decode_fleet`] are the trust boundary: they
 //! refuse oversized, malformed, out-of-range or wrong-version input with a
 //! [`ProtocolError`] saying why, and never panic. See [`wire`] for the layout.
 #![deny(missing_docs)]
@@ -15,6 +16,7 @@
 
 mod error;
 mod fix;
+mod fleet;
 mod frame;
 mod ids;
 pub mod jpeg;
@@ -28,14 +30,16 @@ pub use fix::{
     DropReason, Fix, FixStatus, LatencyBreakdown, NoFixCode, Position, Velocity, MAX_REASON_BYTES,
     MAX_SPEED_MPS,
 };
+pub use fleet::{DroneSummary, FleetReport, LastFix, MAX_LISTED_WORKERS};
 pub use frame::{
     Altitude, AltitudeSource, Attitude, Frame, PositionPrior, MAX_ALTITUDE_AGL_M, MAX_IMAGE_PIXELS,
     MAX_IMAGE_SIDE, MAX_PRIOR_RADIUS_M,
 };
 pub use ids::{DroneId, WorkerId, MAX_ID_LEN};
-pub use status::{Assignment, EdgeStatus, LatencyPercentiles, MAX_ASSIGNED_FPS};
-pub use units::{Degrees, GeoPoint, Metres};
+pub use status::{Assignment, EdgeStatus, LatencyPercentiles, MAX_ASSIGNED_FPS, MAX_LISTED_DRONES};
+pub use units::{Degrees, GeoBox, GeoPoint, Metres};
 pub use wire::{
-    decode, decode_assignment, decode_fix, decode_frame, decode_status, encode, Message,
-    MessageKind, MAX_FRAME_BYTES, MAX_SMALL_MESSAGE_BYTES, PROTOCOL_VERSION,
+    decode, decode_assignment, decode_fix, decode_fleet, decode_frame, decode_status, encode,
+    Message, MessageKind, MAX_FLEET_BYTES, MAX_FRAME_BYTES, MAX_SMALL_MESSAGE_BYTES,
+    PROTOCOL_VERSION,
 };

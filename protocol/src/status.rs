@@ -3,25 +3,33 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{check_f32, ProtocolError};
-use crate::{DroneId, WorkerId};
+use crate::error::{check_f32, check_len, ProtocolError};
+use crate::{DroneId, GeoBox, WorkerId};
 
 /// Highest frame rate an [`Assignment`] may grant, in frames per second.
 pub const MAX_ASSIGNED_FPS: f32 = 120.0;
+/// Most drones one heartbeat lists; keeps a status message far below the small-message limit.
+pub const MAX_LISTED_DRONES: usize = 512;
 
 /// Heartbeat an edge worker publishes on [`crate::keys::edge_status`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EdgeStatus {
     /// Which worker.
     pub worker_id: WorkerId,
+    /// Frames per second it can serve: engine threads over the recent median engine time
+    /// (or the configured figure). The coordinator shares this among the drones it assigns.
+    pub capacity_fps: f32,
+    /// The part of the map it holds; drones over it are assigned here first.
+    pub coverage: GeoBox,
     /// Frames processed per second, recent average.
     pub frames_per_s: f32,
     /// Frames waiting in the queue now.
     pub queue_depth: u32,
     /// Recent end-to-end latency percentiles.
     pub latency_ms: LatencyPercentiles,
-    /// Distinct drones served recently.
-    pub drones_served: u32,
+    /// Drones served recently (at most [`MAX_LISTED_DRONES`]): what a restarted
+    /// coordinator rebuilds its assignments from.
+    pub drones: Vec<DroneId>,
     /// Seconds since the worker started.
     pub uptime_s: u64,
 }
@@ -38,9 +46,13 @@ pub struct LatencyPercentiles {
 }
 
 impl EdgeStatus {
-    /// Check that every rate and latency is finite and non-negative. [`crate::encode`] calls this.
+    /// Check that every rate and latency is finite and non-negative, the coverage box is
+    /// ordered and the drone list is bounded. [`crate::encode`] calls this.
     pub fn validate(&self) -> Result<(), ProtocolError> {
         let non_negative = |v: f32| v >= 0.0;
+        check_f32("capacity_fps", self.capacity_fps, non_negative, ">= 0")?;
+        self.coverage.check("coverage")?;
+        check_len("drones", &self.drones, MAX_LISTED_DRONES)?;
         check_f32("frames_per_s", self.frames_per_s, non_negative, ">= 0")?;
         check_f32("latency_ms.p50", self.latency_ms.p50, non_negative, ">= 0")?;
         check_f32("latency_ms.p95", self.latency_ms.p95, non_negative, ">= 0")?;
@@ -54,8 +66,9 @@ impl EdgeStatus {
 pub struct Assignment {
     /// The drone being assigned.
     pub drone_id: DroneId,
-    /// The worker it should use.
-    pub worker_id: WorkerId,
+    /// The worker it should use ([`crate::keys::frame_to`]); `None`: any worker
+    /// ([`crate::keys::frame`]), when no live worker is known to cover it.
+    pub worker_id: Option<WorkerId>,
     /// Frames per second it may send, in (0, [`MAX_ASSIGNED_FPS`]].
     pub max_frame_rate_hz: f32,
 }
@@ -80,6 +93,17 @@ pub(crate) mod tests {
     pub(crate) fn sample_status() -> EdgeStatus {
         EdgeStatus {
             worker_id: WorkerId::new("edge-a1").unwrap(),
+            capacity_fps: 20.0,
+            coverage: GeoBox {
+                north_west: crate::GeoPoint {
+                    lat_deg: 60.41,
+                    lon_deg: 22.44,
+                },
+                south_east: crate::GeoPoint {
+                    lat_deg: 60.40,
+                    lon_deg: 22.46,
+                },
+            },
             frames_per_s: 14.5,
             queue_depth: 3,
             latency_ms: LatencyPercentiles {
@@ -87,7 +111,7 @@ pub(crate) mod tests {
                 p95: 61.5,
                 p99: 90.2,
             },
-            drones_served: 4,
+            drones: vec![DroneId::new("m30t-07").unwrap()],
             uptime_s: 86_400,
         }
     }
@@ -96,7 +120,7 @@ pub(crate) mod tests {
     pub(crate) fn sample_assignment() -> Assignment {
         Assignment {
             drone_id: DroneId::new("m30t-07").unwrap(),
-            worker_id: WorkerId::new("edge-a1").unwrap(),
+            worker_id: Some(WorkerId::new("edge-a1").unwrap()),
             max_frame_rate_hz: 5.0,
         }
     }
@@ -114,6 +138,18 @@ pub(crate) mod tests {
         );
         let mut s = sample_status();
         s.frames_per_s = -1.0;
+        assert!(s.validate().is_err());
+        let mut s = sample_status();
+        s.drones = vec![DroneId::new("d").unwrap(); MAX_LISTED_DRONES + 1];
+        assert!(matches!(
+            s.validate(),
+            Err(ProtocolError::TooMany {
+                field: "drones",
+                ..
+            })
+        ));
+        let mut s = sample_status();
+        std::mem::swap(&mut s.coverage.north_west, &mut s.coverage.south_east);
         assert!(s.validate().is_err());
     }
 

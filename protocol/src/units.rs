@@ -50,6 +50,37 @@ impl GeoPoint {
     }
 }
 
+/// A latitude/longitude box: the part of the map an edge worker holds.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct GeoBox {
+    /// North-west corner (largest latitude, smallest longitude).
+    pub north_west: GeoPoint,
+    /// South-east corner (smallest latitude, largest longitude).
+    pub south_east: GeoPoint,
+}
+
+impl GeoBox {
+    /// Whether `p` lies inside the box, edges included.
+    pub fn contains(&self, p: GeoPoint) -> bool {
+        (self.south_east.lat_deg..=self.north_west.lat_deg).contains(&p.lat_deg)
+            && (self.north_west.lon_deg..=self.south_east.lon_deg).contains(&p.lon_deg)
+    }
+
+    /// Check both corners and that north-west is north and west of south-east.
+    pub(crate) fn check(&self, field: &'static str) -> Result<(), ProtocolError> {
+        self.north_west.check(field, field)?;
+        self.south_east.check(field, field)?;
+        let ordered = self.north_west.lat_deg >= self.south_east.lat_deg
+            && self.north_west.lon_deg <= self.south_east.lon_deg;
+        check_f64(
+            field,
+            self.north_west.lat_deg - self.south_east.lat_deg,
+            |_| ordered,
+            "north-west corner north and west of the south-east corner",
+        )
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -87,5 +118,37 @@ mod tests {
             ok(0.0, f64::INFINITY),
             Err(ProtocolError::NotFinite { field: "lon_deg" })
         ));
+    }
+
+    #[test]
+    fn geobox_contains_and_checks_order() {
+        let b = GeoBox {
+            north_west: GeoPoint {
+                lat_deg: 60.41,
+                lon_deg: 22.44,
+            },
+            south_east: GeoPoint {
+                lat_deg: 60.40,
+                lon_deg: 22.46,
+            },
+        };
+        b.check("coverage").unwrap();
+        assert!(b.contains(GeoPoint {
+            lat_deg: 60.405,
+            lon_deg: 22.45
+        }));
+        assert!(!b.contains(GeoPoint {
+            lat_deg: 60.42,
+            lon_deg: 22.45
+        }));
+        assert!(!b.contains(GeoPoint {
+            lat_deg: 60.405,
+            lon_deg: 22.47
+        }));
+        let flipped = GeoBox {
+            north_west: b.south_east,
+            south_east: b.north_west,
+        };
+        assert!(flipped.check("coverage").is_err());
     }
 }

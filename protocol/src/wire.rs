@@ -18,18 +18,20 @@ use std::fmt;
 use serde::de::DeserializeOwned;
 use serde::Serialize;
 
-use crate::{Assignment, EdgeStatus, Fix, Frame, ProtocolError};
+use crate::{Assignment, EdgeStatus, Fix, FleetReport, Frame, ProtocolError};
 
 /// Version of this wire format; bump on any incompatible change to a message.
-pub const PROTOCOL_VERSION: u16 = 1;
+pub const PROTOCOL_VERSION: u16 = 2;
 /// First two bytes of every message.
 pub const MAGIC: [u8; 2] = *b"WF";
 /// Length of the envelope before the postcard body.
 pub const HEADER_LEN: usize = 5;
 /// Largest encoded [`Frame`]: room for a high-quality 12 MP JPEG.
 pub const MAX_FRAME_BYTES: usize = 4 * 1024 * 1024;
-/// Largest encoded message of any other kind; they are all tiny.
+/// Largest encoded message of any other kind but the fleet report; they are all tiny.
 pub const MAX_SMALL_MESSAGE_BYTES: usize = 64 * 1024;
+/// Largest encoded [`FleetReport`]: a full drone and worker list, each drone ~100 bytes.
+pub const MAX_FLEET_BYTES: usize = 512 * 1024;
 
 /// What an envelope says its body is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -43,6 +45,8 @@ pub enum MessageKind {
     Status = 3,
     /// [`Assignment`].
     Assignment = 4,
+    /// [`FleetReport`].
+    Fleet = 5,
 }
 
 impl MessageKind {
@@ -53,6 +57,7 @@ impl MessageKind {
             2 => Some(Self::Fix),
             3 => Some(Self::Status),
             4 => Some(Self::Assignment),
+            5 => Some(Self::Fleet),
             _ => None,
         }
     }
@@ -62,6 +67,7 @@ impl MessageKind {
         match self {
             Self::Frame => MAX_FRAME_BYTES,
             Self::Fix | Self::Status | Self::Assignment => MAX_SMALL_MESSAGE_BYTES,
+            Self::Fleet => MAX_FLEET_BYTES,
         }
     }
 }
@@ -73,6 +79,7 @@ impl fmt::Display for MessageKind {
             Self::Fix => "fix",
             Self::Status => "status",
             Self::Assignment => "assignment",
+            Self::Fleet => "fleet",
         })
     }
 }
@@ -84,9 +91,11 @@ mod sealed {
     impl Sealed for crate::Fix {}
     impl Sealed for crate::EdgeStatus {}
     impl Sealed for crate::Assignment {}
+    impl Sealed for crate::FleetReport {}
 }
 
-/// A top-level wire message: [`Frame`], [`Fix`], [`EdgeStatus`] or [`Assignment`].
+/// A top-level wire message: [`Frame`], [`Fix`], [`EdgeStatus`], [`Assignment`] or
+/// [`FleetReport`].
 pub trait Message: Serialize + DeserializeOwned + sealed::Sealed {
     /// The envelope's kind byte for this message.
     const KIND: MessageKind;
@@ -128,6 +137,16 @@ impl Message for Assignment {
     const KIND: MessageKind = MessageKind::Assignment;
     fn validate(&self) -> Result<(), ProtocolError> {
         Assignment::validate(self)
+    }
+}
+
+impl Message for FleetReport {
+    const KIND: MessageKind = MessageKind::Fleet;
+    fn validate(&self) -> Result<(), ProtocolError> {
+        FleetReport::validate(self)
+    }
+    fn size_hint(&self) -> usize {
+        256 * (self.workers.len() + self.drones.len()) + 64
     }
 }
 
@@ -229,6 +248,11 @@ pub fn decode_assignment(bytes: &[u8]) -> Result<Assignment, ProtocolError> {
     decode(bytes)
 }
 
+/// Decode a [`FleetReport`].
+pub fn decode_fleet(bytes: &[u8]) -> Result<FleetReport, ProtocolError> {
+    decode(bytes)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -257,12 +281,14 @@ mod tests {
         assert_eq!(decode_status(&encode(&status).unwrap()).unwrap(), status);
         let a = sample_assignment();
         assert_eq!(decode_assignment(&encode(&a).unwrap()).unwrap(), a);
+        let fleet = crate::fleet::tests::sample_fleet();
+        assert_eq!(decode_fleet(&encode(&fleet).unwrap()).unwrap(), fleet);
     }
 
     #[test]
     fn envelope_layout() {
         let bytes = encode(&sample_status()).unwrap();
-        assert_eq!(&bytes[..HEADER_LEN], &[b'W', b'F', 0, 1, 3]);
+        assert_eq!(&bytes[..HEADER_LEN], &[b'W', b'F', 0, 2, 3]);
         let frame = sample_frame();
         let bytes = encode(&frame).unwrap();
         assert_eq!(bytes[4], MessageKind::Frame as u8);
@@ -314,7 +340,7 @@ mod tests {
     #[test]
     fn version_mismatch_detected_before_body() {
         let mut bytes = encode(&sample_fix()).unwrap();
-        bytes[2..4].copy_from_slice(&2u16.to_be_bytes());
+        bytes[2..4].copy_from_slice(&1u16.to_be_bytes());
         // Garbage body: must not matter, the version is checked first.
         bytes.truncate(HEADER_LEN);
         bytes.extend_from_slice(&[0xFF; 7]);
@@ -322,13 +348,13 @@ mod tests {
         assert_eq!(
             err,
             ProtocolError::VersionMismatch {
-                got: 2,
+                got: 1,
                 expected: PROTOCOL_VERSION
             }
         );
         assert_eq!(
             err.to_string(),
-            "protocol version mismatch: got v2, this side speaks v1"
+            "protocol version mismatch: got v1, this side speaks v2"
         );
     }
 
@@ -465,10 +491,12 @@ mod proptests {
         let _ = decode_fix(bytes);
         let _ = decode_status(bytes);
         let _ = decode_assignment(bytes);
+        let _ = decode_fleet(bytes);
         let _ = crate::jpeg::parse_header(bytes);
         if let Ok(key) = std::str::from_utf8(bytes) {
             let _ = crate::keys::parse_uav_key(key);
             let _ = crate::keys::parse_edge_key(key);
+            let _ = crate::keys::parse_frame_key(key);
         }
     }
 
@@ -571,10 +599,11 @@ mod proptests {
         // Random bytes almost never pass the envelope; these reach postcard and validation.
         #[test]
         fn arbitrary_bodies_never_panic(
-            kind in 0u8..=5,
+            kind in 0u8..=6,
             body in prop::collection::vec(any::<u8>(), 0..2048),
         ) {
-            let mut bytes = vec![MAGIC[0], MAGIC[1], 0, 1, kind];
+            let [v0, v1] = PROTOCOL_VERSION.to_be_bytes();
+            let mut bytes = vec![MAGIC[0], MAGIC[1], v0, v1, kind];
             bytes.extend(body);
             decode_all(&bytes);
         }

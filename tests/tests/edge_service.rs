@@ -185,7 +185,7 @@ fn flight_over_zenoh_localizes_like_the_engine() {
         .expect("a status within 3 s");
     let status = decode_status(&status.payload().to_bytes()).expect("status decodes");
     assert_eq!(status.worker_id.as_str(), "edge-a");
-    assert_eq!(status.drones_served, 1);
+    assert_eq!(status.drones.len(), 1);
     assert!(
         status.latency_ms.p50 > 0.0 && status.latency_ms.p99 >= status.latency_ms.p50,
         "{status:?}"

@@ -1,0 +1,82 @@
+//! The swarm end to end: the CI-sized load run of `loadtest` (router, two worker processes, the
+//! coordinator, eight drones through the router at 1 Hz for 30 s) with every fault injected,
+//! checked from its JSON summary.
+
+use std::process::Command;
+
+use serde_json::Value;
+
+#[test]
+fn ci_sized_load_run_survives_every_fault() {
+    let work = tempfile::tempdir().expect("temp dir");
+    let out = Command::new(env!("CARGO_BIN_EXE_loadtest"))
+        .args([
+            "--drones",
+            "8",
+            "--workers",
+            "2",
+            "--rate",
+            "1",
+            "--seconds",
+            "30",
+            "--faults",
+            "flood@4,rogue@6,kill-worker@12,kill-coordinator@16,restart-router@22",
+            "--work-dir",
+        ])
+        .arg(work.path())
+        .output()
+        .expect("loadtest runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    println!("{stdout}");
+    let last = stdout.lines().last().unwrap_or_default();
+    let r: Value = serde_json::from_str(last).unwrap_or_else(|e| {
+        panic!(
+            "last line is not the JSON summary ({e}); stderr:\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        )
+    });
+    assert!(out.status.success(), "loadtest failed: {last}");
+    let n = |k: &str| {
+        r[k].as_f64()
+            .unwrap_or_else(|| panic!("{k} missing in {last}"))
+    };
+    let fault = |f: &str, k: &str| r["faults"][f][k].as_f64();
+
+    // Every frame ends as a row; none is silently lost, none is a confident wrong fix.
+    assert_eq!(n("unanswered"), 0.0);
+    assert_eq!(n("frames_captured"), 8.0 * 30.0);
+    assert_eq!(
+        n("frames_sent") + n("throttled") + n("dropped") - edge_drops(&r),
+        n("frames_captured"),
+        "{last}"
+    );
+    assert_eq!(n("wrong"), 0.0, "{last}");
+    assert!(n("fixes") >= 30.0, "{last}");
+    assert!(n("mae_m") < 5.0, "{last}");
+
+    // A dead worker's drones are told another worker within 2 s.
+    let reassigned = fault("kill_worker", "reassigned_max_ms").expect("reassignment measured");
+    assert!(reassigned < 2000.0, "{last}");
+    // A new coordinator rebuilds its view and keeps who serves whom.
+    assert!(
+        fault("kill_coordinator", "view_rebuilt_ms").is_some(),
+        "{last}"
+    );
+    assert!(
+        fault("kill_coordinator", "drones_moved").unwrap_or(99.0) <= 1.0,
+        "{last}"
+    );
+    // Everyone is back after the router restarts.
+    assert!(fault("restart_router", "site_back_ms").is_some(), "{last}");
+    // Every malformed frame is refused with a reason; every flooded frame gets an answer.
+    assert_eq!(
+        fault("rogue", "refused_with_reason"),
+        fault("rogue", "sent")
+    );
+    assert_eq!(fault("flood", "answered"), fault("flood", "sent"));
+}
+
+/// Frames the edge dropped after they were sent (counted in both `frames_sent` and `dropped`).
+fn edge_drops(r: &Value) -> f64 {
+    r["edge_dropped"].as_f64().unwrap_or(0.0)
+}
