@@ -19,7 +19,7 @@ use wildfix_agent::autopilot::safety::Profile;
 use wildfix_agent::autopilot::{live, mission};
 use wildfix_protocol::Metres;
 
-use wildfix_agent::net::{Mode, ZenohOptions};
+use wildfix_agent::net::{Mode, TlsFiles, ZenohOptions};
 use wildfix_agent::prepare::DEFAULT_MAX_BYTES;
 use wildfix_agent::replay::{self, Pacing, ReplayConfig};
 use wildfix_agent::rows;
@@ -134,6 +134,10 @@ struct FlightArgs {
     /// Zenoh role of the agent.
     #[arg(long, value_enum, default_value_t)]
     mode: Mode,
+    /// Folder with `ca.crt`, `<id>.crt` and `<id>.key`: mutual TLS to a secured site router
+    /// (`tls/...` endpoints; see docs/SECURITY.md).
+    #[arg(long)]
+    pki: Option<PathBuf>,
     /// Capture rate in Hz; 0 sends each frame right after the previous answer.
     #[arg(long, default_value_t = 1.0)]
     rate: f64,
@@ -170,6 +174,10 @@ fn run(args: &FlightArgs, output: Output<'_>) -> Result<(), AgentError> {
     let link = ZenohOptions {
         mode: args.mode,
         connect: args.connect.clone(),
+        tls: args
+            .pki
+            .as_deref()
+            .map(|dir| TlsFiles::in_pki_dir(dir, args.id.as_str())),
         ..ZenohOptions::default()
     };
     let config = ReplayConfig {

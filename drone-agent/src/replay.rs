@@ -191,7 +191,10 @@ pub fn replay(
     };
     let send = |link: &mut EdgeLink, p: Pending| {
         let exchange = link.send(&p.frame);
-        FrameRow::from_exchange(p.seq, &p.filename, p.truth, &exchange)
+        FrameRow {
+            captured_at_us: Some(p.frame.capture_time_us),
+            ..FrameRow::from_exchange(p.seq, &p.filename, p.truth, &exchange)
+        }
     };
 
     let mut rows: Vec<Option<FrameRow>> = vec![None; captures.len()];

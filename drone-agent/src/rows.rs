@@ -31,6 +31,9 @@ pub struct FrameRow {
     /// When the frame was sent to the edge (or, for frames never sent, given up on),
     /// microseconds since the Unix epoch: its capture time plus preparation and queueing.
     pub sent_at_us: u64,
+    /// When the frame was captured, microseconds since the Unix epoch, when the replay knows
+    /// it: the time a position fix is valid for.
+    pub captured_at_us: Option<u64>,
 }
 
 impl FrameRow {
@@ -82,6 +85,7 @@ impl FrameRow {
                         server,
                         position: Some(*position),
                         sent_at_us: sent_at_us(rtt),
+                        captured_at_us: None,
                     };
                 }
                 None => "rejected: position out of range".to_owned(),
@@ -118,6 +122,7 @@ impl FrameRow {
             server,
             position: None,
             sent_at_us: sent_at_us(rtt),
+            captured_at_us: None,
         }
     }
 

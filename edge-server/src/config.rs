@@ -31,7 +31,7 @@ pub struct ServiceConfig {
     /// queue-full), so a drone that floods cannot take the others' slots.
     pub per_drone_queue: usize,
     /// Frames per second this worker announces it can serve; `None`: measured (engine
-    /// threads over the median engine time).
+    /// threads over the mean engine time).
     pub capacity_fps: Option<f32>,
     /// Period of the status heartbeat.
     pub status_period_ms: u64,

@@ -74,6 +74,14 @@ fn record(window: &mut VecDeque<u64>, d: Duration) {
     window.push_back(u64::try_from(d.as_micros()).unwrap_or(u64::MAX));
 }
 
+/// The mean of a window, in milliseconds (0 when empty).
+fn mean_ms(window: &VecDeque<u64>) -> f32 {
+    if window.is_empty() {
+        return 0.0;
+    }
+    (window.iter().sum::<u64>() as f64 / window.len() as f64 / 1000.0) as f32
+}
+
 /// The `p` quantile of a sorted window, in milliseconds (0 when empty).
 fn quantile_ms(sorted: &[u64], p: f64) -> f32 {
     let Some(last) = sorted.len().checked_sub(1) else {
@@ -284,7 +292,7 @@ struct StatusSource {
 
 impl StatusSource {
     fn status(&self) -> EdgeStatus {
-        let (processed, latency_ms, engine_p50_ms) = {
+        let (processed, latency_ms, engine_mean_ms) = {
             let stats = lock(&self.shared.stats);
             let sorted = |w: &VecDeque<u64>| {
                 let mut v: Vec<u64> = w.iter().copied().collect();
@@ -299,7 +307,7 @@ impl StatusSource {
                     p95: quantile_ms(&total, 0.95),
                     p99: quantile_ms(&total, 0.99),
                 },
-                quantile_ms(&sorted(&stats.engine_us), 0.50),
+                mean_ms(&stats.engine_us),
             )
         };
         let now = Instant::now();
@@ -315,8 +323,10 @@ impl StatusSource {
             rate as f32
         };
         let threads = self.config.worker_threads() as f32;
-        let capacity_fps = self.config.capacity_fps.unwrap_or(if engine_p50_ms > 0.0 {
-            threads * 1000.0 / engine_p50_ms
+        // Throughput is threads over the *mean* service time: the rare whole-map searches
+        // (a new drone, a lost track) cost seconds and must count in full.
+        let capacity_fps = self.config.capacity_fps.unwrap_or(if engine_mean_ms > 0.0 {
+            threads * 1000.0 / engine_mean_ms
         } else {
             threads * UNMEASURED_FPS_PER_THREAD
         });

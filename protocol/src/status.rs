@@ -16,7 +16,7 @@ pub const MAX_LISTED_DRONES: usize = 512;
 pub struct EdgeStatus {
     /// Which worker.
     pub worker_id: WorkerId,
-    /// Frames per second it can serve: engine threads over the recent median engine time
+    /// Frames per second it can serve: engine threads over the recent mean engine time
     /// (or the configured figure). The coordinator shares this among the drones it assigns.
     pub capacity_fps: f32,
     /// The part of the map it holds; drones over it are assigned here first.

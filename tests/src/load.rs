@@ -155,6 +155,10 @@ pub struct LoadReport {
     pub p95_ms: f64,
     /// 99th percentile.
     pub p99_ms: f64,
+    /// Median wait in the edge's queue of answered frames, milliseconds.
+    pub edge_queue_p50_ms: f64,
+    /// Median edge time (queue + engine) of answered frames, milliseconds.
+    pub edge_total_p50_ms: f64,
     /// Per fault, what was measured (e.g. reassignment time).
     pub faults: BTreeMap<String, Value>,
 }
@@ -787,6 +791,7 @@ fn summarize(rows: &[Vec<FrameRow>], expected: usize) -> LoadReport {
         ..LoadReport::default()
     };
     let mut rtts = Vec::new();
+    let (mut queue_ms, mut edge_ms) = (Vec::new(), Vec::new());
     let mut errors = Vec::new();
     let mut localized = 0usize;
     for drone in rows {
@@ -808,6 +813,10 @@ fn summarize(rows: &[Vec<FrameRow>], expected: usize) -> LoadReport {
             }
             r.frames_sent += 1;
             rtts.push(row.round_trip().as_secs_f64() * 1e3);
+            if let Some(server) = row.server {
+                queue_ms.push(server.queue_us as f64 / 1e3);
+                edge_ms.push(server.total_us as f64 / 1e3);
+            }
             if row.is_fix() {
                 r.fixes += 1;
                 if let Some(e) = row.row.error_m() {
@@ -833,6 +842,11 @@ fn summarize(rows: &[Vec<FrameRow>], expected: usize) -> LoadReport {
     r.p50_ms = percentile(&rtts, 0.50);
     r.p95_ms = percentile(&rtts, 0.95);
     r.p99_ms = percentile(&rtts, 0.99);
+    for v in [&mut queue_ms, &mut edge_ms] {
+        v.sort_by(f64::total_cmp);
+    }
+    r.edge_queue_p50_ms = percentile(&queue_ms, 0.5);
+    r.edge_total_p50_ms = percentile(&edge_ms, 0.5);
     r.mae_m = if errors.is_empty() {
         0.0
     } else {

@@ -283,7 +283,10 @@ fn fixes_reach_the_autopilot_as_gps_input() {
     let mut latencies_ms = Vec::new();
     for (row, msg) in fixes.iter().zip(&msgs) {
         let p = row.position.expect("a fix has a position");
-        assert_eq!(num(msg, "time_usec") as u64, row.sent_at_us);
+        let captured = row
+            .captured_at_us
+            .expect("the replay knows the capture time");
+        assert_eq!(num(msg, "time_usec") as u64, captured);
         assert!((num(msg, "lat") - (p.point.lat_deg * 1e7).round()).abs() <= 1.0);
         assert!((num(msg, "lon") - (p.point.lon_deg * 1e7).round()).abs() <= 1.0);
         assert_eq!(

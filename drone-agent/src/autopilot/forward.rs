@@ -143,12 +143,12 @@ impl Forwarder {
         self.shared.wake.notify_one();
     }
 
-    /// The replay hook: forwards the row's fix, if it has one. The frame's send time stands for
-    /// its capture time (they differ by the preparation and queueing, a few ms in lockstep).
+    /// The replay hook: forwards the row's fix, if it has one, stamped with the frame's capture
+    /// time (its send time when the capture time is unknown).
     pub fn on_row(&self, row: &FrameRow) {
         if let Some(position) = row.position {
             self.offer(TimedFix {
-                time_us: row.sent_at_us,
+                time_us: row.captured_at_us.unwrap_or(row.sent_at_us),
                 position,
             });
         }

@@ -33,6 +33,7 @@ pub fn fly(
         Pacing::Lockstep => Duration::ZERO,
     };
     let mut link = EdgeLink::new(config.link.clone(), config.timeout);
+    link.announce(&config.drone_id);
     if !link.wait_for_edge(config.wait_for_edge) {
         tracing::warn!("no edge seen within {:?}", config.wait_for_edge);
     }
