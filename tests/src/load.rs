@@ -527,6 +527,11 @@ pub fn run(config: &LoadConfig) -> Result<LoadReport, BoxError> {
             })
             .collect()
     })?;
+    // What an operator's `edge-server fleet` prints at the end of the flight.
+    match coordinator::fetch_fleet(&observer, Duration::from_secs(2)) {
+        Ok(fleet) => print!("{}", coordinator::render_fleet(&fleet)),
+        Err(e) => println!("fleet report: {e}"),
+    }
     let expected = flights[0].len();
     let mut report = summarize(&rows, expected);
     report.workers = config.workers;
