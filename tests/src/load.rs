@@ -114,6 +114,9 @@ pub struct LoadConfig {
     pub timeout: Duration,
     /// Faults to inject.
     pub faults: Vec<ScheduledFault>,
+    /// Give each worker only a west-to-east slice of the map's tiles instead of the whole
+    /// map, so the coordinator must assign by region and move drones between workers.
+    pub split_map: bool,
     /// Scratch folder (map cache, simulated flights).
     pub work_dir: PathBuf,
 }
@@ -159,6 +162,8 @@ pub struct LoadReport {
     pub edge_queue_p50_ms: f64,
     /// Median edge time (queue + engine) of answered frames, milliseconds.
     pub edge_total_p50_ms: f64,
+    /// Times a drone was moved from one worker to another (by region, load or a death).
+    pub worker_moves: usize,
     /// Per fault, what was measured (e.g. reassignment time).
     pub faults: BTreeMap<String, Value>,
 }
@@ -312,6 +317,21 @@ impl AssignmentLog {
         out
     }
 
+    /// How often a drone was told a worker other than the one it had.
+    fn moves(&self) -> usize {
+        let mut last: BTreeMap<&DroneId, &WorkerId> = BTreeMap::new();
+        let seen = lock(&self.seen);
+        let mut moves = 0;
+        for (_, a) in seen.iter() {
+            if let Some(w) = &a.worker_id {
+                if last.insert(&a.drone_id, w).is_some_and(|old| old != w) {
+                    moves += 1;
+                }
+            }
+        }
+        moves
+    }
+
     /// When `drone` was first told a worker other than `from` (and not "any") after `t`.
     fn moved_after(&self, drone: &DroneId, from: &WorkerId, t: Instant) -> Option<Instant> {
         lock(&self.seen)
@@ -352,20 +372,70 @@ fn now_us() -> u64 {
         .map_or(0, |d| u64::try_from(d.as_micros()).unwrap_or(u64::MAX))
 }
 
-/// Simulated flights over the sample map and the map cache, in `dir`.
-fn prepare(config: &LoadConfig) -> Result<(PathBuf, Vec<Vec<Capture>>), BoxError> {
+/// The map.csv of each worker: the sample map, or with `split`, its tile columns (tiles with
+/// the same western edge) cut into `workers` west-to-east slices that share their border
+/// column, so a drone crossing from one slice to the next is covered by both for a while
+/// (absolute tile paths, in `dir`).
+fn worker_maps(dir: &Path, workers: usize, split: bool) -> Result<Vec<PathBuf>, BoxError> {
+    if !split || workers < 2 {
+        return Ok(vec![sample_map(); workers]);
+    }
+    let map = Map::from_csv(&sample_map())?;
+    let mut columns: Vec<f64> = map.tiles.iter().map(|t| t.top_left.lon_deg()).collect();
+    columns.sort_by(f64::total_cmp);
+    columns.dedup_by(|a, b| (*a - *b).abs() < 1e-4);
+    if columns.len() < workers + 1 {
+        return Err(format!(
+            "--split-map: {} tile columns cannot give {workers} overlapping slices",
+            columns.len()
+        )
+        .into());
+    }
+    // Slice i spans columns [i*step, i*step + width), neighbours sharing one column.
+    let step = (columns.len() - 1) / workers;
+    (0..workers)
+        .map(|i| {
+            let (from, to) = (columns[i * step], columns[(i + 1) * step]);
+            let mut csv = String::from(
+                "Filename,Top_left_lat,Top_left_lon,Bottom_right_lat,Bottom_right_long\n",
+            );
+            for t in map
+                .tiles
+                .iter()
+                .filter(|t| (from - 1e-4..=to + 1e-4).contains(&t.top_left.lon_deg()))
+            {
+                csv += &format!(
+                    "{},{},{},{},{}\n",
+                    map.tile_path(t).display(),
+                    t.top_left.lat_deg(),
+                    t.top_left.lon_deg(),
+                    t.bottom_right.lat_deg(),
+                    t.bottom_right.lon_deg()
+                );
+            }
+            let path = dir.join(format!("map_w{i}.csv"));
+            std::fs::write(&path, csv)?;
+            Ok(path)
+        })
+        .collect()
+}
+
+/// Simulated flights over the sample map and each worker's map cache, in the work folder.
+fn prepare(config: &LoadConfig) -> Result<(Vec<PathBuf>, Vec<Vec<Capture>>), BoxError> {
     let dir = &config.work_dir;
     std::fs::create_dir_all(dir)?;
     wildfix_engine::onnx::init_runtime()?;
-    let cache = dir.join("map.wfx");
     let extractor = engine::extractor(ExtractorKind::default())?;
-    engine::build_index(
-        &sample_map(),
-        extractor.as_ref(),
-        IndexParams::default(),
-        |_, _| {},
-    )?
-    .save(&cache)?;
+    let mut caches = Vec::new();
+    for (i, csv) in worker_maps(dir, config.workers, config.split_map)?
+        .iter()
+        .enumerate()
+    {
+        let cache = dir.join(format!("map_w{i}.wfx"));
+        engine::build_index(csv, extractor.as_ref(), IndexParams::default(), |_, _| {})?
+            .save(&cache)?;
+        caches.push(cache);
+    }
     let map = Map::from_csv(&sample_map())?;
     let frames = (config.rate_hz * config.seconds).ceil().max(1.0) as usize;
     let mut flights = Vec::new();
@@ -386,7 +456,7 @@ fn prepare(config: &LoadConfig) -> Result<(PathBuf, Vec<Vec<Capture>>), BoxError
         )?;
         flights.push(source::load_wildnav(&out.join(METADATA_FILE), None)?);
     }
-    Ok((cache, flights))
+    Ok((caches, flights))
 }
 
 /// Runs the load test and returns its figures. Progress goes to stdout.
@@ -400,7 +470,7 @@ pub fn run(config: &LoadConfig) -> Result<LoadReport, BoxError> {
         config.seconds,
         config.rate_hz
     );
-    let (cache, flights) = prepare(config)?;
+    let (caches, flights) = prepare(config)?;
     let router_ep = free_loopback_endpoint()?;
     let mut router = Proc::spawn(
         "router",
@@ -418,7 +488,7 @@ pub fn run(config: &LoadConfig) -> Result<LoadReport, BoxError> {
                     "--connect".into(),
                     router_ep.clone(),
                     "--map".into(),
-                    cache.display().to_string(),
+                    caches[i].display().to_string(),
                     "--threads".into(),
                     config.engine_threads.to_string(),
                 ],
@@ -535,6 +605,7 @@ pub fn run(config: &LoadConfig) -> Result<LoadReport, BoxError> {
     let expected = flights[0].len();
     let mut report = summarize(&rows, expected);
     report.workers = config.workers;
+    report.worker_moves = log.moves();
     if let Some(flood) = faults.get_mut("flood") {
         compare_during(flood, &rows);
     }

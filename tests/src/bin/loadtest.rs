@@ -40,6 +40,9 @@ struct Cli {
     /// kill-coordinator, flood, rogue.
     #[arg(long, value_delimiter = ',')]
     faults: Vec<ScheduledFault>,
+    /// Give each worker only a west-to-east slice of the map (region-first assignment).
+    #[arg(long)]
+    split_map: bool,
     /// Scratch folder (default target/loadtest).
     #[arg(long)]
     work_dir: Option<PathBuf>,
@@ -115,6 +118,7 @@ fn main() -> ExitCode {
             .unwrap_or((cores / cli.workers.max(1)).max(1)),
         timeout: Duration::from_millis(cli.timeout_ms),
         faults: cli.faults,
+        split_map: cli.split_map,
         work_dir: cli.work_dir.unwrap_or_else(load::default_work_dir),
     };
     match load::run(&config) {
