@@ -270,10 +270,12 @@ pub(super) fn misbehave(
     }
 }
 
-/// A drone that ignores its grant: valid frames at `hz` for `length`, answers counted.
+/// A drone that ignores its grant: valid frames at `hz` for `length`; how many were answered
+/// and how many ended (answered, or finished without an answer when their worker died).
 fn flood(session: &Session, flight: &[Capture], hz: f64, length: Duration) -> Value {
     let drone = DroneId::new("flooder").unwrap_or_else(|_| unreachable!("a valid literal id"));
     let answered = Arc::new(AtomicU64::new(0));
+    let ended = Arc::new(AtomicU64::new(0));
     let mut sent = 0u64;
     let start = Instant::now();
     let start_us = now_us();
@@ -292,7 +294,7 @@ fn flood(session: &Session, flight: &[Capture], hz: f64, length: Duration) -> Va
                 .target(QueryTarget::BestMatching)
                 .consolidation(ConsolidationMode::None)
                 .timeout(Duration::from_secs(2))
-                .callback(once(move |_| {
+                .callback(once(&ended, move |_| {
                     answered.fetch_add(1, Ordering::Relaxed);
                 }))
                 .wait();
@@ -300,17 +302,20 @@ fn flood(session: &Session, flight: &[Capture], hz: f64, length: Duration) -> Va
         }
         std::thread::sleep(Duration::from_secs_f64(1.0 / hz));
     }
-    std::thread::sleep(Duration::from_secs(2));
+    let end_us = now_us();
+    std::thread::sleep(DRAIN);
     json!({
         "sent": sent,
         "answered": answered.load(Ordering::Relaxed),
-        "window_us": [start_us, now_us()],
+        "ended": ended.load(Ordering::Relaxed),
+        "window_us": [start_us, end_us],
     })
 }
 
-/// Malformed frames at `hz` for `length`; how many were refused with a reason.
+/// Malformed frames at `hz` for `length`; how many were refused with a reason, and ended.
 fn rogue(session: &Session, hz: f64, length: Duration) -> Value {
     let refused = Arc::new(AtomicU64::new(0));
+    let ended = Arc::new(AtomicU64::new(0));
     let mut sent = 0u64;
     let start = Instant::now();
     let garbage: [&[u8]; 3] = [b"not a frame", b"WF\x00\x02\x01\xff\xff\xff", &[0u8; 3000]];
@@ -324,7 +329,7 @@ fn rogue(session: &Session, hz: f64, length: Duration) -> Value {
             .target(QueryTarget::BestMatching)
             .consolidation(ConsolidationMode::None)
             .timeout(Duration::from_secs(2))
-            .callback(once(move |reply: Reply| {
+            .callback(once(&ended, move |reply: Reply| {
                 let text = reply
                     .result()
                     .err()
@@ -337,8 +342,12 @@ fn rogue(session: &Session, hz: f64, length: Duration) -> Value {
         sent += 1;
         std::thread::sleep(Duration::from_secs_f64(1.0 / hz));
     }
-    std::thread::sleep(Duration::from_secs(2));
-    json!({ "sent": sent, "refused_with_reason": refused.load(Ordering::Relaxed) })
+    std::thread::sleep(DRAIN);
+    json!({
+        "sent": sent,
+        "refused_with_reason": refused.load(Ordering::Relaxed),
+        "ended": ended.load(Ordering::Relaxed),
+    })
 }
 
 /// Adds the honest drones' p95 round trip inside the fault's `window_us` and before it.
@@ -363,12 +372,31 @@ pub(super) fn compare_during(fault: &mut Value, rows: &[Vec<FrameRow>]) {
     fault["others_p95_ms_during"] = json!(p95(&|t| (from..=to).contains(&t)));
 }
 
-/// A reply callback that only looks at a query's first reply (several workers may answer).
-fn once(f: impl Fn(Reply) + Send + Sync + 'static) -> impl Fn(Reply) + Send + Sync + 'static {
+/// Counts a query as ended when Zenoh drops its callback: after the last reply, at its
+/// timeout, or when the worker serving it died — every way a query can finish.
+struct Ended(Arc<AtomicU64>);
+
+impl Drop for Ended {
+    fn drop(&mut self) {
+        self.0.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+/// A reply callback that only looks at a query's first reply (several workers may answer)
+/// and counts the query in `ended` when it finishes.
+fn once(
+    ended: &Arc<AtomicU64>,
+    f: impl Fn(Reply) + Send + Sync + 'static,
+) -> impl Fn(Reply) + Send + Sync + 'static {
     let first = AtomicBool::new(true);
+    let guard = Ended(ended.clone());
     move |reply| {
+        let _ = &guard;
         if first.swap(false, Ordering::Relaxed) {
             f(reply);
         }
     }
 }
+
+/// Time for the last queries of a client fault to finish (their timeout, and some).
+const DRAIN: Duration = Duration::from_millis(2500);
