@@ -6,7 +6,7 @@
 pub mod load;
 
 use std::path::{Path, PathBuf};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use wildfix_agent::net::ZenohOptions;
 use wildfix_agent::replay::{Pacing, ReplayConfig};
@@ -18,6 +18,7 @@ use wildfix_engine::map::Map;
 use wildfix_engine::simulate::{self, SimConfig, SimPhoto, METADATA_FILE};
 use wildfix_engine::EngineError;
 use wildfix_protocol::{DroneId, WorkerId};
+use zenoh::{Session, Wait};
 
 /// The repository root.
 pub fn repo_root() -> PathBuf {
@@ -92,4 +93,35 @@ pub fn agent_config(
         timeout,
         ..ReplayConfig::new(id, client_options(endpoint))
     }
+}
+
+/// Waits until at least `want` liveliness tokens answer on `key` (e.g. edge workers on
+/// [`wildfix_protocol::keys::ALL_EDGES`]), polling for at most `patience`; whether they did. Every reply is read:
+/// dropping the channel early makes Zenoh log an error for each further token.
+pub fn wait_tokens(session: &Session, key: &str, want: usize, patience: Duration) -> bool {
+    let deadline = Instant::now() + patience;
+    while Instant::now() < deadline {
+        let n = session
+            .liveliness()
+            .get(key)
+            .timeout(Duration::from_millis(500))
+            .wait()
+            .map(|r| {
+                std::iter::from_fn(|| r.recv().ok())
+                    .filter(|r| r.result().is_ok())
+                    .count()
+            })
+            .unwrap_or(0);
+        if n >= want {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    false
+}
+
+/// The `p` quantile of sorted values (nearest rank); `None` when there are none.
+pub fn percentile(sorted: &[f64], p: f64) -> Option<f64> {
+    let rank = ((sorted.len().saturating_sub(1)) as f64 * p).round() as usize;
+    sorted.get(rank).copied()
 }

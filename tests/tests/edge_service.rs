@@ -21,7 +21,9 @@ use wildfix_protocol::{
 };
 use zenoh::{Session, Wait};
 
-use tests::{agent_config, client_options, edge_config, sample_flight, sample_localizer};
+use tests::{
+    agent_config, client_options, edge_config, sample_flight, sample_localizer, wait_tokens,
+};
 
 const FLIGHT_FRAMES: usize = 50;
 
@@ -74,19 +76,11 @@ fn start_edge(endpoint: &str, worker: &str) -> EdgeServer {
 fn raw_session(endpoint: &str) -> Session {
     let session = client_options(endpoint).open().expect("raw session");
     // Wait until the edge's queryable is reachable.
-    let deadline = Instant::now() + Duration::from_secs(10);
-    while Instant::now() < deadline {
-        let replies = session
-            .liveliness()
-            .get(keys::ALL_EDGES)
-            .timeout(Duration::from_millis(300))
-            .wait()
-            .expect("liveliness get");
-        if replies.recv().is_ok_and(|r| r.result().is_ok()) {
-            return session;
-        }
-    }
-    panic!("no edge seen on {endpoint}");
+    assert!(
+        wait_tokens(&session, keys::ALL_EDGES, 1, Duration::from_secs(10)),
+        "no edge seen on {endpoint}"
+    );
+    session
 }
 
 fn is_link_failure(row: &FrameRow) -> bool {

@@ -26,7 +26,7 @@ use zenoh::pubsub::Subscriber;
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
-use tests::{repo_root, sample_flight, sample_localizer};
+use tests::{repo_root, sample_flight, sample_localizer, wait_tokens};
 
 const DRONES: [&str; 2] = ["d1", "d2"];
 const WORKER: &str = "w1";
@@ -194,19 +194,10 @@ impl Site {
     /// Until d1 can see the worker's token (the worker reached the router).
     fn wait_for_worker(&self) {
         let probe = self.open("d1");
-        let deadline = Instant::now() + Duration::from_secs(10);
-        while Instant::now() < deadline {
-            let replies = probe
-                .liveliness()
-                .get(keys::ALL_EDGES)
-                .timeout(Duration::from_millis(300))
-                .wait()
-                .expect("liveliness get");
-            if replies.recv().is_ok_and(|r| r.result().is_ok()) {
-                return;
-            }
-        }
-        panic!("the worker never became visible through the router");
+        assert!(
+            wait_tokens(&probe, keys::ALL_EDGES, 1, Duration::from_secs(10)),
+            "the worker never became visible through the router"
+        );
     }
 }
 

@@ -15,21 +15,16 @@ use wildfix_agent::source::Capture;
 use wildfix_edge::service::EdgeServer;
 use wildfix_engine::localizer::PhotoRequest;
 
-use tests::{agent_config, edge_config, sample_flight, sample_localizer};
+use tests::{agent_config, edge_config, percentile, sample_flight, sample_localizer};
 
 const OVERHEAD_FRAMES: usize = 200;
 const FLIGHT_FRAMES: usize = 30;
 
-fn percentile(sorted: &[f64], p: f64) -> f64 {
-    let rank = ((sorted.len().saturating_sub(1)) as f64 * p).round() as usize;
-    sorted.get(rank).copied().unwrap_or(f64::NAN)
-}
-
 fn ms_stats(mut values: Vec<f64>) -> (f64, f64, usize) {
     values.sort_by(f64::total_cmp);
     (
-        percentile(&values, 0.5),
-        percentile(&values, 0.99),
+        percentile(&values, 0.5).unwrap_or(f64::NAN),
+        percentile(&values, 0.99).unwrap_or(f64::NAN),
         values.len(),
     )
 }

@@ -15,8 +15,8 @@ use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
 use super::nodes::Site;
-use super::summary::percentile;
-use super::{lock, now_us, wait_tokens, LoadConfig};
+use super::{lock, now_us, LoadConfig};
+use crate::{percentile, wait_tokens};
 
 /// The flooding drone's rate and how long it floods.
 const FLOOD_HZ: f64 = 50.0;
@@ -366,7 +366,7 @@ pub(super) fn compare_during(fault: &mut Value, rows: &[Vec<FrameRow>]) {
             .map(|r| r.round_trip().as_secs_f64() * 1e3)
             .collect();
         v.sort_by(f64::total_cmp);
-        percentile(&v, 0.95).round()
+        percentile(&v, 0.95).unwrap_or(0.0).round()
     };
     fault["others_p95_ms_before"] = json!(p95(&|t| t < from));
     fault["others_p95_ms_during"] = json!(p95(&|t| (from..=to).contains(&t)));

@@ -30,7 +30,7 @@ use wildfix_protocol::{keys, DroneId};
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
-use crate::sample_map;
+use crate::{sample_map, wait_tokens};
 use faults::AssignmentLog;
 pub use faults::{Fault, ScheduledFault};
 pub use nodes::{run_node, Node};
@@ -123,29 +123,6 @@ impl LoadReport {
 
 pub(super) fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(PoisonError::into_inner)
-}
-
-/// Waits until `want` liveliness tokens answer on `key`.
-pub(super) fn wait_tokens(session: &Session, key: &str, want: usize, patience: Duration) -> bool {
-    let deadline = Instant::now() + patience;
-    while Instant::now() < deadline {
-        let n = session
-            .liveliness()
-            .get(key)
-            .timeout(Duration::from_millis(500))
-            .wait()
-            .map(|r| {
-                std::iter::from_fn(|| r.recv().ok())
-                    .filter(|r| r.result().is_ok())
-                    .count()
-            })
-            .unwrap_or(0);
-        if n >= want {
-            return true;
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    false
 }
 
 pub(super) fn now_us() -> u64 {

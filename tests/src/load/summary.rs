@@ -3,11 +3,7 @@
 use wildfix_agent::rows::FrameRow;
 
 use super::{LoadReport, WRONG_M};
-
-pub(super) fn percentile(sorted: &[f64], p: f64) -> f64 {
-    let rank = ((sorted.len().saturating_sub(1)) as f64 * p).round() as usize;
-    sorted.get(rank).copied().unwrap_or(0.0)
-}
+use crate::percentile;
 
 /// The figures of the drones' rows (`expected` frames per drone).
 pub(super) fn summarize(rows: &[Vec<FrameRow>], expected: usize) -> LoadReport {
@@ -65,14 +61,14 @@ pub(super) fn summarize(rows: &[Vec<FrameRow>], expected: usize) -> LoadReport {
         }
     }
     rtts.sort_by(f64::total_cmp);
-    r.p50_ms = percentile(&rtts, 0.50);
-    r.p95_ms = percentile(&rtts, 0.95);
-    r.p99_ms = percentile(&rtts, 0.99);
+    r.p50_ms = percentile(&rtts, 0.50).unwrap_or(0.0);
+    r.p95_ms = percentile(&rtts, 0.95).unwrap_or(0.0);
+    r.p99_ms = percentile(&rtts, 0.99).unwrap_or(0.0);
     for v in [&mut queue_ms, &mut edge_ms] {
         v.sort_by(f64::total_cmp);
     }
-    r.edge_queue_p50_ms = percentile(&queue_ms, 0.5);
-    r.edge_total_p50_ms = percentile(&edge_ms, 0.5);
+    r.edge_queue_p50_ms = percentile(&queue_ms, 0.5).unwrap_or(0.0);
+    r.edge_total_p50_ms = percentile(&edge_ms, 0.5).unwrap_or(0.0);
     r.mae_m = if errors.is_empty() {
         0.0
     } else {
