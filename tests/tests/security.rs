@@ -2,9 +2,9 @@
 //! control configuration (`wildfix_edge::site`), a real edge worker and real drone sessions,
 //! each with its own certificate from `deploy/make-test-pki.sh`. They prove that a drone gets
 //! its own fixes, cannot query, spoof or read another drone's keys, and that a client without
-//! a valid certificate gets no link. The last test runs the committed
-//! `deploy/zenohd-site.json5` on a real `zenohd` (installed by `deploy/install-zenohd.sh`). One test at a time
-//! (two shared CPU cores).
+//! a valid certificate gets no link. The committed `deploy/zenohd-site.json5` runs on the
+//! in-process router and, opt-in (`deploy/zenohd-test.sh`), on a real `zenohd`. One test at a
+//! time (two shared CPU cores).
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -124,9 +124,10 @@ impl Site {
         Self::around(Router::InProcess(router), endpoint, pki, with_worker)
     }
 
-    /// `zenohd` running the committed `deploy/zenohd-site.json5`, moved to a loopback port and
-    /// the test PKI.
-    fn start_zenohd(zenohd: &Path) -> Self {
+    /// The committed `deploy/zenohd-site.json5`, moved to a loopback port and the test PKI,
+    /// run by a real `zenohd` when one is given, else by the in-process router (the same
+    /// Zenoh router code, started as `edge-server router --config` starts it).
+    fn start_committed(zenohd: Option<&Path>) -> Self {
         let pki = fixture().pki.path().to_path_buf();
         let endpoint = free_loopback_tls_endpoint().expect("port");
         let committed = std::fs::read_to_string(repo_root().join("deploy/zenohd-site.json5"))
@@ -136,18 +137,26 @@ impl Site {
             .replace("tls/0.0.0.0:7447", &endpoint);
         let file = pki.join("zenohd-site.json5");
         std::fs::write(&file, config).expect("write the router config");
-        let child = Command::new(zenohd)
-            .arg("-c")
-            .arg(&file)
-            .env("RUST_LOG", "warn")
-            .stdout(Stdio::null())
-            .spawn()
-            .expect("start zenohd");
-        let site = Self::around(Router::Zenohd(child), endpoint, pki, false);
+        let router = match zenohd {
+            Some(zenohd) => Router::Zenohd(
+                Command::new(zenohd)
+                    .arg("-c")
+                    .arg(&file)
+                    .env("RUST_LOG", "warn")
+                    .stdout(Stdio::null())
+                    .spawn()
+                    .expect("start zenohd"),
+            ),
+            None => Router::InProcess(
+                site::run_router(site::load_router_config(&file).expect("committed config"))
+                    .expect("router"),
+            ),
+        };
+        let site = Self::around(router, endpoint, pki, false);
         // Ready when a client gets a link (a client session fails to open until then).
         let deadline = Instant::now() + Duration::from_secs(10);
         while site.options("d1").open().is_err() {
-            assert!(Instant::now() < deadline, "zenohd did not come up");
+            assert!(Instant::now() < deadline, "the router did not come up");
             std::thread::sleep(Duration::from_millis(100));
         }
         site.with_worker()
@@ -550,28 +559,41 @@ fn clients_without_a_valid_certificate_are_refused() {
 }
 
 /// `zenohd`: `$ZENOHD`, else what `deploy/install-zenohd.sh` installs into `.cache/zenohd`
-/// (`scripts/test.sh` runs it first).
+/// (`deploy/zenohd-test.sh` runs it first).
 fn zenohd() -> PathBuf {
     let path = std::env::var_os("ZENOHD")
         .map(PathBuf::from)
         .unwrap_or_else(|| repo_root().join(".cache/zenohd/bin/zenohd"));
     assert!(
         path.is_file(),
-        "no zenohd at {}: run deploy/install-zenohd.sh (scripts/test.sh does) or set ZENOHD",
+        "no zenohd at {}: run deploy/zenohd-test.sh (it installs one) or set ZENOHD",
         path.display()
     );
     path
 }
 
 #[test]
+fn the_in_process_router_enforces_the_committed_site_config() {
+    let _serial = serial();
+    committed_site_config_holds(&Site::start_committed(None));
+}
+
+/// The same checks on a real `zenohd`: a ~10 min build from crates.io, so opt-in
+/// (`deploy/zenohd-test.sh`).
+#[test]
+#[ignore = "needs a real zenohd: run deploy/zenohd-test.sh"]
 fn zenohd_enforces_the_committed_site_config() {
     let _serial = serial();
-    let zenohd = zenohd();
-    let site = Site::start_zenohd(&zenohd);
+    committed_site_config_holds(&Site::start_committed(Some(&zenohd())));
+}
+
+/// A drone reaches its own frame key only, the router's admin space is closed to it, a fix it
+/// spoofs never reaches the drone it names, and a client without a certificate gets no link.
+fn committed_site_config_holds(site: &Site) {
     let (d1, d2) = (site.open("d1"), site.open("d2"));
     assert!(answered(&d1, &keys::frame(&drone("d1")), frame_of("d1")));
     assert!(!answered(&d1, &keys::frame(&drone("d2")), frame_of("d2")));
-    // zenohd's admin space is on, and closed to clients like everything not allowed. (A
+    // The admin space (on in zenohd) is closed to clients like everything not allowed. (A
     // session answers `@/<its own zid>/session/**` itself, so ask the router's by its zid.)
     let router = d1
         .info()
@@ -614,6 +636,6 @@ fn zenohd_enforces_the_committed_site_config() {
         .expect("root CA");
     assert!(
         zenoh::open(no_cert).wait().is_err(),
-        "zenohd let in a client without a certificate"
+        "the router let in a client without a certificate"
     );
 }

@@ -1,6 +1,7 @@
 //! Multi-drone load test with fault injection:
 //! `cargo run --release -p tests --bin loadtest -- --drones N --workers M --rate R --seconds S
-//! [--faults kill-worker@10,restart-router@20,kill-coordinator@30,flood@5,rogue@8]`.
+//! [--faults kill-worker@10,restart-router@20,kill-coordinator@30,flood@5,rogue@8]
+//! [--repeat-faults SECONDS]`.
 //!
 //! Progress goes to stdout; the last line is one JSON object with the figures (see
 //! `tests::load::LoadReport`). Exits non-zero if any frame went unanswered.
@@ -40,6 +41,9 @@ struct Cli {
     /// kill-coordinator, flood, rogue.
     #[arg(long, value_delimiter = ',')]
     faults: Vec<ScheduledFault>,
+    /// Inject the --faults schedule again every this many seconds (a soak).
+    #[arg(long)]
+    repeat_faults: Option<f64>,
     /// Give each worker only a west-to-east slice of the map (region-first assignment).
     #[arg(long)]
     split_map: bool,
@@ -118,6 +122,7 @@ fn main() -> ExitCode {
             .unwrap_or((cores / cli.workers.max(1)).max(1)),
         timeout: Duration::from_millis(cli.timeout_ms),
         faults: cli.faults,
+        repeat_faults_s: cli.repeat_faults,
         split_map: cli.split_map,
         work_dir: cli.work_dir.unwrap_or_else(load::default_work_dir),
     };

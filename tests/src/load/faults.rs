@@ -25,7 +25,8 @@ const FLOOD_LENGTH: Duration = Duration::from_secs(10);
 /// A fault to inject, at a time after the drones start.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Fault {
-    /// SIGKILL the worker serving the most drones.
+    /// SIGKILL the worker serving the most drones; it is started again once its drones
+    /// have moved (as its service manager would), so a soak can kill workers repeatedly.
     KillWorker,
     /// SIGKILL the router and start it again on the same port.
     RestartRouter,
@@ -177,10 +178,12 @@ pub(super) fn inject(
                     _ => None,
                 };
             }
+            let restarted = proc.respawn().map_err(|e| e.to_string()).err();
             let result = json!({
                 "worker": victim.as_str(),
                 "drones": drones.len(),
                 "reassigned_max_ms": worst.map(|w| (w.as_secs_f64() * 1e3).round()),
+                "restart_error": restarted,
             });
             ("kill_worker".into(), result)
         }
@@ -312,15 +315,17 @@ fn flood(session: &Session, flight: &[Capture], hz: f64, length: Duration) -> Va
     })
 }
 
-/// Malformed frames at `hz` for `length`; how many were refused with a reason, and ended.
+/// Malformed frames at `hz` for `length`; how many were answered, how many of those were
+/// refused with a reason, and how many ended.
 fn rogue(session: &Session, hz: f64, length: Duration) -> Value {
     let refused = Arc::new(AtomicU64::new(0));
+    let answered = Arc::new(AtomicU64::new(0));
     let ended = Arc::new(AtomicU64::new(0));
     let mut sent = 0u64;
     let start = Instant::now();
     let garbage: [&[u8]; 3] = [b"not a frame", b"WF\x00\x02\x01\xff\xff\xff", &[0u8; 3000]];
     while start.elapsed() < length {
-        let refused = refused.clone();
+        let (refused, answered) = (refused.clone(), answered.clone());
         let _ = session
             .get(keys::frame(
                 &DroneId::new("rogue").unwrap_or_else(|_| unreachable!("a valid literal id")),
@@ -330,6 +335,7 @@ fn rogue(session: &Session, hz: f64, length: Duration) -> Value {
             .consolidation(ConsolidationMode::None)
             .timeout(Duration::from_secs(2))
             .callback(once(&ended, move |reply: Reply| {
+                answered.fetch_add(1, Ordering::Relaxed);
                 let text = reply
                     .result()
                     .err()
@@ -345,6 +351,7 @@ fn rogue(session: &Session, hz: f64, length: Duration) -> Value {
     std::thread::sleep(DRAIN);
     json!({
         "sent": sent,
+        "answered": answered.load(Ordering::Relaxed),
         "refused_with_reason": refused.load(Ordering::Relaxed),
         "ended": ended.load(Ordering::Relaxed),
     })

@@ -7,6 +7,7 @@
 //! stdin closes, so a crashed parent leaves no orphans.
 
 mod faults;
+mod memory;
 mod nodes;
 mod summary;
 
@@ -60,6 +61,9 @@ pub struct LoadConfig {
     pub timeout: Duration,
     /// Faults to inject.
     pub faults: Vec<ScheduledFault>,
+    /// Inject the fault schedule again every this many seconds (a soak), offsets from the
+    /// start of each period; `None`: once.
+    pub repeat_faults_s: Option<f64>,
     /// Give each worker only a west-to-east slice of the map's tiles instead of the whole
     /// map, so the coordinator must assign by region and move drones between workers.
     pub split_map: bool,
@@ -110,8 +114,12 @@ pub struct LoadReport {
     pub edge_total_p50_ms: f64,
     /// Times a drone was moved from one worker to another (by region, load or a death).
     pub worker_moves: usize,
-    /// Per fault, what was measured (e.g. reassignment time).
+    /// Per fault, what was measured (e.g. reassignment time); a repeated fault's later
+    /// injections as `name#2`, `name#3`, ...
     pub faults: BTreeMap<String, Value>,
+    /// Per site process (router, workers, coordinator): resident memory after warm-up, at
+    /// the end and at the peak, and its growth, sampled every second.
+    pub memory: Value,
 }
 
 impl LoadReport {
@@ -293,6 +301,7 @@ pub fn run(config: &LoadConfig) -> Result<LoadReport, BoxError> {
     let fixes = Arc::new(AtomicU64::new(0));
     let start = Instant::now();
     let mut measured = BTreeMap::new();
+    let mut memory = memory::MemoryLog::default();
     let rows: Vec<Vec<FrameRow>> = std::thread::scope(|scope| -> Result<_, BoxError> {
         let mut handles = Vec::new();
         for i in 0..config.drones {
@@ -316,9 +325,9 @@ pub fn run(config: &LoadConfig) -> Result<LoadReport, BoxError> {
                 })
             }));
         }
-        // Faults and progress from this thread while the drones fly.
-        let mut pending: Vec<ScheduledFault> = config.faults.clone();
-        pending.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+        // Faults, memory samples and progress from this thread while the drones fly.
+        let mut pending = fault_schedule(config);
+        let mut next_sample = start;
         let total = config.drones as u64 * flights[0].len() as u64;
         let mut next_progress = start + Duration::from_secs(5);
         let mut clients = Vec::new();
@@ -337,9 +346,13 @@ pub fn run(config: &LoadConfig) -> Result<LoadReport, BoxError> {
                         faults::inject(f.fault, config, &mut site, &observer, &log)
                     {
                         println!("fault {name}: {result}");
-                        measured.insert(name, result);
+                        insert_numbered(&mut measured, name, result);
                     }
                 }
+            }
+            if now >= next_sample {
+                memory.sample(now.duration_since(start).as_secs_f64(), site.pids());
+                next_sample = now + Duration::from_secs(1);
             }
             if now >= next_progress {
                 println!(
@@ -356,7 +369,7 @@ pub fn run(config: &LoadConfig) -> Result<LoadReport, BoxError> {
         for client in clients {
             if let Ok(Some((name, result))) = client.join() {
                 println!("fault {name}: {result}");
-                measured.insert(name, result);
+                insert_numbered(&mut measured, name, result);
             }
         }
         handles
@@ -381,8 +394,39 @@ pub fn run(config: &LoadConfig) -> Result<LoadReport, BoxError> {
         faults::compare_during(flood, &rows);
     }
     report.faults = measured;
+    report.memory = memory.to_json();
     let _ = observer.close().wait();
     Ok(report)
+}
+
+/// The faults in the order they are due: the schedule once, or repeated every period until
+/// the flight ends.
+fn fault_schedule(config: &LoadConfig) -> Vec<ScheduledFault> {
+    let periods = match config.repeat_faults_s {
+        Some(p) if p > 0.0 => (config.seconds / p).ceil() as usize,
+        _ => 1,
+    };
+    let period = config.repeat_faults_s.unwrap_or(0.0);
+    let mut all: Vec<ScheduledFault> = (0..periods)
+        .flat_map(|k| {
+            config.faults.iter().map(move |f| ScheduledFault {
+                at_s: f.at_s + k as f64 * period,
+                ..*f
+            })
+        })
+        .filter(|f| periods == 1 || f.at_s < config.seconds)
+        .collect();
+    all.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+    all
+}
+
+/// Adds a fault's figures under its name, or `name#N` for its N-th injection.
+fn insert_numbered(measured: &mut BTreeMap<String, Value>, name: String, result: Value) {
+    let key = (1..)
+        .map(|n| if n == 1 { name.clone() } else { format!("{name}#{n}") })
+        .find(|k| !measured.contains_key(k))
+        .unwrap_or(name);
+    measured.insert(key, result);
 }
 
 fn open_retrying(options: &ZenohOptions, patience: Duration) -> Result<Session, BoxError> {

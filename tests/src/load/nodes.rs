@@ -110,6 +110,11 @@ impl Proc {
         })
     }
 
+    /// Its process id (a new one after `respawn`).
+    pub(super) fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
     /// SIGKILL: no goodbye to anyone, as when a machine or process dies.
     pub(super) fn kill(&mut self) {
         let _ = self.child.kill();
@@ -137,4 +142,14 @@ pub(super) struct Site {
     pub(super) workers: Vec<Proc>,
     /// The swarm coordinator.
     pub(super) coordinator: Proc,
+}
+
+impl Site {
+    /// Each process's role name and pid.
+    pub(super) fn pids(&self) -> impl Iterator<Item = (&str, u32)> {
+        std::iter::once(&self.router)
+            .chain(&self.workers)
+            .chain(std::iter::once(&self.coordinator))
+            .map(|p| (p.name.as_str(), p.pid()))
+    }
 }
