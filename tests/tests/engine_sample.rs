@@ -255,6 +255,19 @@ fn bad_photos_end_as_reasoned_no_fixes() {
             "{altitude:?}: {out:?}"
         );
     }
+    // A valid photo whose altitude and field of view make its footprint huge (1000 m,
+    // 100 deg: ~60 MP at the map's resolution) is refused before it is upscaled.
+    let out = l
+        .localize(&PhotoRequest {
+            altitude: Some(1000.0),
+            hfov_deg: Some(100.0),
+            ..request(flat.clone())
+        })
+        .result;
+    assert!(
+        matches!(&out, Err(NoFixReason::InvalidMetadata(why)) if why.contains("MP matched")),
+        "{out:?}"
+    );
     // NaN heading is treated as unknown, never as a number.
     let out = l
         .localize(&PhotoRequest {

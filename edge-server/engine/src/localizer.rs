@@ -95,6 +95,12 @@ pub struct LocalizerParams {
     /// Below this many inliers the model is affine: a full homography's perspective terms
     /// would be fitted to noise.
     pub homography_min_inliers: usize,
+    /// Largest photo, in map pixels, that is normalised and matched: altitude and field of
+    /// view decide the photo's footprint, so a frame claiming 1000 m and 100 deg would
+    /// otherwise become ~60 MP and take gigabytes. A photo beyond it at its metadata's scale
+    /// is an invalid-metadata no-fix at the cost of a decode; retries at larger scales that
+    /// would exceed it are skipped.
+    pub max_normalised_pixels: f64,
     /// RANSAC settings.
     pub ransac: RansacParams,
 }
@@ -118,6 +124,9 @@ impl Default for LocalizerParams {
             attitude_sigma_deg: 0.5,
             map_sigma_m: 3.0,
             homography_min_inliers: 100,
+            // A 250 m AGL, 80 deg photo over a 0.135 m/px map is ~7 MP; XFeat takes roughly
+            // 150-250 B per pixel.
+            max_normalised_pixels: 10.0e6,
             ransac: RansacParams::default(),
         }
     }
@@ -208,6 +217,19 @@ impl Localizer {
         let gsd = self.index.georef.gsd();
         let scale = geom.camera.nadir_gsd(geom.altitude).0 / gsd.0;
         let (w, h) = gray.dimensions();
+        let normalised_px = |scale: f64| f64::from(w) * f64::from(h) * scale * scale;
+        if normalised_px(scale) > self.params.max_normalised_pixels {
+            return Err(NoFixReason::InvalidMetadata(format!(
+                "altitude {:.0} m with a {:.0} deg field of view: the photo spans {:.0} m, \
+                 {:.1} MP at the map's {:.2} m/px, beyond the {:.1} MP matched",
+                geom.altitude.0,
+                hfov,
+                f64::from(w) * geom.camera.nadir_gsd(geom.altitude).0,
+                normalised_px(scale) / 1e6,
+                gsd.0,
+                self.params.max_normalised_pixels / 1e6
+            )));
+        }
         // Half the photo's diagonal on the ground, in map pixels: how far the photo reaches.
         let reach_px = scale * f64::from(w).hypot(f64::from(h)) / 2.0;
         let region = match req.prior {
@@ -236,6 +258,7 @@ impl Localizer {
             self.params
                 .scale_factors
                 .iter()
+                .filter(|&&f| normalised_px(scale * f) <= self.params.max_normalised_pixels)
                 .flat_map(|&f| headings[..nearest].iter().map(move |&h| (h, f))),
         );
         let mut attempts: Vec<Attempt> = Vec::new();
