@@ -13,17 +13,20 @@ use wildfix_agent::autopilot::connection::{FcLink, MavAddress};
 use wildfix_agent::autopilot::forward::{ForwardConfig, Forwarder};
 use wildfix_agent::autopilot::gate::GateConfig;
 use wildfix_agent::autopilot::gps_input::GpsInputConfig;
+use wildfix_agent::autopilot::live::{self, LiveConfig};
+use wildfix_agent::autopilot::mission;
 use wildfix_agent::autopilot::modes::Autopilot;
 use wildfix_agent::autopilot::offboard::{self, OffboardConfig, OnFailure};
 use wildfix_agent::autopilot::safety::Profile;
-use wildfix_agent::autopilot::{live, mission};
 use wildfix_protocol::Metres;
 
 use wildfix_agent::net::{Mode, TlsFiles, ZenohOptions};
 use wildfix_agent::prepare::DEFAULT_MAX_BYTES;
 use wildfix_agent::replay::{self, Pacing, ReplayConfig};
 use wildfix_agent::rows;
+use wildfix_agent::stop::Stop;
 use wildfix_agent::{source, AgentError};
+use wildfix_engine::photo::PathPolicy;
 use wildfix_protocol::DroneId;
 
 #[derive(Parser)]
@@ -54,6 +57,8 @@ enum Command {
         flight: FlightArgs,
         #[command(flatten)]
         mavlink: MavlinkArgs,
+        #[command(flatten)]
+        live: LiveArgs,
     },
     /// Fly a local waypoint mission in PX4 offboard / ArduPilot GUIDED behind the safety
     /// relay, once the pilot has armed.
@@ -77,6 +82,18 @@ struct MavlinkArgs {
     /// Also send NMEA GGA/RMC to udpout:HOST:PORT or serial:DEVICE:BAUD.
     #[arg(long, requires = "mavlink")]
     nmea: Option<MavAddress>,
+}
+
+/// `fly` watches --dji-folder, the folder the camera writes into.
+#[derive(Args)]
+struct LiveArgs {
+    /// Send only photos whose EXIF capture time is at most this old (by this computer's
+    /// clock); older ones, and photos without a capture time, become "not sent" rows.
+    #[arg(long, default_value_t = 2.0)]
+    max_photo_age_s: f64,
+    /// Stop after this many seconds (default: until SIGINT/SIGTERM).
+    #[arg(long)]
+    duration_s: Option<f64>,
 }
 
 #[derive(Args)]
@@ -125,7 +142,12 @@ struct FlightArgs {
     /// Folder of the images (default: the folder of the metadata file).
     #[arg(long, requires = "photos")]
     images: Option<PathBuf>,
-    /// Folder of DJI JPEGs: attitude and altitude from their XMP, truth from EXIF GPS.
+    /// Read the metadata's images even when their names are absolute, have `..` or lead out
+    /// of the images folder (by default such a row stops the run).
+    #[arg(long, requires = "photos")]
+    allow_outside_paths: bool,
+    /// Folder of DJI JPEGs: attitude and altitude from their XMP, truth from EXIF GPS
+    /// (replay); the folder the camera writes into, watched for new photos (fly).
     #[arg(long)]
     dji_folder: Option<PathBuf>,
     /// Edge endpoint(s) to connect to, e.g. tcp/192.168.1.10:7447.
@@ -150,7 +172,7 @@ struct FlightArgs {
     /// Frames waiting to be sent at most; the oldest is dropped for a newer one.
     #[arg(long, default_value_t = 1)]
     queue: usize,
-    /// Results CSV to write (one row per frame).
+    /// Results CSV to write, one row per frame, each flushed as the frame ends.
     #[arg(long)]
     out: PathBuf,
 }
@@ -161,15 +183,44 @@ enum Output<'a> {
     Csv,
     /// A replay's fixes to a flight controller.
     Replay(&'a Forwarder),
-    /// Live: attitude from the flight controller, fixes back to it.
-    Live(&'a FcLink, &'a Forwarder),
+    /// Live: photos from a watched folder, attitude from the flight controller, fixes back
+    /// to it.
+    Live(&'a FcLink, &'a Forwarder, &'a LiveArgs),
 }
 
 fn run(args: &FlightArgs, output: Output<'_>) -> Result<(), AgentError> {
-    let captures = match (&args.photos, &args.dji_folder) {
-        (Some(csv), _) => source::load_wildnav(csv, args.images.as_deref())?,
-        (None, Some(dir)) => source::load_dji_folder(dir)?,
-        (None, None) => return Err(AgentError::Invalid("give --photos or --dji-folder".into())),
+    // Installed first, so a stop during the start-up is not a kill.
+    let stop = Stop::on_signals()?;
+    let live = match (&output, &args.dji_folder) {
+        (Output::Live(_, _, live), Some(folder)) => Some(LiveConfig {
+            folder: folder.clone(),
+            max_photo_age: seconds(live.max_photo_age_s, "--max-photo-age-s")?,
+            duration: live
+                .duration_s
+                .map(|s| seconds(s, "--duration-s"))
+                .transpose()?,
+        }),
+        (Output::Live(..), None) => {
+            return Err(AgentError::Invalid(
+                "fly watches the camera's folder: give --dji-folder (replay plays datasets)".into(),
+            ))
+        }
+        _ => None,
+    };
+    let captures = match (&live, &args.photos, &args.dji_folder) {
+        (Some(_), _, _) => Vec::new(),
+        (None, Some(csv), _) => {
+            let paths = if args.allow_outside_paths {
+                PathPolicy::Anywhere
+            } else {
+                PathPolicy::Confined
+            };
+            source::load_wildnav(csv, args.images.as_deref(), paths)?
+        }
+        (None, None, Some(dir)) => source::load_dji_folder(dir)?,
+        (None, None, None) => {
+            return Err(AgentError::Invalid("give --photos or --dji-folder".into()))
+        }
     };
     let link = ZenohOptions {
         mode: args.mode,
@@ -189,36 +240,70 @@ fn run(args: &FlightArgs, output: Output<'_>) -> Result<(), AgentError> {
         },
         max_bytes: args.max_bytes,
         queue_len: args.queue,
+        stop: stop.clone(),
         ..ReplayConfig::new(args.id.clone(), link)
     };
-    println!(
-        "drone {}: {} frames to {}",
-        args.id,
-        captures.len(),
-        args.connect.join(", ")
-    );
-    let print = |row: &rows::FrameRow| println!("{}", row.describe());
-    let (rows, forward) = match output {
-        Output::Csv => (replay::replay(&captures, &config, print)?, None),
-        Output::Replay(forward) => {
+    match &live {
+        Some(live) => println!(
+            "drone {}: watching {} to {}",
+            args.id,
+            live.folder.display(),
+            args.connect.join(", ")
+        ),
+        None => println!(
+            "drone {}: {} frames to {}",
+            args.id,
+            captures.len(),
+            args.connect.join(", ")
+        ),
+    }
+    // Each row goes to the file as its frame ends; the first write error ends the run.
+    let mut csv = rows::CsvWriter::create(&args.out)?;
+    let mut write_error = None;
+    let mut record = |row: &rows::FrameRow| {
+        println!("{}", row.describe());
+        if write_error.is_none() {
+            if let Err(e) = csv.write(row) {
+                eprintln!("error: {e}; stopping");
+                stop.stop();
+                write_error = Some(e);
+            }
+        }
+    };
+    let (rows, forward) = match (output, &live) {
+        (Output::Live(fc, forward, _), Some(live)) => (
+            live::fly(live, &config, fc, forward, record)?,
+            Some(forward),
+        ),
+        (Output::Replay(forward), _) => {
             let rows = replay::replay(&captures, &config, |row| {
                 forward.on_row(row);
-                print(row);
+                record(row);
             })?;
             (rows, Some(forward))
         }
-        Output::Live(fc, forward) => (
-            live::fly(&captures, &config, fc, forward, print)?,
-            Some(forward),
-        ),
+        _ => (replay::replay(&captures, &config, record)?, None),
     };
+    if let Some(e) = write_error {
+        return Err(e);
+    }
     if let Some(forward) = forward {
         println!("GPS_INPUT: {:?}", forward.stats());
     }
-    rows::write_csv(&args.out, &rows)?;
+    if stop.is_stopped() {
+        println!("stopped by a signal after {} frames", rows.len());
+    }
     println!("wrote {}", args.out.display());
     println!("{}", rows::summary(&rows));
     Ok(())
+}
+
+/// A duration of `s` seconds for the option `name`.
+fn seconds(s: f64, name: &str) -> Result<Duration, AgentError> {
+    Duration::try_from_secs_f64(s)
+        .ok()
+        .filter(|d| !d.is_zero())
+        .ok_or_else(|| AgentError::Invalid(format!("{name} must be > 0 seconds, got {s}")))
 }
 
 /// Opens the flight controller link and the forwarder for `args`.
@@ -260,7 +345,7 @@ fn fly_offboard(args: &OffboardArgs) -> Result<(), Box<dyn Error>> {
         args.autopilot,
         args.mavlink
     );
-    let end = offboard::run(&fc, waypoints, &config)?;
+    let end = offboard::run(&fc, waypoints, &config, &Stop::on_signals()?)?;
     println!("offboard: {end:?}");
     Ok(())
 }
@@ -274,11 +359,15 @@ fn dispatch(command: Command) -> Result<(), Box<dyn Error>> {
             }
             None => Ok(run(&flight, Output::Csv)?),
         },
-        Command::Fly { flight, mavlink } => {
+        Command::Fly {
+            flight,
+            mavlink,
+            live,
+        } => {
             let address = mavlink.mavlink.as_ref().ok_or("fly needs --mavlink")?;
             let (fc, forward) = forwarder(address, &mavlink)?;
             fc.wait_for_heartbeat(Duration::from_secs(10))?;
-            Ok(run(&flight, Output::Live(&fc, &forward))?)
+            Ok(run(&flight, Output::Live(&fc, &forward, &live))?)
         }
         Command::Offboard(args) => fly_offboard(&args),
     }

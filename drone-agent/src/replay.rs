@@ -15,6 +15,7 @@ use crate::net::ZenohOptions;
 use crate::prepare::{build_frame, DEFAULT_MAX_BYTES};
 use crate::rows::FrameRow;
 use crate::source::Capture;
+use crate::stop::Stop;
 use crate::AgentError;
 
 /// When frames are captured.
@@ -44,6 +45,9 @@ pub struct ReplayConfig {
     pub max_bytes: usize,
     /// Frames waiting to be sent at most; beyond it the oldest is dropped.
     pub queue_len: usize,
+    /// Ends the run early: no frame is captured after it, queued ones become "interrupted"
+    /// rows, the one in flight is answered or times out.
+    pub stop: Stop,
 }
 
 impl ReplayConfig {
@@ -57,6 +61,7 @@ impl ReplayConfig {
             pacing: Pacing::Rate(1.0),
             max_bytes: DEFAULT_MAX_BYTES,
             queue_len: 1,
+            stop: Stop::default(),
         }
     }
 
@@ -144,8 +149,9 @@ fn now_us() -> u64 {
         .map_or(0, |d| d.as_micros() as u64)
 }
 
-/// Replays `captures` to the edge and returns exactly one row per capture, in capture order;
-/// `on_row` sees each row as soon as it is known (drops before earlier frames' answers).
+/// Replays `captures` to the edge and returns exactly one row per captured frame, in capture
+/// order: every capture, or those before [`ReplayConfig::stop`] was set. `on_row` sees each
+/// row as soon as it is known (drops before earlier frames' answers).
 ///
 /// # Errors
 /// [`AgentError::Invalid`] for a bad configuration. Link problems are not errors: they end up
@@ -207,6 +213,9 @@ pub fn replay(
     match config.pacing {
         Pacing::Lockstep => {
             for (seq, capture) in (0u64..).zip(captures) {
+                if config.stop.is_stopped() {
+                    break;
+                }
                 match prepare(seq, capture) {
                     Ok(p) => keep(send(&mut link, p)),
                     Err(row) => keep(*row),
@@ -221,8 +230,18 @@ pub fn replay(
                 let queue = &queue;
                 scope.spawn(move || {
                     while let Some(p) = queue.pop() {
+                        let row = if config.stop.is_stopped() {
+                            FrameRow::not_sent(
+                                p.seq,
+                                &p.filename,
+                                p.truth,
+                                "interrupted: stopped before it was sent".into(),
+                            )
+                        } else {
+                            send(&mut link, p)
+                        };
                         // The receiver lives until both threads are done.
-                        let _ = sender_tx.send(send(&mut link, p));
+                        let _ = sender_tx.send(row);
                     }
                 });
                 scope.spawn(move || {
@@ -231,7 +250,9 @@ pub fn replay(
                     let mut last_sent: Option<Instant> = None;
                     for (seq, capture) in (0u64..).zip(captures) {
                         let due = start + period.mul_f64(seq as f64);
-                        std::thread::sleep(due.saturating_duration_since(Instant::now()));
+                        if config.stop.sleep_until(due) {
+                            break;
+                        }
                         if let Some(granted) = throttled(&routing, hz, last_sent) {
                             let _ = tx.send(FrameRow::not_sent(
                                 seq,
@@ -266,7 +287,9 @@ pub fn replay(
         }
     }
     // Every capture produces exactly one row by construction; a missing one would be a bug,
-    // and is still reported rather than lost.
+    // and is still reported rather than lost. After a stop, the frames never captured have none.
+    let captured = rows.iter().rposition(Option::is_some).map_or(0, |i| i + 1);
+    rows.truncate(captured);
     Ok(rows
         .into_iter()
         .zip(captures)

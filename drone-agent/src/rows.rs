@@ -2,8 +2,7 @@
 //! `edge-server localize` runs compare with the same tools.
 
 use std::fs::File;
-use std::io::BufWriter;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use wildfix_engine::geo::{Heading, LatLon, Metres};
@@ -192,28 +191,59 @@ fn engine_fix(p: &Position) -> Option<wildfix_engine::Fix> {
     })
 }
 
+/// A results CSV written row by row, each row flushed to the file as it is written: a run
+/// killed outright loses at most the row in progress.
+pub struct CsvWriter {
+    path: PathBuf,
+    writer: csv::Writer<File>,
+}
+
+impl CsvWriter {
+    /// Creates (or truncates) `path` and writes the header.
+    ///
+    /// # Errors
+    /// [`AgentError::Io`] when the file cannot be written.
+    pub fn create(path: &Path) -> Result<Self, AgentError> {
+        let file = File::create(path).map_err(|source| AgentError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let mut out = Self {
+            path: path.to_path_buf(),
+            writer: csv::Writer::from_writer(file),
+        };
+        out.write_fields(report::results_csv_header())?;
+        Ok(out)
+    }
+
+    /// Appends one row and flushes it.
+    ///
+    /// # Errors
+    /// [`AgentError::Io`] when the file cannot be written.
+    pub fn write(&mut self, row: &FrameRow) -> Result<(), AgentError> {
+        self.write_fields(row.csv_fields())
+    }
+
+    fn write_fields<I: IntoIterator<Item = T>, T: AsRef<[u8]>>(
+        &mut self,
+        fields: I,
+    ) -> Result<(), AgentError> {
+        let io = |source| AgentError::Io {
+            path: self.path.clone(),
+            source,
+        };
+        self.writer.write_record(fields).map_err(|e| io(e.into()))?;
+        self.writer.flush().map_err(io)
+    }
+}
+
 /// Writes the rows as a results CSV.
 ///
 /// # Errors
 /// [`AgentError::Io`] when the file cannot be written.
 pub fn write_csv(path: &Path, rows: &[FrameRow]) -> Result<(), AgentError> {
-    let io = |source| AgentError::Io {
-        path: path.to_path_buf(),
-        source,
-    };
-    let file = File::create(path).map_err(io)?;
-    let mut writer = csv::Writer::from_writer(BufWriter::new(file));
-    let csv_io = |e: csv::Error| AgentError::Io {
-        path: path.to_path_buf(),
-        source: e.into(),
-    };
-    writer
-        .write_record(report::results_csv_header())
-        .map_err(csv_io)?;
-    for row in rows {
-        writer.write_record(row.csv_fields()).map_err(csv_io)?;
-    }
-    writer.flush().map_err(io)
+    let mut writer = CsvWriter::create(path)?;
+    rows.iter().try_for_each(|row| writer.write(row))
 }
 
 /// The summary table of `edge-server localize` for these rows.
@@ -224,4 +254,26 @@ pub fn summary(rows: &[FrameRow]) -> Summary {
 /// The engine rows, for the report's plots.
 pub fn result_rows(rows: &[FrameRow]) -> Vec<ResultRow> {
     rows.iter().map(|r| r.row.clone()).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_row_is_on_disk_once_written() {
+        let dir = std::env::temp_dir().join(format!("wildfix-rows-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("fixes.csv");
+        let mut csv = CsvWriter::create(&path).unwrap();
+        let lines = || std::fs::read_to_string(&path).unwrap().lines().count();
+        assert_eq!(lines(), 1, "the header at once");
+        for seq in 0..2 {
+            csv.write(&FrameRow::not_sent(seq, "a.jpg", None, "test".into()))
+                .unwrap();
+            assert_eq!(lines(), 2 + seq as usize, "row {seq} flushed");
+        }
+        drop(csv);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -1,11 +1,14 @@
 //! Where the agent's camera frames come from when replaying a flight: a WildNav dataset
 //! (`photo_metadata.csv` + images) or a folder of DJI JPEGs with their EXIF and XMP.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::time::SystemTime;
 
 use wildfix_engine::geo::LatLon;
 use wildfix_engine::localizer::PhotoRequest;
-use wildfix_engine::photo::{self, PhotoMeta};
+use wildfix_engine::photo::{self, PathPolicy, PhotoMeta};
+use wildfix_engine::EngineError;
 
 use crate::AgentError;
 
@@ -37,21 +40,29 @@ impl Capture {
 }
 
 /// Reads a WildNav dataset: the rows of `metadata` with their images from `images` (default:
-/// the metadata's folder).
+/// the metadata's folder), which their file names must not leave unless `paths` allows it.
 ///
 /// # Errors
-/// [`AgentError::Engine`] when the metadata or an image cannot be read.
-pub fn load_wildnav(metadata: &Path, images: Option<&Path>) -> Result<Vec<Capture>, AgentError> {
+/// [`AgentError::Engine`] when the metadata or an image cannot be read, or a row names a
+/// file outside the images folder.
+pub fn load_wildnav(
+    metadata: &Path,
+    images: Option<&Path>,
+    paths: PathPolicy,
+) -> Result<Vec<Capture>, AgentError> {
     let dir = images
         .map(Path::to_path_buf)
         .unwrap_or_else(|| metadata.parent().map(Path::to_path_buf).unwrap_or_default());
-    photo::read_photo_metadata(metadata)?
-        .iter()
-        .map(|meta| {
-            Ok(Capture::from_meta(
-                meta,
-                photo::read_bytes(&dir.join(&meta.filename))?,
-            ))
+    (1..)
+        .zip(photo::read_photo_metadata(metadata)?)
+        .map(|(row, meta)| {
+            let path = photo::listed_path(&dir, &meta.filename, paths).map_err(|why| {
+                EngineError::Invalid(format!(
+                    "{} row {row}: refused: {why} (--allow-outside-paths reads it)",
+                    metadata.display()
+                ))
+            })?;
+            Ok(Capture::from_meta(&meta, photo::read_bytes(&path)?))
         })
         .collect()
 }
@@ -62,12 +73,32 @@ pub fn load_wildnav(metadata: &Path, images: Option<&Path>) -> Result<Vec<Captur
 /// # Errors
 /// [`AgentError::Io`] when the folder or a file cannot be read.
 pub fn load_dji_folder(dir: &Path) -> Result<Vec<Capture>, AgentError> {
-    let io = |path: &Path, source| AgentError::Io {
+    jpegs(dir)?
+        .iter()
+        .map(|path| {
+            let bytes = std::fs::read(path).map_err(|e| io_error(path, e))?;
+            Ok(dji_capture(file_name(path), bytes))
+        })
+        .collect()
+}
+
+fn io_error(path: &Path, source: std::io::Error) -> AgentError {
+    AgentError::Io {
         path: path.to_path_buf(),
         source,
-    };
+    }
+}
+
+fn file_name(path: &Path) -> String {
+    path.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default()
+}
+
+/// The `*.jpg`/`*.jpeg` files of `dir`, in file name order.
+fn jpegs(dir: &Path) -> Result<Vec<PathBuf>, AgentError> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(|e| io(dir, e))?
+        .map_err(|e| io_error(dir, e))?
         .filter_map(|entry| entry.ok().map(|e| e.path()))
         .filter(|p| {
             p.extension()
@@ -76,18 +107,88 @@ pub fn load_dji_folder(dir: &Path) -> Result<Vec<Capture>, AgentError> {
         })
         .collect();
     files.sort();
-    files
-        .iter()
-        .map(|path| {
-            let bytes = std::fs::read(path).map_err(|e| io(path, e))?;
-            Ok(dji_capture(
-                path.file_name()
-                    .map(|n| n.to_string_lossy().into_owned())
-                    .unwrap_or_default(),
-                bytes,
-            ))
-        })
-        .collect()
+    Ok(files)
+}
+
+/// A camera folder watched for new photos: each call to [`FolderWatch::new_photos`] returns
+/// the JPEGs that appeared, or changed, since the previous one.
+#[derive(Debug)]
+pub struct FolderWatch {
+    dir: PathBuf,
+    /// Size and modification time of every file already returned: a file still being
+    /// written comes back once complete.
+    seen: HashMap<PathBuf, (u64, Option<SystemTime>)>,
+}
+
+impl FolderWatch {
+    /// Watches `dir`; the photos already in it count as new on the first call.
+    pub fn new(dir: &Path) -> Self {
+        Self {
+            dir: dir.to_path_buf(),
+            seen: HashMap::new(),
+        }
+    }
+
+    /// The new or changed photos, in file name order, with their file names and bytes.
+    ///
+    /// # Errors
+    /// [`AgentError::Io`] when the folder cannot be listed; an unreadable file is skipped
+    /// (and retried next time).
+    pub fn new_photos(&mut self) -> Result<Vec<(String, Vec<u8>)>, AgentError> {
+        let mut out = Vec::new();
+        for path in jpegs(&self.dir)? {
+            let Ok(meta) = std::fs::metadata(&path) else {
+                continue;
+            };
+            let stamp = (meta.len(), meta.modified().ok());
+            if self.seen.get(&path) == Some(&stamp) {
+                continue;
+            }
+            match std::fs::read(&path) {
+                Ok(bytes) => {
+                    self.seen.insert(path.clone(), stamp);
+                    out.push((file_name(&path), bytes));
+                }
+                Err(e) => tracing::warn!("{}: {e}", path.display()),
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// When a JPEG was taken, microseconds since the Unix epoch: its EXIF `DateTimeOriginal`
+/// with `SubSecTimeOriginal` and `OffsetTimeOriginal` when present (without an offset the
+/// camera clock is taken to be UTC). `None` without a readable capture time.
+pub fn exif_capture_time_us(bytes: &[u8]) -> Option<u64> {
+    let exif = exif::Reader::new()
+        .read_from_container(&mut std::io::Cursor::new(bytes))
+        .ok()?;
+    let ascii = |tag| match exif.get_field(tag, exif::In::PRIMARY).map(|f| &f.value) {
+        Some(exif::Value::Ascii(v)) => v.first().cloned(),
+        _ => None,
+    };
+    let mut time = exif::DateTime::from_ascii(&ascii(exif::Tag::DateTimeOriginal)?).ok()?;
+    // A malformed sub-second or offset leaves that part out, as if absent.
+    if let Some(subsec) = ascii(exif::Tag::SubSecTimeOriginal) {
+        let _ = time.parse_subsec(&subsec);
+    }
+    if let Some(offset) = ascii(exif::Tag::OffsetTimeOriginal) {
+        let _ = time.parse_offset(&offset);
+    }
+    unix_us(&time)
+}
+
+/// An EXIF date and time as microseconds since the Unix epoch.
+fn unix_us(t: &exif::DateTime) -> Option<u64> {
+    let local = chrono::NaiveDate::from_ymd_opt(t.year.into(), t.month.into(), t.day.into())?
+        .and_hms_nano_opt(
+            t.hour.into(),
+            t.minute.into(),
+            t.second.into(),
+            t.nanosecond.unwrap_or(0),
+        )?;
+    let utc = local - chrono::TimeDelta::minutes(t.offset.unwrap_or(0).into());
+    u64::try_from(utc.and_utc().timestamp_micros()).ok()
 }
 
 /// A capture from a DJI JPEG. Missing tags stay `None`; the edge then answers with the reason.
@@ -178,5 +279,17 @@ mod tests {
         assert_eq!(c.request.roll_deg, Some(0.0));
         assert_eq!(c.truth, None);
         assert_eq!(xmp_attribute(b"drone-dji:X=\"unterminated", "X"), None);
+    }
+
+    #[test]
+    fn exif_times_become_unix_time() {
+        let mut t = exif::DateTime::from_ascii(b"2026:12:16 07:30:05").unwrap();
+        assert_eq!(unix_us(&t), Some(1_797_406_205_000_000));
+        t.parse_subsec(b"25").unwrap();
+        t.parse_offset(b"+02:00").unwrap();
+        assert_eq!(unix_us(&t), Some(1_797_406_205_250_000 - 7_200_000_000));
+        t.month = 13;
+        assert_eq!(unix_us(&t), None);
+        assert_eq!(exif_capture_time_us(b"not a jpeg"), None);
     }
 }

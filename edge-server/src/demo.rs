@@ -11,6 +11,7 @@ use wildfix_agent::rows::{self, FrameRow};
 use wildfix_agent::source;
 use wildfix_engine::engine::{self, EngineConfig};
 use wildfix_engine::map::Map;
+use wildfix_engine::photo::PathPolicy;
 use wildfix_engine::simulate::{self, SimConfig, METADATA_FILE};
 use wildfix_engine::{onnx, report};
 use wildfix_protocol::DroneId;
@@ -67,9 +68,14 @@ pub fn run(
         ..SimConfig::default()
     };
     simulate::simulate(&map, &sim, &flight, |_| {})?;
-    let mut captures = source::load_wildnav(&flight.join(METADATA_FILE), None)?;
+    let mut captures =
+        source::load_wildnav(&flight.join(METADATA_FILE), None, PathPolicy::Confined)?;
     if let Some(real) = &options.real {
-        captures.extend(source::load_wildnav(&real.join(METADATA_FILE), None)?);
+        captures.extend(source::load_wildnav(
+            &real.join(METADATA_FILE),
+            None,
+            PathPolicy::Confined,
+        )?);
     }
     let localizer = Arc::new(engine::build(&EngineConfig::new(&options.map), |_, _| {})?);
 

@@ -12,7 +12,7 @@ use wildfix_engine::engine::{self, EngineConfig, ExtractorKind, MatcherKind, Met
 use wildfix_engine::geo::{LatLon, Metres};
 use wildfix_engine::map::Map;
 use wildfix_engine::map_index::IndexParams;
-use wildfix_engine::photo::{read_photo_metadata, Prior};
+use wildfix_engine::photo::{read_photo_metadata, PathPolicy, Prior};
 use wildfix_engine::report::{self, Summary};
 use wildfix_engine::simulate::{self, SimConfig};
 use wildfix_engine::EngineError;
@@ -242,6 +242,10 @@ struct LocalizeArgs {
     /// results.csv to write.
     #[arg(long)]
     out: PathBuf,
+    /// Read the metadata's files even when they are absolute, have `..` or lead out of the
+    /// images folder (by default such rows are refused).
+    #[arg(long)]
+    allow_outside_paths: bool,
     /// Write the thesis' plots (track, error per photo, error box plot) into this folder.
     #[arg(long)]
     plot: Option<PathBuf>,
@@ -351,6 +355,11 @@ fn localize(args: &LocalizeArgs) -> Result<(), EngineError> {
         hfov_deg: args.hfov_deg,
         prior,
         track: args.track,
+        paths: if args.allow_outside_paths {
+            PathPolicy::Anywhere
+        } else {
+            PathPolicy::Confined
+        },
     };
     println!(
         "method: {}, {} photos",

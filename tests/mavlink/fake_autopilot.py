@@ -47,6 +47,7 @@ def main():
     ap.add_argument("--lat", type=float, default=47.3977)
     ap.add_argument("--lon", type=float, default=8.5456)
     ap.add_argument("--rel-alt", type=float, default=0.0, help="height above home, m")
+    ap.add_argument("--yaw", type=float, default=30.0, help="vehicle heading, degrees")
     args = ap.parse_args()
 
     address = args.listen or args.connect
@@ -143,7 +144,7 @@ def main():
         if now >= next_fast:
             next_fast += 0.1
             boot_ms = int((now - start) * 1000)
-            master.mav.attitude_send(boot_ms, 0.02, -0.03, math.radians(30.0), 0, 0, 0)
+            master.mav.attitude_send(boot_ms, 0.02, -0.03, math.radians(args.yaw), 0, 0, 0)
             lat = args.lat + pos[0] / 111_320.0
             lon = args.lon + pos[1] / (111_320.0 * math.cos(math.radians(args.lat)))
             rel = -pos[2]

@@ -15,6 +15,7 @@ use wildfix_edge::config::ServiceConfig;
 use wildfix_engine::engine::{self, EngineConfig};
 use wildfix_engine::localizer::Localizer;
 use wildfix_engine::map::Map;
+use wildfix_engine::photo::PathPolicy;
 use wildfix_engine::simulate::{self, SimConfig, SimPhoto, METADATA_FILE};
 use wildfix_engine::EngineError;
 use wildfix_protocol::{DroneId, WorkerId};
@@ -56,7 +57,7 @@ pub fn sample_flight(
         dir,
         |_| {},
     )?;
-    let captures = source::load_wildnav(&dir.join(METADATA_FILE), None)?;
+    let captures = source::load_wildnav(&dir.join(METADATA_FILE), None, PathPolicy::Confined)?;
     Ok((sims, captures))
 }
 
@@ -124,4 +125,63 @@ pub fn wait_tokens(session: &Session, key: &str, want: usize, patience: Duration
 pub fn percentile(sorted: &[f64], p: f64) -> Option<f64> {
     let rank = ((sorted.len().saturating_sub(1)) as f64 * p).round() as usize;
     sorted.get(rank).copied()
+}
+
+/// `jpeg` with an EXIF block as a camera writes it: taken at `unix_us` (UTC, to the
+/// microsecond: `DateTimeOriginal`, `SubSecTimeOriginal`, `OffsetTimeOriginal`) with a lens
+/// of about `hfov_deg` (`FocalLengthIn35mmFilm`).
+pub fn with_exif(jpeg: &[u8], unix_us: i64, hfov_deg: f64) -> Vec<u8> {
+    use chrono::{Datelike, Timelike};
+    use exif::{Field, In, Tag, Value};
+    let t = chrono::DateTime::from_timestamp_micros(unix_us)
+        .expect("time in range")
+        .naive_utc();
+    let ascii = |tag, text: String| Field {
+        tag,
+        ifd_num: In::PRIMARY,
+        value: Value::Ascii(vec![text.into_bytes()]),
+    };
+    let fields = [
+        ascii(
+            Tag::DateTimeOriginal,
+            format!(
+                "{:04}:{:02}:{:02} {:02}:{:02}:{:02}",
+                t.year(),
+                t.month(),
+                t.day(),
+                t.hour(),
+                t.minute(),
+                t.second()
+            ),
+        ),
+        ascii(
+            Tag::SubSecTimeOriginal,
+            format!("{:06}", t.nanosecond() / 1000),
+        ),
+        ascii(Tag::OffsetTimeOriginal, "+00:00".into()),
+        Field {
+            tag: Tag::FocalLengthIn35mmFilm,
+            ifd_num: In::PRIMARY,
+            // A 35 mm frame is 36 mm wide.
+            value: Value::Short(vec![
+                (18.0 / (hfov_deg / 2.0).to_radians().tan()).round() as u16
+            ]),
+        },
+    ];
+    let mut writer = exif::experimental::Writer::new();
+    for field in &fields {
+        writer.push_field(field);
+    }
+    let mut tiff = std::io::Cursor::new(Vec::new());
+    writer.write(&mut tiff, false).expect("encode EXIF");
+    let tiff = tiff.into_inner();
+    assert!(jpeg.starts_with(&[0xFF, 0xD8]), "not a JPEG");
+    // An APP1 segment right after the start-of-image marker.
+    let length = u16::try_from(2 + 6 + tiff.len()).expect("EXIF fits one segment");
+    let mut out = vec![0xFF, 0xD8, 0xFF, 0xE1];
+    out.extend_from_slice(&length.to_be_bytes());
+    out.extend_from_slice(b"Exif\0\0");
+    out.extend_from_slice(&tiff);
+    out.extend_from_slice(&jpeg[2..]);
+    out
 }

@@ -5,8 +5,8 @@
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::{Arc, Mutex, MutexGuard, OnceLock};
-use std::time::{Duration, Instant};
+use std::sync::{mpsc, Arc, Mutex, MutexGuard, OnceLock};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use serde_json::Value;
 use tempfile::TempDir;
@@ -15,6 +15,7 @@ use wildfix_agent::autopilot::dialect::GpsInputIgnoreFlags;
 use wildfix_agent::autopilot::forward::{ForwardConfig, ForwardStats, Forwarder};
 use wildfix_agent::autopilot::gate::GateConfig;
 use wildfix_agent::autopilot::gps_input::GpsInputConfig;
+use wildfix_agent::autopilot::live::{self, LiveConfig};
 use wildfix_agent::autopilot::modes::Autopilot;
 use wildfix_agent::autopilot::navigator::End;
 use wildfix_agent::autopilot::ned::Offset;
@@ -25,11 +26,12 @@ use wildfix_agent::net::free_loopback_endpoint;
 use wildfix_agent::replay::{replay, Pacing};
 use wildfix_agent::rows::FrameRow;
 use wildfix_agent::source::Capture;
+use wildfix_agent::stop::Stop;
 use wildfix_edge::service::EdgeServer;
 use wildfix_engine::localizer::{Localizer, PhotoRequest};
 use wildfix_protocol::Metres;
 
-use tests::{agent_config, edge_config, repo_root, sample_flight, sample_localizer};
+use tests::{agent_config, edge_config, repo_root, sample_flight, sample_localizer, with_exif};
 
 /// Simulated frames, plus a blank one (edge no-fix) and a corrupt one (not sent).
 const SIM_FRAMES: usize = 10;
@@ -342,6 +344,111 @@ fn fixes_reach_the_autopilot_as_gps_input() {
     assert!(t.heartbeat.is_some_and(|h| !h.armed));
 }
 
+/// Microseconds since the Unix epoch now.
+fn unix_now_us() -> i64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .expect("clock after 1970")
+        .as_micros() as i64
+}
+
+#[test]
+fn fly_sends_only_fresh_photos_and_forwards_their_fixes() {
+    let _serial = serial();
+    let fx = fixture();
+    let photo = &fx.captures[0];
+    let hfov = photo.request.hfov_deg.expect("simulated field of view");
+    let dir = tempfile::tempdir().expect("dir");
+    // The autopilot reports the attitude and height the photo was taken with.
+    let yaw = photo.request.yaw_deg.expect("simulated yaw").to_string();
+    let height = photo
+        .request
+        .altitude
+        .expect("simulated height")
+        .to_string();
+    let fake = FakeAutopilot::start(dir.path(), "px4", &["--yaw", &yaw, "--rel-alt", &height]);
+    let fc = Arc::new(FcLink::open(&fake.address()).expect("link"));
+    fc.wait_for_heartbeat(Duration::from_secs(10))
+        .expect("heartbeat");
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while fc.telemetry().attitude.is_none() || fc.telemetry().relative_altitude.is_none() {
+        assert!(Instant::now() < deadline, "no telemetry");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let endpoint = free_loopback_endpoint().expect("port");
+    let server =
+        EdgeServer::start(&edge_config(&endpoint, "edge-fly"), fx.localizer.clone()).expect("edge");
+    // A generous fix age: the whole-map search of a debug build must not decide the test;
+    // the gate's age limit has its own tests.
+    let forwarder = Forwarder::new(
+        fc.clone(),
+        &ForwardConfig {
+            gate: GateConfig::new(50.0, Duration::from_secs(60)).expect("gate"),
+            gps: GpsInputConfig::default(),
+            nmea: None,
+        },
+    )
+    .expect("forwarder");
+    let camera = dir.path().join("camera");
+    std::fs::create_dir(&camera).expect("camera folder");
+    let an_hour_ago = unix_now_us() - 3_600_000_000;
+    std::fs::write(
+        camera.join("old.jpg"),
+        with_exif(&photo.request.bytes, an_hour_ago, hfov),
+    )
+    .expect("old photo");
+    let config = agent_config(
+        "fly-a",
+        &endpoint,
+        Pacing::Rate(5.0),
+        Duration::from_secs(30),
+    );
+    let live = LiveConfig {
+        folder: camera.clone(),
+        max_photo_age: Duration::from_secs(2),
+        duration: Some(Duration::from_secs(120)),
+    };
+    let (tx, rx) = mpsc::channel();
+    let (taken, rows) = std::thread::scope(|scope| {
+        let flying = scope.spawn(|| {
+            live::fly(&live, &config, &fc, &forwarder, |row| {
+                eprintln!("{}", row.describe());
+                let _ = tx.send(row.clone());
+            })
+        });
+        let next = || rx.recv_timeout(Duration::from_secs(60)).expect("a row");
+        let old = next();
+        assert_eq!(old.row.filename, "old.jpg");
+        let why = old.reason.clone().unwrap_or_default();
+        assert!(!old.is_fix() && why.contains("s ago"), "{why}");
+
+        // A new photo, written whole under a name the watch ignores, then renamed.
+        let taken = unix_now_us();
+        let fresh = with_exif(&photo.request.bytes, taken, hfov);
+        std::fs::write(camera.join("fresh.part"), &fresh).expect("fresh photo");
+        std::fs::rename(camera.join("fresh.part"), camera.join("fresh.jpg")).expect("rename");
+        let row = next();
+        assert_eq!(row.row.filename, "fresh.jpg");
+        assert!(row.is_fix(), "fresh photo: {:?}", row.reason);
+        assert_eq!(row.captured_at_us, Some(taken as u64), "EXIF capture time");
+
+        // The same photo again is never re-sent.
+        std::fs::write(camera.join("again.jpg"), &fresh).expect("copy");
+        let again = next();
+        let why = again.reason.clone().unwrap_or_default();
+        assert!(why.contains("already sent"), "{why}");
+        config.stop.stop();
+        (taken, flying.join().expect("fly thread").expect("fly"))
+    });
+    assert_eq!(rows.len(), 3, "one row per photo seen");
+    let msgs = wait_for(&fake, "GPS_INPUT", 2, Duration::from_secs(2));
+    assert_eq!(msgs.len(), 1, "only the fresh photo's fix is forwarded");
+    assert_eq!(num(&msgs[0], "time_usec") as i64, taken);
+    assert_eq!(forwarder.stats().sent, 1);
+    drop(forwarder);
+    server.shutdown();
+}
+
 #[test]
 fn fixes_through_mavproxy_keep_the_rate_limit() {
     let _serial = serial();
@@ -423,8 +530,13 @@ fn fly_mission(autopilot: Autopilot, name: &str) {
     let dir = tempfile::tempdir().expect("dir");
     let fake = FakeAutopilot::start(dir.path(), name, &["--armed"]);
     let fc = FcLink::open(&fake.address()).expect("link");
-    let end = offboard::run(&fc, mission(), &offboard_config(autopilot, OnFailure::Hold))
-        .expect("mission flown");
+    let end = offboard::run(
+        &fc,
+        mission(),
+        &offboard_config(autopilot, OnFailure::Hold),
+        &Stop::default(),
+    )
+    .expect("mission flown");
     assert_eq!(end, End::Landed);
     std::thread::sleep(Duration::from_millis(300));
 
@@ -508,8 +620,13 @@ fn relay_stops(
     let dir = tempfile::tempdir().expect("dir");
     let fake = FakeAutopilot::start(dir.path(), name, fake_args);
     let fc = FcLink::open(&fake.address()).expect("link");
-    let err = offboard::run(&fc, mission(), &offboard_config(autopilot, on_failure))
-        .expect_err("the relay must stop the flight");
+    let err = offboard::run(
+        &fc,
+        mission(),
+        &offboard_config(autopilot, on_failure),
+        &Stop::default(),
+    )
+    .expect_err("the relay must stop the flight");
     assert!(
         matches!(err, AutopilotError::Safety(_)),
         "not a safety stop: {err}"
@@ -575,4 +692,46 @@ fn safety_relay_holds_when_the_position_goes_silent() {
         (MAV_SET_MODE, 4.0, 3.0),
         "AUTO.LOITER"
     );
+}
+
+#[test]
+fn a_stop_mid_mission_holds_px4() {
+    let _serial = serial();
+    let dir = tempfile::tempdir().expect("dir");
+    let fake = FakeAutopilot::start(dir.path(), "px4", &["--armed"]);
+    let fc = FcLink::open(&fake.address()).expect("link");
+    let stop = Stop::default();
+    let end = std::thread::scope(|scope| {
+        let flying = scope.spawn(|| {
+            offboard::run(
+                &fc,
+                mission(),
+                &offboard_config(Autopilot::Px4, OnFailure::Land),
+                &stop,
+            )
+        });
+        // Stop once the vehicle follows setpoints (SIGINT/SIGTERM set this in the binary).
+        wait_for(
+            &fake,
+            "SET_POSITION_TARGET_LOCAL_NED",
+            5,
+            Duration::from_secs(20),
+        );
+        stop.stop();
+        flying.join().expect("offboard thread")
+    });
+    assert_eq!(end.expect("a stop is a clean end"), End::Stopped);
+    std::thread::sleep(Duration::from_millis(300));
+    let hold = *commands(&fake).last().expect("hold commanded");
+    assert_eq!(
+        (hold.1, hold.2, hold.3),
+        (MAV_SET_MODE, 4.0, 3.0),
+        "AUTO.LOITER, not the failure action"
+    );
+    let after = fake
+        .received_of("SET_POSITION_TARGET_LOCAL_NED")
+        .iter()
+        .filter(|s| num(s, "t") > hold.0)
+        .count();
+    assert_eq!(after, 0, "no setpoint after the hold");
 }

@@ -60,6 +60,8 @@ pub enum End {
     Landed,
     /// The pilot (or a failsafe) disarmed or switched modes mid-flight; we stop commanding.
     PilotTookOver,
+    /// The agent was told to stop (SIGINT/SIGTERM) and commanded hold.
+    Stopped,
 }
 
 /// The state machine's phase.

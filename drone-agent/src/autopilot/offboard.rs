@@ -15,6 +15,7 @@ use super::navigator::{Action, End, NavConfig, Navigator, Phase, Vehicle};
 use super::ned::{Ned, Offset};
 use super::safety::{Profile, SafetyLimits, SafetyRelay};
 use super::AutopilotError;
+use crate::stop::Stop;
 
 /// PX4 leaves offboard when setpoints come slower than this.
 pub const MIN_SETPOINT_RATE_HZ: f64 = 2.0;
@@ -108,7 +109,9 @@ impl OffboardConfig {
     }
 }
 
-/// Flies `mission` once the pilot arms; returns how it ended.
+/// Flies `mission` once the pilot arms; returns how it ended. On `stop` the vehicle is told
+/// to hold (whatever the phase: even a vehicle not yet armed by us may be flying) and
+/// [`End::Stopped`] is returned.
 ///
 /// # Errors
 /// [`AutopilotError::Safety`] when the relay stopped the flight (after commanding hold/land),
@@ -118,6 +121,7 @@ pub fn run(
     link: &FcLink,
     mission: Vec<Offset>,
     config: &OffboardConfig,
+    stop: &Stop,
 ) -> Result<End, AutopilotError> {
     let mut nav = Navigator::new(config.nav_config()?, mission);
     let heartbeat = link.wait_for_heartbeat(config.heartbeat_patience)?;
@@ -168,7 +172,11 @@ pub fn run(
             }
         }
         next += config.tick();
-        std::thread::sleep(next.saturating_duration_since(Instant::now()));
+        if stop.sleep_until(next) {
+            tracing::warn!("offboard: stopped by a signal; commanding hold");
+            command_mode(link, config, FlightMode::Hold);
+            return Ok(End::Stopped);
+        }
     }
 }
 

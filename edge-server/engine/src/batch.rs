@@ -5,7 +5,7 @@ use std::path::Path;
 
 use crate::localizer::{Localizer, PhotoRequest};
 use crate::outcome::{NoFixReason, Outcome};
-use crate::photo::{read_bytes, PhotoMeta, Prior};
+use crate::photo::{listed_path, read_bytes, PathPolicy, PhotoMeta, Prior};
 use crate::report::ResultRow;
 use crate::tracking::{Tracker, TrackerParams};
 
@@ -18,6 +18,8 @@ pub struct BatchOptions {
     pub prior: Option<Prior>,
     /// Use the previous fix as the prior for the next photo.
     pub track: bool,
+    /// Where the metadata's file names may point (a refused one is a no-fix row).
+    pub paths: PathPolicy,
 }
 
 /// Localizes every photo of `photos` (files under `images`), calling `progress` after each.
@@ -32,9 +34,12 @@ pub fn run(
     let mut tracker = Tracker::new(TrackerParams::default());
     let mut rows = Vec::with_capacity(photos.len());
     for (i, meta) in photos.iter().enumerate() {
-        let outcome = match read_bytes(&images.join(&meta.filename)) {
-            Err(e) => Outcome {
-                result: Err(NoFixReason::UnreadableImage(e.to_string())),
+        let bytes = listed_path(images, &meta.filename, options.paths)
+            .map_err(|why| format!("refused: {why} (--allow-outside-paths reads it)"))
+            .and_then(|path| read_bytes(&path).map_err(|e| e.to_string()));
+        let outcome = match bytes {
+            Err(why) => Outcome {
+                result: Err(NoFixReason::UnreadableImage(why)),
                 times: Default::default(),
             },
             Ok(bytes) => {

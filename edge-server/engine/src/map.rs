@@ -12,6 +12,7 @@ use image::{imageops, GrayImage, Rgb, RgbImage};
 use serde::{Deserialize, Serialize};
 
 use crate::geo::{LatLon, Metres};
+use crate::photo::{listed_path, PathPolicy};
 use crate::EngineError;
 
 /// A position in mosaic pixels (x right/east, y down/south) at the mosaic's ground sampling distance.
@@ -97,6 +98,7 @@ impl Map {
             let file = record[0]
                 .trim_matches(|ch| ch == '"' || ch == '\'')
                 .to_string();
+            listed_path(&dir, &file, PathPolicy::Confined).map_err(|why| bad(line, why))?;
             tiles.push(Tile {
                 file,
                 top_left,
@@ -369,6 +371,8 @@ mod tests {
             ("c.csv", "h\nx.png,60.3,22.4,60.4,22.5\n"),
             ("d.csv", "h\nx.png,95,22.4,60.4,22.5\n"),
             ("e.csv", "Filename,a,b,c,d\n"),
+            ("f.csv", "h\n../x.png,60.4,22.4,60.3,22.5\n"),
+            ("g.csv", "h\n/etc/x.png,60.4,22.4,60.3,22.5\n"),
         ] {
             let err = Map::from_csv(&write(&d, name, body)).unwrap_err();
             assert!(matches!(err, EngineError::Map(_)), "{name}: {err}");

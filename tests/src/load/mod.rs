@@ -26,6 +26,7 @@ use wildfix_edge::coordinator;
 use wildfix_engine::engine::{self, ExtractorKind};
 use wildfix_engine::map::Map;
 use wildfix_engine::map_index::IndexParams;
+use wildfix_engine::photo::PathPolicy;
 use wildfix_engine::simulate::{self, SimConfig, METADATA_FILE};
 use wildfix_protocol::{keys, DroneId};
 use zenoh::sample::Sample;
@@ -221,7 +222,11 @@ fn prepare(config: &LoadConfig) -> Result<(Vec<PathBuf>, Vec<Vec<Capture>>), Box
             &out,
             |_| {},
         )?;
-        flights.push(source::load_wildnav(&out.join(METADATA_FILE), None)?);
+        flights.push(source::load_wildnav(
+            &out.join(METADATA_FILE),
+            None,
+            PathPolicy::Confined,
+        )?);
     }
     Ok((caches, flights))
 }
@@ -423,7 +428,13 @@ fn fault_schedule(config: &LoadConfig) -> Vec<ScheduledFault> {
 /// Adds a fault's figures under its name, or `name#N` for its N-th injection.
 fn insert_numbered(measured: &mut BTreeMap<String, Value>, name: String, result: Value) {
     let key = (1..)
-        .map(|n| if n == 1 { name.clone() } else { format!("{name}#{n}") })
+        .map(|n| {
+            if n == 1 {
+                name.clone()
+            } else {
+                format!("{name}#{n}")
+            }
+        })
         .find(|k| !measured.contains_key(k))
         .unwrap_or(name);
     measured.insert(key, result);
