@@ -188,9 +188,7 @@ enum Output<'a> {
     Live(&'a FcLink, &'a Forwarder, &'a LiveArgs),
 }
 
-fn run(args: &FlightArgs, output: Output<'_>) -> Result<(), AgentError> {
-    // Installed first, so a stop during the start-up is not a kill.
-    let stop = Stop::on_signals()?;
+fn run(args: &FlightArgs, output: Output<'_>, stop: &Stop) -> Result<(), AgentError> {
     let live = match (&output, &args.dji_folder) {
         (Output::Live(_, _, live), Some(folder)) => Some(LiveConfig {
             folder: folder.clone(),
@@ -327,7 +325,7 @@ fn forwarder(
     Ok((fc, forward))
 }
 
-fn fly_offboard(args: &OffboardArgs) -> Result<(), Box<dyn Error>> {
+fn fly_offboard(args: &OffboardArgs, stop: &Stop) -> Result<(), Box<dyn Error>> {
     let waypoints = mission::load(&args.mission)?;
     let config = OffboardConfig {
         speed_factor: args.speed_factor,
@@ -345,19 +343,21 @@ fn fly_offboard(args: &OffboardArgs) -> Result<(), Box<dyn Error>> {
         args.autopilot,
         args.mavlink
     );
-    let end = offboard::run(&fc, waypoints, &config, &Stop::on_signals()?)?;
+    let end = offboard::run(&fc, waypoints, &config, stop)?;
     println!("offboard: {end:?}");
     Ok(())
 }
 
 fn dispatch(command: Command) -> Result<(), Box<dyn Error>> {
+    // Installed first, so a signal during the start-up ends the run cleanly too.
+    let stop = Stop::on_signals()?;
     match command {
         Command::Replay { flight, mavlink } => match &mavlink.mavlink {
             Some(address) => {
                 let (_fc, forward) = forwarder(address, &mavlink)?;
-                Ok(run(&flight, Output::Replay(&forward))?)
+                Ok(run(&flight, Output::Replay(&forward), &stop)?)
             }
-            None => Ok(run(&flight, Output::Csv)?),
+            None => Ok(run(&flight, Output::Csv, &stop)?),
         },
         Command::Fly {
             flight,
@@ -367,9 +367,9 @@ fn dispatch(command: Command) -> Result<(), Box<dyn Error>> {
             let address = mavlink.mavlink.as_ref().ok_or("fly needs --mavlink")?;
             let (fc, forward) = forwarder(address, &mavlink)?;
             fc.wait_for_heartbeat(Duration::from_secs(10))?;
-            Ok(run(&flight, Output::Live(&fc, &forward, &live))?)
+            Ok(run(&flight, Output::Live(&fc, &forward, &live), &stop)?)
         }
-        Command::Offboard(args) => fly_offboard(&args),
+        Command::Offboard(args) => fly_offboard(&args, &stop),
     }
 }
 
