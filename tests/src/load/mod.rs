@@ -26,6 +26,7 @@ use wildfix_edge::coordinator;
 use wildfix_engine::engine::{self, ExtractorKind};
 use wildfix_engine::map::Map;
 use wildfix_engine::map_index::IndexParams;
+use wildfix_engine::photo::PathPolicy;
 use wildfix_engine::simulate::{self, SimConfig, METADATA_FILE};
 use wildfix_protocol::{keys, DroneId};
 use zenoh::sample::Sample;
@@ -221,7 +222,11 @@ fn prepare(config: &LoadConfig) -> Result<(Vec<PathBuf>, Vec<Vec<Capture>>), Box
             &out,
             |_| {},
         )?;
-        flights.push(source::load_wildnav(&out.join(METADATA_FILE), None)?);
+        flights.push(source::load_wildnav(
+            &out.join(METADATA_FILE),
+            None,
+            PathPolicy::Confined,
+        )?);
     }
     Ok((caches, flights))
 }
