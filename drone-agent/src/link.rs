@@ -6,10 +6,11 @@
 
 use std::collections::HashSet;
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use wildfix_protocol::{
     decode_assignment, decode_fix, encode, keys, Assignment, DroneId, Fix, Frame, WorkerId,
+    MAX_AGE_AT_SEND_US,
 };
 use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::Subscriber;
@@ -47,6 +48,13 @@ pub struct Exchange {
 pub struct Routing {
     assignment: Mutex<Option<Assignment>>,
     live_workers: Mutex<HashSet<WorkerId>>,
+}
+
+/// This drone's wall clock, microseconds since the Unix epoch.
+pub fn now_us() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_micros()).unwrap_or(u64::MAX))
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -228,8 +236,14 @@ impl EdgeLink {
         }
     }
 
-    /// Sends `frame` and waits for its answer, at most the link's timeout.
-    pub fn send(&mut self, frame: &Frame) -> Exchange {
+    /// Stamps `frame`'s age at send (now minus its capture time, both on this drone's clock:
+    /// the edge never compares the two clocks), sends it and waits for its answer, at most the
+    /// link's timeout.
+    pub fn send(&mut self, frame: &mut Frame) -> Exchange {
+        let age_us = now_us().saturating_sub(frame.capture_time_us);
+        frame.age_at_send_us = u32::try_from(age_us)
+            .unwrap_or(u32::MAX)
+            .min(MAX_AGE_AT_SEND_US);
         let start = Instant::now();
         let answer = self.query(frame, start);
         Exchange {

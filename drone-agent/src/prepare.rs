@@ -131,6 +131,8 @@ pub fn build_frame(
         drone_id: drone_id.clone(),
         seq,
         capture_time_us,
+        // Stamped by the link when the frame is sent.
+        age_at_send_us: 0,
         width: jpeg.width,
         height: jpeg.height,
         hfov: capture.request.hfov_deg.map(Degrees),

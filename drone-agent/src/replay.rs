@@ -5,12 +5,12 @@
 use std::collections::VecDeque;
 use std::sync::mpsc;
 use std::sync::{Condvar, Mutex};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use wildfix_engine::geo::LatLon;
 use wildfix_protocol::{DroneId, Frame};
 
-use crate::link::{EdgeLink, Routing};
+use crate::link::{now_us, EdgeLink, Routing};
 use crate::net::ZenohOptions;
 use crate::prepare::{build_frame, DEFAULT_MAX_BYTES};
 use crate::rows::FrameRow;
@@ -138,12 +138,6 @@ impl Queue {
     }
 }
 
-fn now_us() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_micros() as u64)
-}
-
 /// Replays `captures` to the edge and returns exactly one row per capture, in capture order;
 /// `on_row` sees each row as soon as it is known (drops before earlier frames' answers).
 ///
@@ -189,8 +183,8 @@ pub fn replay(
             ))),
         }
     };
-    let send = |link: &mut EdgeLink, p: Pending| {
-        let exchange = link.send(&p.frame);
+    let send = |link: &mut EdgeLink, mut p: Pending| {
+        let exchange = link.send(&mut p.frame);
         FrameRow {
             captured_at_us: Some(p.frame.capture_time_us),
             ..FrameRow::from_exchange(p.seq, &p.filename, p.truth, &exchange)

@@ -179,6 +179,7 @@ pub fn drop_text(reason: DropReason) -> &'static str {
         DropReason::Malformed => "malformed",
         DropReason::EdgeUnavailable => "edge unavailable",
         DropReason::Timeout => "timeout",
+        DropReason::OverRate => "over the rate the coordinator grants",
     }
 }
 

@@ -20,12 +20,15 @@ pub struct ServiceConfig {
     pub worker_id: WorkerId,
     /// Engine threads; 0 = one per CPU core.
     pub workers: usize,
-    /// A frame captured longer ago than this when a worker picks it up is dropped as stale:
-    /// a position that old is of no use to the drone's navigation filter. Kept below the
-    /// agent's 2 s answer timeout, so a frame that could no longer be answered in time is
-    /// dropped with a reason instead of costing engine time for an answer nobody waits for.
+    /// A frame older than this when a worker picks it up is dropped as stale: a position
+    /// that old is of no use to the drone's navigation filter. Its age is the edge's own time
+    /// since it arrived plus the age the drone reported at send, never a comparison of the
+    /// two clocks. Kept below the agent's 2 s answer timeout, so a frame that could no longer
+    /// be answered in time is dropped with a reason instead of costing engine time for an
+    /// answer nobody waits for.
     pub stale_after_ms: u64,
-    /// Frames waiting for a worker at most; beyond it new frames are dropped as queue-full.
+    /// Frames waiting for a worker at most; at the bound a newcomer pushes out the oldest
+    /// frame of the drone with the most queued (answered queue-full).
     pub queue_bound: usize,
     /// Frames of one drone waiting at most; a newer frame pushes its oldest out (answered
     /// queue-full), so a drone that floods cannot take the others' slots.
@@ -35,6 +38,10 @@ pub struct ServiceConfig {
     pub capacity_fps: Option<f32>,
     /// Period of the status heartbeat.
     pub status_period_ms: u64,
+    /// An engine job running longer than this (stuck, or far over its deadline) withdraws the
+    /// worker's liveliness token, so the coordinator and the drones move away; it is declared
+    /// again once no job is over it.
+    pub watchdog_ms: u64,
 }
 
 impl Default for ServiceConfig {
@@ -52,6 +59,7 @@ impl Default for ServiceConfig {
             per_drone_queue: 2,
             capacity_fps: None,
             status_period_ms: 1000,
+            watchdog_ms: 10_000,
         }
     }
 }
@@ -92,9 +100,9 @@ impl ServiceConfig {
                 "capacity_fps must be a positive number".into(),
             ));
         }
-        if self.stale_after_ms == 0 || self.status_period_ms == 0 {
+        if self.stale_after_ms == 0 || self.status_period_ms == 0 || self.watchdog_ms == 0 {
             return Err(ServiceError::Config(
-                "stale_after_ms and status_period_ms must be > 0".into(),
+                "stale_after_ms, status_period_ms and watchdog_ms must be > 0".into(),
             ));
         }
         Ok(())
@@ -111,6 +119,11 @@ impl ServiceConfig {
     /// The stale-frame age.
     pub fn stale_after(&self) -> Duration {
         Duration::from_millis(self.stale_after_ms)
+    }
+
+    /// The longest an engine job may run before the worker withdraws its token.
+    pub fn watchdog(&self) -> Duration {
+        Duration::from_millis(self.watchdog_ms)
     }
 }
 

@@ -1,52 +1,82 @@
-//! The edge's frame queue: a short queue per drone, served round-robin. A drone that floods
-//! gets one turn in N and its own oldest frames pushed out; everyone else keeps their latency.
+//! The edge's frame queue, fair by engine time: a short queue per drone, and the next frame
+//! served is the one of the drone that used the least engine time recently (an exponentially
+//! decayed sum of the engine time of its frames, reported by the engine threads). A drone
+//! that floods raises its own usage and waits behind the others; a drone that sends now and
+//! then finds its usage decayed and goes first.
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::{Condvar, Mutex, MutexGuard, PoisonError};
+use std::time::{Duration, Instant};
 
 use wildfix_protocol::DroneId;
+
+/// Usage below this many seconds is forgotten with the drone (nothing queued or running).
+const FORGOTTEN_USAGE_S: f64 = 1e-4;
 
 /// What became of a pushed item.
 #[derive(Debug, PartialEq)]
 pub enum Admitted<T> {
     /// Queued, nothing displaced.
     Queued,
-    /// Queued; this older item of the same drone made way for it.
+    /// Queued; this item made way for it: the same drone's oldest when the drone is at its
+    /// bound, else (at the total bound) the oldest of the drone with the most queued and the
+    /// most recent usage.
     Displaced(T),
-    /// Refused: every drone's slots together are at the total bound.
-    Full(T),
+}
+
+/// Engine time used recently, decaying by half every `half_life`.
+#[derive(Debug, Clone, Copy)]
+struct Usage {
+    seconds: f64,
+    at: Instant,
+}
+
+impl Usage {
+    fn at(self, now: Instant, half_life: Duration) -> f64 {
+        let age = now.saturating_duration_since(self.at).as_secs_f64();
+        self.seconds * 0.5f64.powf(age / half_life.as_secs_f64())
+    }
+}
+
+struct Drone<T> {
+    /// Queued items with their arrival number (ties in usage go to the oldest).
+    items: VecDeque<(u64, T)>,
+    usage: Usage,
+    /// Items handed to an engine thread and not reported finished yet.
+    running: usize,
 }
 
 struct State<T> {
-    per_drone: HashMap<DroneId, VecDeque<T>>,
-    /// Drones with queued items, in the order they will be served.
-    turns: VecDeque<DroneId>,
+    drones: HashMap<DroneId, Drone<T>>,
+    arrivals: u64,
     len: usize,
     closed: bool,
 }
 
-/// A bounded multi-producer, multi-consumer queue fair across drones.
+/// A bounded multi-producer, multi-consumer queue fair across drones by engine time.
 pub struct FairQueue<T> {
     state: Mutex<State<T>>,
     ready: Condvar,
     per_drone_bound: usize,
     total_bound: usize,
+    half_life: Duration,
 }
 
 impl<T> FairQueue<T> {
     /// A queue holding at most `per_drone_bound` items of one drone and `total_bound` in all
-    /// (both at least 1).
-    pub fn new(per_drone_bound: usize, total_bound: usize) -> Self {
+    /// (both at least 1), judging drones by their engine time of the last few `half_life`s.
+    pub fn new(per_drone_bound: usize, total_bound: usize, half_life: Duration) -> Self {
         Self {
             state: Mutex::new(State {
-                per_drone: HashMap::new(),
-                turns: VecDeque::new(),
+                drones: HashMap::new(),
+                arrivals: 0,
                 len: 0,
                 closed: false,
             }),
             ready: Condvar::new(),
             per_drone_bound: per_drone_bound.max(1),
             total_bound: total_bound.max(1),
+            half_life: half_life.max(Duration::from_millis(1)),
         }
     }
 
@@ -54,39 +84,75 @@ impl<T> FairQueue<T> {
         self.state.lock().unwrap_or_else(PoisonError::into_inner)
     }
 
-    /// Adds `item` of `drone`: its own oldest item makes way when the drone is at its bound;
-    /// otherwise it is refused when the queue is at the total bound.
+    /// Adds `item` of `drone`. At its own bound the drone's oldest item makes way; at the
+    /// total bound the newcomer is not refused: the drone with the most queued (then the most
+    /// recent usage) gives up its oldest.
     pub fn push(&self, drone: &DroneId, item: T) -> Admitted<T> {
+        let now = Instant::now();
         let mut state = self.lock();
-        let own = state.per_drone.get(drone).map_or(0, VecDeque::len);
-        if own >= self.per_drone_bound {
-            let queue = state.per_drone.entry(drone.clone()).or_default();
-            let old = queue.pop_front();
-            queue.push_back(item);
-            return old.map_or(Admitted::Queued, Admitted::Displaced);
+        let half_life = self.half_life;
+        if !state.drones.contains_key(drone) {
+            // Drones with nothing queued or running and no usage left are forgotten.
+            state.drones.retain(|_, d| {
+                !d.items.is_empty()
+                    || d.running > 0
+                    || d.usage.at(now, half_life) > FORGOTTEN_USAGE_S
+            });
         }
-        if state.len >= self.total_bound {
-            return Admitted::Full(item);
-        }
-        if own == 0 {
-            state.turns.push_back(drone.clone());
-        }
+        let own = state.drones.get(drone).map_or(0, |d| d.items.len());
+        let victim = if own >= self.per_drone_bound {
+            Some(drone.clone())
+        } else if state.len >= self.total_bound {
+            state
+                .drones
+                .iter()
+                .filter(|(_, d)| !d.items.is_empty())
+                .max_by(|(_, a), (_, b)| {
+                    (a.items.len(), a.usage.at(now, half_life))
+                        .partial_cmp(&(b.items.len(), b.usage.at(now, half_life)))
+                        .unwrap_or(std::cmp::Ordering::Equal)
+                })
+                .map(|(id, _)| id.clone())
+        } else {
+            None
+        };
+        let displaced = victim
+            .and_then(|v| state.drones.get_mut(&v))
+            .and_then(|d| d.items.pop_front())
+            .map(|(_, item)| item);
+        state.arrivals += 1;
+        let arrival = state.arrivals;
         state
-            .per_drone
+            .drones
             .entry(drone.clone())
-            .or_default()
-            .push_back(item);
-        state.len += 1;
-        self.ready.notify_one();
-        Admitted::Queued
+            .or_insert_with(|| Drone {
+                items: VecDeque::new(),
+                usage: Usage {
+                    seconds: 0.0,
+                    at: now,
+                },
+                running: 0,
+            })
+            .items
+            .push_back((arrival, item));
+        match displaced {
+            Some(old) => Admitted::Displaced(old),
+            None => {
+                state.len += 1;
+                self.ready.notify_one();
+                Admitted::Queued
+            }
+        }
     }
 
-    /// The next item in round-robin order across drones, waiting for one; `None` once the
-    /// queue is closed and empty.
+    /// The next item, waiting for one; `None` once the queue is closed and empty. It is the
+    /// oldest item of the drone with the least recent usage, preferring drones with nothing
+    /// running (a drone's frames are localized one at a time, so a second engine thread would
+    /// only wait for the first). Report its engine time with [`FairQueue::finished`].
     pub fn pop(&self) -> Option<T> {
         let mut state = self.lock();
         loop {
-            if let Some(item) = Self::take_turn(&mut state) {
+            if let Some(item) = self.take_next(&mut state) {
                 return Some(item);
             }
             if state.closed {
@@ -99,17 +165,41 @@ impl<T> FairQueue<T> {
         }
     }
 
-    fn take_turn(state: &mut State<T>) -> Option<T> {
-        let drone = state.turns.pop_front()?;
-        let queue = state.per_drone.get_mut(&drone)?;
-        let item = queue.pop_front();
-        if queue.is_empty() {
-            state.per_drone.remove(&drone);
-        } else {
-            state.turns.push_back(drone);
+    fn take_next(&self, state: &mut State<T>) -> Option<T> {
+        let now = Instant::now();
+        let key = |d: &Drone<T>| {
+            (
+                d.running > 0,
+                d.usage.at(now, self.half_life),
+                d.items.front().map_or(u64::MAX, |(arrival, _)| *arrival),
+            )
+        };
+        let drone = state
+            .drones
+            .values_mut()
+            .filter(|d| !d.items.is_empty())
+            .min_by(|a, b| {
+                key(a)
+                    .partial_cmp(&key(b))
+                    .unwrap_or(std::cmp::Ordering::Equal)
+            })?;
+        let (_, item) = drone.items.pop_front()?;
+        drone.running += 1;
+        state.len -= 1;
+        Some(item)
+    }
+
+    /// An engine thread is done with an item of `drone` it popped, after `engine_time`.
+    pub fn finished(&self, drone: &DroneId, engine_time: Duration) {
+        let now = Instant::now();
+        let mut state = self.lock();
+        if let Some(d) = state.drones.get_mut(drone) {
+            d.running = d.running.saturating_sub(1);
+            d.usage = Usage {
+                seconds: d.usage.at(now, self.half_life) + engine_time.as_secs_f64(),
+                at: now,
+            };
         }
-        state.len -= usize::from(item.is_some());
-        item
     }
 
     /// Items waiting now.
@@ -132,25 +222,58 @@ mod tests {
         DroneId::new(s).unwrap()
     }
 
+    const LONG: Duration = Duration::from_secs(3600);
+
+    /// Pops `n` items, reporting each as taking `cost` of engine time.
+    fn serve(q: &FairQueue<(&'static str, i32)>, n: usize, cost: Duration) -> Vec<&'static str> {
+        (0..n)
+            .map(|_| {
+                let (drone, _) = q.pop().unwrap();
+                q.finished(&id(drone), cost);
+                drone
+            })
+            .collect()
+    }
+
     #[test]
-    fn serves_drones_in_turn_whatever_their_rate() {
-        let q = FairQueue::new(8, 64);
-        for i in 0..6 {
-            assert_eq!(q.push(&id("flood"), ("flood", i)), Admitted::Queued);
+    fn a_low_use_drone_is_served_before_a_heavy_one() {
+        let q = FairQueue::new(8, 64, LONG);
+        for i in 0..4 {
+            q.push(&id("heavy"), ("heavy", i));
         }
-        q.push(&id("a"), ("a", 0));
-        q.push(&id("b"), ("b", 0));
-        q.close();
-        let order: Vec<_> = std::iter::from_fn(|| q.pop()).collect();
-        // The flooder queued first, yet a and b are served within the first three.
-        assert_eq!(&order[..3], &[("flood", 0), ("a", 0), ("b", 0)]);
-        assert_eq!(order.len(), 8);
+        // The heavy drone has used the engine for a while...
+        assert_eq!(
+            serve(&q, 3, Duration::from_millis(500)),
+            ["heavy", "heavy", "heavy"]
+        );
+        // ...so a newcomer and a light drone go before its last queued frame, whatever the
+        // arrival order.
+        q.push(&id("light"), ("light", 0));
+        q.push(&id("new"), ("new", 0));
+        q.push(&id("light"), ("light", 1));
+        assert_eq!(
+            serve(&q, 4, Duration::from_millis(100)),
+            ["light", "new", "light", "heavy"]
+        );
         assert_eq!(q.len(), 0);
     }
 
     #[test]
+    fn drones_with_a_frame_running_wait_for_the_others() {
+        let q = FairQueue::new(8, 64, LONG);
+        q.push(&id("a"), ("a", 0));
+        q.push(&id("a"), ("a", 1));
+        q.push(&id("b"), ("b", 0));
+        // a's first frame is running: the second engine thread takes b's, not a's second.
+        assert_eq!(q.pop(), Some(("a", 0)));
+        assert_eq!(q.pop(), Some(("b", 0)));
+        // Nothing else waiting: a's second frame is handed out anyway.
+        assert_eq!(q.pop(), Some(("a", 1)));
+    }
+
+    #[test]
     fn a_drone_at_its_bound_displaces_its_own_oldest() {
-        let q = FairQueue::new(2, 64);
+        let q = FairQueue::new(2, 64, LONG);
         q.push(&id("a"), 1);
         q.push(&id("a"), 2);
         assert_eq!(q.push(&id("a"), 3), Admitted::Displaced(1));
@@ -162,23 +285,53 @@ mod tests {
     }
 
     #[test]
-    fn total_bound_refuses_new_drones_not_queued_ones() {
-        let q = FairQueue::new(1, 2);
-        q.push(&id("a"), 1);
-        q.push(&id("b"), 2);
-        assert_eq!(q.push(&id("c"), 3), Admitted::Full(3));
-        // A queued drone still replaces its own frame at the total bound.
-        assert_eq!(q.push(&id("a"), 4), Admitted::Displaced(1));
+    fn a_newcomer_at_the_total_bound_displaces_the_largest_consumer() {
+        let q = FairQueue::new(2, 4, LONG);
+        q.push(&id("big"), ("big", 0));
+        assert_eq!(q.pop(), Some(("big", 0)));
+        q.finished(&id("big"), Duration::from_secs(2));
+        q.push(&id("big"), ("big", 1));
+        q.push(&id("big"), ("big", 2));
+        q.push(&id("small"), ("small", 0));
+        q.push(&id("small"), ("small", 1));
+        // Both have two queued; the one that used the engine more gives way.
+        assert_eq!(q.push(&id("c"), ("c", 0)), Admitted::Displaced(("big", 1)));
+        assert_eq!(q.len(), 4);
+        // Now the most queued gives way, whatever its usage.
+        assert_eq!(
+            q.push(&id("d"), ("d", 0)),
+            Admitted::Displaced(("small", 0))
+        );
+        q.close();
+        let order: Vec<_> = std::iter::from_fn(|| q.pop()).map(|(d, _)| d).collect();
+        assert_eq!(order, ["small", "c", "d", "big"]);
+    }
+
+    #[test]
+    fn old_usage_decays() {
+        let half_life = Duration::from_millis(40);
+        let q = FairQueue::new(8, 64, half_life);
+        q.push(&id("early"), ("early", 0));
+        q.pop();
+        q.finished(&id("early"), Duration::from_millis(400));
+        // Ten half-lives later its 400 ms count for less than 1 ms.
+        std::thread::sleep(half_life * 10);
+        q.push(&id("recent"), ("recent", 0));
+        q.pop();
+        q.finished(&id("recent"), Duration::from_millis(50));
+        q.push(&id("recent"), ("recent", 1));
+        q.push(&id("early"), ("early", 1));
+        assert_eq!(q.pop(), Some(("early", 1)));
     }
 
     #[test]
     fn pop_waits_for_a_producer() {
-        let q = std::sync::Arc::new(FairQueue::new(1, 4));
+        let q = std::sync::Arc::new(FairQueue::new(1, 4, LONG));
         let consumer = {
             let q = q.clone();
             std::thread::spawn(move || q.pop())
         };
-        std::thread::sleep(std::time::Duration::from_millis(20));
+        std::thread::sleep(Duration::from_millis(20));
         q.push(&id("a"), 7);
         assert_eq!(consumer.join().unwrap(), Some(7));
     }

@@ -5,8 +5,8 @@
 //!
 //! - [`config`]: the service's settings (JSON5 file + command-line overrides).
 //! - [`convert`]: protocol frame -> engine request, engine outcome -> protocol fix.
-//! - [`service`]: the Zenoh queryables, the drone-fair queue, the engine worker pool,
-//!   per-drone tracking, status.
+//! - [`service`]: the Zenoh queryables, the queue fair by engine time, the coordinator's
+//!   grants enforced, the engine worker pool and its watchdog, per-drone tracking, status.
 //! - [`coordinator`]: the swarm coordinator (who serves which drone, how fast) and the
 //!   operators' fleet report.
 //! - [`demo`]: an edge and a drone agent in one process over loopback.
@@ -16,6 +16,7 @@
 
 #![warn(missing_docs)]
 
+mod admission;
 pub mod config;
 pub mod convert;
 pub mod coordinator;

@@ -1,12 +1,14 @@
 //! The Zenoh side of the edge: frames arrive as queries on `wildfix/uav/*/frame` (drones not
 //! assigned to anyone) and `wildfix/uav/*/frame/<this worker>` (drones assigned here), wait in
-//! a queue that is fair across drones, and each is answered exactly once, by its fix or by why
-//! there is none.
+//! a queue that is fair across drones by engine time, and each is answered exactly once, by
+//! its fix or by why there is none.
 //!
-//! Threads: one dispatcher drains both queryables (decoding is cheap, so malformed frames are
-//! refused there and never take a queue slot), N workers run the engine (blocking, CPU-bound:
-//! never on an async reactor), one thread publishes the status heartbeat. Zenoh's own runtime
-//! does the networking; every call into it here is a blocking `wait()` from our threads.
+//! Threads: one dispatcher drains both queryables (decoding is cheap, so malformed, stale and
+//! over-grant frames are answered there and never take a queue slot), N workers run the engine
+//! (blocking, CPU-bound: never on an async reactor), one thread publishes the status
+//! heartbeat, one watches the engine threads (a job over the watchdog withdraws the liveliness
+//! token). Zenoh's own runtime does the networking; every call into it here is a blocking
+//! `wait()` from our threads.
 
 use std::collections::{HashMap, VecDeque};
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -19,13 +21,17 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use wildfix_engine::localizer::Localizer;
 use wildfix_engine::tracking::{Tracker, TrackerParams};
 use wildfix_protocol::{
-    decode_frame, encode, keys, DroneId, DropReason, EdgeStatus, Fix, FixStatus, Frame, GeoBox,
-    GeoPoint, LatencyPercentiles, NoFixCode, MAX_FRAME_BYTES, MAX_LISTED_DRONES,
+    decode_assignment, decode_frame, encode, keys, DroneClock, DroneId, DropReason, EdgeStatus,
+    Fix, FixStatus, Frame, GeoBox, GeoPoint, LatencyPercentiles, NoFixCode, MAX_FRAME_BYTES,
+    MAX_LISTED_DRONES,
 };
 use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::Subscriber;
 use zenoh::query::{Query, Queryable};
+use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
+use crate::admission::{ClockOffsets, Grants};
 use crate::config::ServiceConfig;
 use crate::convert;
 use crate::fair_queue::{Admitted, FairQueue};
@@ -42,6 +48,9 @@ const DRONE_IDLE: Duration = Duration::from_secs(60);
 const DRONE_ACTIVE: Duration = Duration::from_secs(5);
 /// Frames per second assumed per engine thread before any frame has been timed.
 const UNMEASURED_FPS_PER_THREAD: f32 = 2.0;
+/// Engine time a drone used counts half after this long in the fair queue: drones are judged
+/// on the last few seconds.
+const USAGE_HALF_LIFE: Duration = Duration::from_secs(1);
 
 /// A frame waiting for a worker, with the query to answer.
 struct Job {
@@ -99,6 +108,13 @@ struct Shared {
     queue: FairQueue<Job>,
     stats: Mutex<Stats>,
     tracks: Mutex<HashMap<DroneId, Arc<Track>>>,
+    /// Shared with the assignment subscriber's callback.
+    grants: Arc<Mutex<Grants>>,
+    clocks: Mutex<ClockOffsets>,
+    /// When each engine thread's current job started; `None` while it waits for one.
+    busy_since: Vec<Mutex<Option<Instant>>>,
+    /// The liveliness token `wildfix/edge/<id>`, while declared.
+    token: Mutex<Option<LivelinessToken>>,
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -118,8 +134,10 @@ pub struct EdgeServer {
     config: ServiceConfig,
     started: Instant,
     threads: Vec<JoinHandle<()>>,
-    stop_status: Option<mpsc::Sender<()>>,
-    token: Option<LivelinessToken>,
+    /// Dropped to stop the status and watchdog threads.
+    stop_tickers: Vec<mpsc::Sender<()>>,
+    /// Follows the coordinator's grants; lives as long as the server.
+    _assignments: Subscriber<()>,
 }
 
 impl EdgeServer {
@@ -166,10 +184,32 @@ impl EdgeServer {
             session,
             stale_after: config.stale_after(),
             stopping: AtomicBool::new(false),
-            queue: FairQueue::new(config.per_drone_queue, config.queue_bound),
+            queue: FairQueue::new(config.per_drone_queue, config.queue_bound, USAGE_HALF_LIFE),
             stats: Mutex::new(Stats::default()),
             tracks: Mutex::new(HashMap::new()),
+            grants: Arc::default(),
+            clocks: Mutex::new(ClockOffsets::default()),
+            busy_since: (0..config.worker_threads())
+                .map(|_| Mutex::new(None))
+                .collect(),
+            token: Mutex::new(Some(token)),
         });
+        let assignments = {
+            let grants = shared.grants.clone();
+            shared
+                .session
+                .declare_subscriber(keys::ALL_ASSIGNMENTS)
+                .callback(
+                    move |s: Sample| match decode_assignment(&s.payload().to_bytes()) {
+                        Ok(a) => {
+                            lock(&grants).grant(&a.drone_id, a.max_frame_rate_hz, Instant::now())
+                        }
+                        Err(e) => tracing::warn!("ignored assignment on {}: {e}", s.key_expr()),
+                    },
+                )
+                .wait()
+                .map_err(zenoh("cannot subscribe to the coordinator's assignments"))?
+        };
         let spawn = |name: String, f: Box<dyn FnOnce() + Send>| {
             std::thread::Builder::new()
                 .name(name)
@@ -181,7 +221,7 @@ impl EdgeServer {
             let shared = shared.clone();
             threads.push(spawn(
                 format!("engine-{i}"),
-                Box::new(move || work(&shared)),
+                Box::new(move || work(&shared, i)),
             )?);
         }
         let dispatcher_shared = shared.clone();
@@ -190,13 +230,20 @@ impl EdgeServer {
             Box::new(move || dispatch(&dispatcher_shared, queryables, &queries_rx)),
         )?);
         let (stop_status, stop_rx) = mpsc::channel();
+        let (stop_watchdog, watchdog_rx) = mpsc::channel();
+        let watchdog_shared = shared.clone();
+        let (worker_key, watchdog) = (keys::edge(&config.worker_id), config.watchdog());
+        threads.push(spawn(
+            "watchdog".into(),
+            Box::new(move || watch(&watchdog_shared, &worker_key, watchdog, &watchdog_rx)),
+        )?);
         let mut server = Self {
             shared,
             config: config.clone(),
             started: Instant::now(),
             threads,
-            stop_status: Some(stop_status),
-            token: Some(token),
+            stop_tickers: vec![stop_status, stop_watchdog],
+            _assignments: assignments,
         };
         let publisher = server
             .shared
@@ -257,12 +304,12 @@ impl EdgeServer {
             return;
         }
         // The liveliness token goes first, so drones stop counting on this edge at once.
-        if let Some(token) = self.token.take() {
+        if let Some(token) = lock(&self.shared.token).take() {
             if let Err(e) = token.undeclare().wait() {
                 tracing::warn!("liveliness token not undeclared: {e}");
             }
         }
-        self.stop_status.take();
+        self.stop_tickers.clear();
         for t in self.threads.drain(..) {
             if t.join().is_err() {
                 tracing::error!("an edge thread panicked");
@@ -337,6 +384,19 @@ impl StatusSource {
             .collect();
         drones.sort_unstable_by(|a, b| a.as_str().cmp(b.as_str()));
         drones.truncate(MAX_LISTED_DRONES);
+        let clocks = {
+            let mut clocks = lock(&self.shared.clocks);
+            clocks.forget_idle(now, DRONE_IDLE);
+            drones
+                .iter()
+                .filter_map(|d| {
+                    clocks.offset_ms(d).map(|offset_ms| DroneClock {
+                        drone_id: d.clone(),
+                        offset_ms,
+                    })
+                })
+                .collect()
+        };
         EdgeStatus {
             worker_id: self.config.worker_id.clone(),
             capacity_fps,
@@ -345,6 +405,7 @@ impl StatusSource {
             queue_depth: u32::try_from(self.shared.queue.len()).unwrap_or(u32::MAX),
             latency_ms,
             drones,
+            clocks,
             uptime_s: self.started.elapsed().as_secs(),
         }
     }
@@ -412,19 +473,46 @@ fn checked_frame(query: &Query) -> Option<Frame> {
 
 fn admit(shared: &Shared, query: Query) {
     let received = Instant::now();
+    let received_us = now_us();
     let Some(frame) = checked_frame(&query) else {
         return;
     };
     let drone = frame.drone_id.clone();
+    lock(&shared.clocks).sample(
+        &drone,
+        frame
+            .capture_time_us
+            .saturating_add(u64::from(frame.age_at_send_us)),
+        received_us,
+        received,
+    );
+    // Already too old when it left the drone, or beyond the coordinator's grant: answered at
+    // once, at no engine cost.
+    let refusal = if age(&frame, received) > shared.stale_after {
+        Some(DropReason::Stale)
+    } else if lock(&shared.grants).over_grant(&drone, received).is_some() {
+        Some(DropReason::OverRate)
+    } else {
+        None
+    };
+    if let Some(reason) = refusal {
+        let fix = convert::dropped(
+            &frame,
+            reason,
+            convert::latency(Duration::ZERO, None, received.elapsed()),
+        );
+        answer(shared, &query, &fix);
+        return;
+    }
     let job = Job {
         query,
         frame,
         received,
     };
-    let refused = match shared.queue.push(&drone, job) {
-        Admitted::Queued => return,
-        // The drone's own older frame made way: a newer position is worth more to it.
-        Admitted::Displaced(old) | Admitted::Full(old) => old,
+    // An older frame made way: the drone's own (a newer position is worth more to it), or at
+    // the total bound one of the drone with the most queued.
+    let Admitted::Displaced(refused) = shared.queue.push(&drone, job) else {
+        return;
     };
     let fix = convert::dropped(
         &refused.frame,
@@ -432,6 +520,12 @@ fn admit(shared: &Shared, query: Query) {
         convert::latency(refused.received.elapsed(), None, refused.received.elapsed()),
     );
     answer(shared, &refused.query, &fix);
+}
+
+/// The frame's age by the edge's clock: since it was received, plus its age when the drone
+/// sent it (measured on the drone's clock alone).
+fn age(frame: &Frame, received: Instant) -> Duration {
+    received.elapsed() + Duration::from_micros(u64::from(frame.age_at_send_us))
 }
 
 fn shutting_down(frame: &Frame, received: Instant) -> Fix {
@@ -459,11 +553,51 @@ fn coverage(localizer: &Localizer) -> GeoBox {
     }
 }
 
-/// An engine thread: runs queued frames until the queue is closed and empty.
-fn work(shared: &Shared) {
+/// Engine thread `index`: runs queued frames until the queue is closed and empty, reporting
+/// each one's engine time to the queue and its start to the watchdog.
+fn work(shared: &Shared, index: usize) {
     while let Some(job) = shared.queue.pop() {
+        let start = Instant::now();
+        *lock(&shared.busy_since[index]) = Some(start);
+        let drone = job.frame.drone_id.clone();
         let fix = process(shared, job.frame, job.received);
+        *lock(&shared.busy_since[index]) = None;
+        shared.queue.finished(&drone, start.elapsed());
         answer(shared, &job.query, &fix);
+    }
+}
+
+/// The watchdog: withdraws the liveliness token `key` while any engine job has run longer
+/// than `limit`, and declares it again once none has; until `stop` is dropped.
+fn watch(shared: &Shared, key: &str, limit: Duration, stop: &Receiver<()>) {
+    let period = (limit / 5).clamp(Duration::from_millis(10), Duration::from_secs(1));
+    while let Err(RecvTimeoutError::Timeout) = stop.recv_timeout(period) {
+        let now = Instant::now();
+        let stuck = shared
+            .busy_since
+            .iter()
+            .any(|b| lock(b).is_some_and(|t| now.duration_since(t) > limit));
+        let mut token = lock(&shared.token);
+        // Shutdown takes the token under this lock after raising the flag: never re-declared.
+        if shared.stopping.load(Ordering::SeqCst) {
+            return;
+        }
+        match (stuck, token.is_some()) {
+            (true, true) => {
+                tracing::warn!("an engine job is over the {limit:?} watchdog: {key} withdrawn");
+                if let Some(Err(e)) = token.take().map(|t| t.undeclare().wait()) {
+                    tracing::warn!("liveliness token not undeclared: {e}");
+                }
+            }
+            (false, false) => match shared.session.liveliness().declare_token(key).wait() {
+                Ok(t) => {
+                    tracing::info!("engine jobs back within the watchdog: {key} declared");
+                    *token = Some(t);
+                }
+                Err(e) => tracing::warn!("liveliness token not declared again: {e}"),
+            },
+            _ => {}
+        }
     }
 }
 
@@ -472,8 +606,7 @@ fn process(shared: &Shared, frame: Frame, received: Instant) -> Fix {
     if shared.stopping.load(Ordering::SeqCst) {
         return shutting_down(&frame, received);
     }
-    let age = Duration::from_micros(now_us().saturating_sub(frame.capture_time_us));
-    if age > shared.stale_after {
+    if age(&frame, received) > shared.stale_after {
         return convert::dropped(
             &frame,
             DropReason::Stale,
@@ -481,6 +614,7 @@ fn process(shared: &Shared, frame: Frame, received: Instant) -> Fix {
         );
     }
     let (drone_id, seq) = (frame.drone_id.clone(), frame.seq);
+    // The drone's own time base: consistent per drone, which is all velocity needs.
     let t = frame.capture_time_us as f64 / 1e6;
     let track = track_of(shared, &drone_id);
     let request = convert::photo_request(frame);

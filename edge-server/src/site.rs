@@ -171,6 +171,8 @@ fn grants(principal: Principal<'_>) -> Vec<Grant> {
                 grant("publish", "publish fixes and its own status", Ingress, &["put"], vec![keys::ALL_FIXES.into(), keys::edge_status(id)]),
                 grant("listeners", "learn who subscribes to fixes and status: its status publisher sends only to them", Egress, &["declare_subscriber"], vec![keys::ALL_FIXES.into(), keys::ALL_EDGE_STATUS.into()]),
                 grant("token", "hold its liveliness token", Ingress, &["liveliness_token"], vec![keys::edge(id)]),
+                grant("grants", "follow the coordinator's grants, to enforce them", Ingress, &["declare_subscriber"], vec![keys::ALL_ASSIGNMENTS.into()]),
+                grant("grants-receive", "receive them", Egress, &["put"], vec![keys::ALL_ASSIGNMENTS.into()]),
             ]
         }
         Principal::Coordinator(_) => {

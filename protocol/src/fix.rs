@@ -101,6 +101,8 @@ pub enum DropReason {
     EdgeUnavailable,
     /// No reply in time (set by the drone side).
     Timeout,
+    /// The drone sends faster than the rate the coordinator granted it.
+    OverRate,
 }
 
 /// Server-side time spent on one frame, in microseconds.

@@ -16,6 +16,9 @@ pub const MAX_IMAGE_PIXELS: u64 = 40_000_000;
 pub const MAX_ALTITUDE_AGL_M: f64 = 10_000.0;
 /// Largest accepted radius of a position prior, in metres.
 pub const MAX_PRIOR_RADIUS_M: f64 = 1_000_000.0;
+/// Largest accepted age of a frame when it is sent, in microseconds (an hour); a sender with
+/// an older frame says this much (it is stale long before).
+pub const MAX_AGE_AT_SEND_US: u32 = 3_600_000_000;
 
 /// How the altitude above ground was obtained; decides how much the server trusts it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -129,8 +132,14 @@ pub struct Frame {
     pub drone_id: DroneId,
     /// Per-drone sequence number, echoed in the fix.
     pub seq: u64,
-    /// Capture time, microseconds since the Unix epoch (drone clock).
+    /// Capture time, microseconds since the Unix epoch (drone clock): the drone's own time
+    /// base, consistent per drone (the edge's tracker uses it for velocity), never compared
+    /// with the edge's clock.
     pub capture_time_us: u64,
+    /// How old the frame was when it was sent, in microseconds, at most
+    /// [`MAX_AGE_AT_SEND_US`]: send time minus capture time, both on the drone's clock, so its
+    /// offset cancels. The edge judges staleness by its own receive time plus this.
+    pub age_at_send_us: u32,
     /// Image width in pixels; must match the JPEG header.
     pub width: u32,
     /// Image height in pixels; must match the JPEG header.
@@ -161,6 +170,13 @@ impl Frame {
         if let Some(prior) = &self.prior {
             prior.validate()?;
         }
+        if self.age_at_send_us > MAX_AGE_AT_SEND_US {
+            return Err(ProtocolError::OutOfRange {
+                field: "age_at_send_us",
+                value: f64::from(self.age_at_send_us),
+                expected: "at most an hour",
+            });
+        }
         check_image_size(self.width, self.height)?;
         let info = jpeg::parse_header(&self.jpeg)?;
         check_image_size(info.width, info.height)?;
@@ -189,6 +205,7 @@ impl fmt::Debug for Frame {
             .field("drone_id", &self.drone_id)
             .field("seq", &self.seq)
             .field("capture_time_us", &self.capture_time_us)
+            .field("age_at_send_us", &self.age_at_send_us)
             .field("width", &self.width)
             .field("height", &self.height)
             .field("hfov", &self.hfov)
@@ -232,6 +249,7 @@ pub(crate) mod tests {
             drone_id: DroneId::new("m30t-07").unwrap(),
             seq: 42,
             capture_time_us: 1_700_000_000_000_000,
+            age_at_send_us: 35_000,
             width: 640,
             height: 480,
             hfov: Some(Degrees(84.0)),
@@ -320,6 +338,17 @@ pub(crate) mod tests {
         let mut f = sample_frame();
         f.prior.as_mut().unwrap().radius = Metres(0.0);
         assert!(f.validate().is_err());
+        let mut f = sample_frame();
+        f.age_at_send_us = MAX_AGE_AT_SEND_US;
+        f.validate().unwrap();
+        f.age_at_send_us += 1;
+        assert!(matches!(
+            f.validate(),
+            Err(ProtocolError::OutOfRange {
+                field: "age_at_send_us",
+                ..
+            })
+        ));
     }
 
     #[test]

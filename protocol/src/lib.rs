@@ -32,11 +32,13 @@ pub use fix::{
 };
 pub use fleet::{DroneSummary, FleetReport, LastFix, MAX_LISTED_WORKERS};
 pub use frame::{
-    Altitude, AltitudeSource, Attitude, Frame, PositionPrior, MAX_ALTITUDE_AGL_M, MAX_IMAGE_PIXELS,
-    MAX_IMAGE_SIDE, MAX_PRIOR_RADIUS_M,
+    Altitude, AltitudeSource, Attitude, Frame, PositionPrior, MAX_AGE_AT_SEND_US,
+    MAX_ALTITUDE_AGL_M, MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE, MAX_PRIOR_RADIUS_M,
 };
 pub use ids::{DroneId, WorkerId, MAX_ID_LEN};
-pub use status::{Assignment, EdgeStatus, LatencyPercentiles, MAX_ASSIGNED_FPS, MAX_LISTED_DRONES};
+pub use status::{
+    Assignment, DroneClock, EdgeStatus, LatencyPercentiles, MAX_ASSIGNED_FPS, MAX_LISTED_DRONES,
+};
 pub use units::{Degrees, GeoBox, GeoPoint, Metres};
 pub use wire::{
     decode, decode_assignment, decode_fix, decode_fleet, decode_frame, decode_status, encode,

@@ -30,8 +30,22 @@ pub struct EdgeStatus {
     /// Drones served recently (at most [`MAX_LISTED_DRONES`]): what a restarted
     /// coordinator rebuilds its assignments from.
     pub drones: Vec<DroneId>,
+    /// The clock offset estimated for each drone of `drones` that sent a frame recently (at
+    /// most [`MAX_LISTED_DRONES`]).
+    pub clocks: Vec<DroneClock>,
     /// Seconds since the worker started.
     pub uptime_s: u64,
+}
+
+/// How far a drone's clock is from the edge worker's, as the worker estimates it from the
+/// frames it receives (edge receive time against the drone's capture time plus the frame's
+/// age at send; the best of a few seconds, as network delay only adds).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DroneClock {
+    /// Which drone.
+    pub drone_id: DroneId,
+    /// The drone's clock minus the worker's, milliseconds (negative: the drone is behind).
+    pub offset_ms: i64,
 }
 
 /// Latency percentiles in milliseconds.
@@ -53,6 +67,7 @@ impl EdgeStatus {
         check_f32("capacity_fps", self.capacity_fps, non_negative, ">= 0")?;
         self.coverage.check("coverage")?;
         check_len("drones", &self.drones, MAX_LISTED_DRONES)?;
+        check_len("clocks", &self.clocks, MAX_LISTED_DRONES)?;
         check_f32("frames_per_s", self.frames_per_s, non_negative, ">= 0")?;
         check_f32("latency_ms.p50", self.latency_ms.p50, non_negative, ">= 0")?;
         check_f32("latency_ms.p95", self.latency_ms.p95, non_negative, ">= 0")?;
@@ -112,6 +127,10 @@ pub(crate) mod tests {
                 p99: 90.2,
             },
             drones: vec![DroneId::new("m30t-07").unwrap()],
+            clocks: vec![DroneClock {
+                drone_id: DroneId::new("m30t-07").unwrap(),
+                offset_ms: -3_000,
+            }],
             uptime_s: 86_400,
         }
     }
@@ -148,6 +167,9 @@ pub(crate) mod tests {
                 ..
             })
         ));
+        let mut s = sample_status();
+        s.clocks = vec![s.clocks[0].clone(); MAX_LISTED_DRONES + 1];
+        assert!(s.validate().is_err());
         let mut s = sample_status();
         std::mem::swap(&mut s.coverage.north_west, &mut s.coverage.south_east);
         assert!(s.validate().is_err());

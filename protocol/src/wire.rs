@@ -21,7 +21,8 @@ use serde::Serialize;
 use crate::{Assignment, EdgeStatus, Fix, FleetReport, Frame, ProtocolError};
 
 /// Version of this wire format; bump on any incompatible change to a message.
-pub const PROTOCOL_VERSION: u16 = 2;
+/// v3: `Frame::age_at_send_us`, `EdgeStatus::clocks`, `DropReason::OverRate`.
+pub const PROTOCOL_VERSION: u16 = 3;
 /// First two bytes of every message.
 pub const MAGIC: [u8; 2] = *b"WF";
 /// Length of the envelope before the postcard body.
@@ -273,10 +274,10 @@ mod tests {
             reason: "prior outside loaded tiles".into(),
         };
         assert_eq!(decode_fix(&encode(&fix).unwrap()).unwrap(), fix);
-        fix.status = FixStatus::Dropped {
-            reason: DropReason::Stale,
-        };
-        assert_eq!(decode_fix(&encode(&fix).unwrap()).unwrap(), fix);
+        for reason in [DropReason::Stale, DropReason::OverRate] {
+            fix.status = FixStatus::Dropped { reason };
+            assert_eq!(decode_fix(&encode(&fix).unwrap()).unwrap(), fix);
+        }
         let status = sample_status();
         assert_eq!(decode_status(&encode(&status).unwrap()).unwrap(), status);
         let a = sample_assignment();
@@ -288,7 +289,7 @@ mod tests {
     #[test]
     fn envelope_layout() {
         let bytes = encode(&sample_status()).unwrap();
-        assert_eq!(&bytes[..HEADER_LEN], &[b'W', b'F', 0, 2, 3]);
+        assert_eq!(&bytes[..HEADER_LEN], &[b'W', b'F', 0, 3, 3]);
         let frame = sample_frame();
         let bytes = encode(&frame).unwrap();
         assert_eq!(bytes[4], MessageKind::Frame as u8);
@@ -354,7 +355,7 @@ mod tests {
         );
         assert_eq!(
             err.to_string(),
-            "protocol version mismatch: got v1, this side speaks v2"
+            "protocol version mismatch: got v1, this side speaks v3"
         );
     }
 
@@ -514,6 +515,7 @@ mod proptests {
             drone_id in drone_id(),
             seq in any::<u64>(),
             capture_time_us in any::<u64>(),
+            age_at_send_us in 0..=crate::MAX_AGE_AT_SEND_US,
             (width, height) in (1u16..=6000, 1u16..=6000)
                 .prop_filter("within pixel limit", |(w, h)| u64::from(*w) * u64::from(*h) <= 40_000_000),
             sof in prop::sample::select(vec![0xC0u8, 0xC1, 0xC2]),
@@ -536,6 +538,7 @@ mod proptests {
                 drone_id,
                 seq,
                 capture_time_us,
+                age_at_send_us,
                 width: width.into(),
                 height: height.into(),
                 hfov: hfov.map(Degrees),

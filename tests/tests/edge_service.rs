@@ -1,24 +1,28 @@
 //! End-to-end tests of the Zenoh edge service: real sessions on 127.0.0.1, the real engine,
 //! the real drone agent; no mocks. They run one at a time (they share two CPU cores).
 
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard, OnceLock};
 use std::time::{Duration, Instant};
 
 use tempfile::TempDir;
 use wildfix_agent::net::free_loopback_endpoint;
+use wildfix_agent::prepare::{build_frame, DEFAULT_MAX_BYTES};
 use wildfix_agent::replay::{replay, Pacing};
 use wildfix_agent::rows::FrameRow;
 use wildfix_agent::source::Capture;
+use wildfix_edge::config::ServiceConfig;
 use wildfix_edge::service::EdgeServer;
 use wildfix_engine::localizer::Localizer;
 use wildfix_engine::report::LOCALIZED_THRESHOLD_M;
 use wildfix_engine::simulate::SimPhoto;
 use wildfix_protocol::wire::MAGIC;
 use wildfix_protocol::{
-    decode_fix, decode_status, encode, keys, Altitude, AltitudeSource, Attitude, Degrees, DroneId,
-    FixStatus, Frame, MessageKind, Metres,
+    decode_fix, decode_status, encode, keys, Altitude, AltitudeSource, Assignment, Attitude,
+    Degrees, DroneId, DropReason, Fix, FixStatus, Frame, MessageKind, Metres, WorkerId,
 };
+use zenoh::query::ConsolidationMode;
+use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
 use tests::{
@@ -59,16 +63,20 @@ fn serial() -> MutexGuard<'static, ()> {
 }
 
 fn start_edge(endpoint: &str, worker: &str) -> EdgeServer {
+    start_configured(&edge_config(endpoint, worker))
+}
+
+fn start_configured(config: &ServiceConfig) -> EdgeServer {
     // The port of a server stopped a moment ago can take a moment to be free again.
     let deadline = Instant::now() + Duration::from_secs(10);
     loop {
-        match EdgeServer::start(&edge_config(endpoint, worker), fixture().localizer.clone()) {
+        match EdgeServer::start(config, fixture().localizer.clone()) {
             Ok(server) => return server,
             Err(e) if Instant::now() < deadline => {
                 eprintln!("edge not started yet: {e}");
                 std::thread::sleep(Duration::from_millis(200));
             }
-            Err(e) => panic!("edge did not start on {endpoint}: {e}"),
+            Err(e) => panic!("edge did not start on {:?}: {e}", config.zenoh.listen),
         }
     }
 }
@@ -278,6 +286,7 @@ fn small_frame(seq: u64) -> Frame {
         drone_id: DroneId::new("mallory").expect("id"),
         seq,
         capture_time_us: 0,
+        age_at_send_us: 0,
         width: 64,
         height: 48,
         hfov: None,
@@ -417,8 +426,9 @@ fn bad_input_is_refused_and_others_are_served() {
             );
         }
     }
-    // A valid frame from the attacker, finally, is served normally (here: dropped as stale,
-    // since it claims to be from 1970).
+    // A valid frame from the attacker, finally, is served normally: a no-fix, as its JPEG has
+    // no image data (its capture time of 1970 does not make it stale: the edge judges age by
+    // its own clock and the age the drone reports).
     let replies = attacker
         .get(&key)
         .payload(encode(&small_frame(9)).expect("encode"))
@@ -435,7 +445,314 @@ fn bad_input_is_refused_and_others_are_served() {
             .to_bytes(),
     )
     .expect("fix");
-    assert!(matches!(fix.status, FixStatus::Dropped { .. }), "{fix:?}");
+    assert!(matches!(fix.status, FixStatus::NoFix { .. }), "{fix:?}");
     drop(attacker);
+    server.shutdown();
+}
+
+/// A raw frame of `drone` from `capture`, captured `age` ago on a clock `offset_us` away
+/// from the edge's (what `EdgeLink` stamps, for a drone whose clock is off).
+fn skewed_frame(capture: &Capture, drone: &DroneId, offset_us: i64, age: Duration) -> Frame {
+    let now = i64::try_from(wildfix_agent::link::now_us()).expect("clock");
+    let age_us = u32::try_from(age.as_micros()).expect("age");
+    let captured = u64::try_from(now + offset_us - i64::from(age_us)).expect("capture time");
+    let mut frame = build_frame(capture, drone, 0, captured, DEFAULT_MAX_BYTES).expect("frame");
+    frame.age_at_send_us = age_us;
+    frame
+}
+
+/// The edge's answer to `frame`, waiting at most `patience`.
+fn ask(session: &Session, frame: &Frame, patience: Duration) -> Fix {
+    let replies = session
+        .get(keys::frame(&frame.drone_id))
+        .payload(encode(frame).expect("encode"))
+        .timeout(patience)
+        .wait()
+        .expect("get");
+    let reply = replies.recv().expect("an answer");
+    decode_fix(
+        &reply
+            .result()
+            .expect("a fix, not a refusal")
+            .payload()
+            .to_bytes(),
+    )
+    .expect("fix")
+}
+
+#[test]
+fn drone_clocks_far_off_are_served_and_their_offsets_reported() {
+    let _serial = serial();
+    let fx = fixture();
+    let endpoint = free_loopback_endpoint().expect("port");
+    let server = start_edge(&endpoint, "edge-t");
+    let session = raw_session(&endpoint);
+    let at = fx
+        .sims
+        .iter()
+        .position(|s| s.localizable)
+        .expect("a localizable frame");
+    let cases = [("behind-3s", -3_000_000i64), ("ahead-1h", 3_600_000_000)];
+    for (name, offset_us) in cases {
+        let drone = DroneId::new(name).expect("id");
+        let frame = skewed_frame(
+            &fx.captures[at],
+            &drone,
+            offset_us,
+            Duration::from_millis(30),
+        );
+        let fix = ask(&session, &frame, Duration::from_secs(60));
+        assert!(
+            matches!(fix.status, FixStatus::Fix(_)),
+            "{name}: served normally, got {fix:?}"
+        );
+    }
+    let clocks = server.status().clocks;
+    for (name, offset_us) in cases {
+        let got = clocks
+            .iter()
+            .find(|c| c.drone_id.as_str() == name)
+            .unwrap_or_else(|| panic!("{name} not in {clocks:?}"));
+        assert!(
+            (got.offset_ms - offset_us / 1000).abs() < 1000,
+            "{name}: offset {} ms, truth {} ms",
+            got.offset_ms,
+            offset_us / 1000
+        );
+    }
+    // A frame already older than stale_after when it left the drone, whatever its clock.
+    let stale_after = ServiceConfig::default().stale_after();
+    let frame = skewed_frame(
+        &fx.captures[at],
+        &DroneId::new("late").expect("id"),
+        3_600_000_000,
+        stale_after + Duration::from_millis(100),
+    );
+    let fix = ask(&session, &frame, Duration::from_secs(10));
+    assert_eq!(
+        fix.status,
+        FixStatus::Dropped {
+            reason: DropReason::Stale
+        }
+    );
+    drop(session);
+    server.shutdown();
+}
+
+#[test]
+fn an_engine_job_over_the_watchdog_withdraws_the_token_until_it_ends() {
+    let _serial = serial();
+    let fx = fixture();
+    let endpoint = free_loopback_endpoint().expect("port");
+    // A new drone's first frame searches the whole map: seconds, far over 50 ms.
+    let server = start_configured(&ServiceConfig {
+        watchdog_ms: 50,
+        ..edge_config(&endpoint, "edge-w")
+    });
+    let session = raw_session(&endpoint);
+    let worker = WorkerId::new("edge-w").expect("id");
+    let tokens = session
+        .liveliness()
+        .declare_subscriber(keys::edge(&worker))
+        .wait()
+        .expect("liveliness subscriber");
+    let frame = skewed_frame(
+        &fx.captures[0],
+        &DroneId::new("slow").expect("id"),
+        0,
+        Duration::ZERO,
+    );
+    let fix = ask(&session, &frame, Duration::from_secs(60));
+    assert_eq!(fix.seq, frame.seq);
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut kinds = Vec::new();
+    while kinds.len() < 2 && Instant::now() < deadline {
+        if let Ok(Some(sample)) = tokens.recv_timeout(Duration::from_millis(100)) {
+            kinds.push(sample.kind());
+        }
+    }
+    assert_eq!(
+        kinds,
+        [SampleKind::Delete, SampleKind::Put],
+        "{} withdrawn during the job, declared again after it",
+        keys::edge(&worker)
+    );
+    assert!(wait_tokens(
+        &session,
+        &keys::edge(&worker),
+        1,
+        Duration::from_secs(5)
+    ));
+    drop(session);
+    server.shutdown();
+}
+
+/// A tiny, valid frame of `drone`: cheap for the engine (a few metres of ground), but it
+/// still decodes it and finds nothing.
+fn cheap_frame(drone: &DroneId, seq: u64) -> Frame {
+    let image = image::GrayImage::from_fn(64, 48, |x, y| {
+        image::Luma([((x * 31 + y * 17) % 251) as u8])
+    });
+    let mut jpeg = std::io::Cursor::new(Vec::new());
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 80)
+        .encode_image(&image)
+        .expect("jpeg");
+    Frame {
+        drone_id: drone.clone(),
+        seq,
+        capture_time_us: wildfix_agent::link::now_us(),
+        jpeg: jpeg.into_inner(),
+        altitude: Altitude {
+            agl: Metres(5.0),
+            source: AltitudeSource::Rangefinder,
+        },
+        ..small_frame(seq)
+    }
+}
+
+/// Publishes `grants` as the coordinator would, every second until `done`.
+fn grant_rates(session: &Session, grants: &[(DroneId, f32)], worker: &WorkerId, done: &AtomicBool) {
+    while !done.load(Ordering::SeqCst) {
+        for (drone, hz) in grants {
+            let a = Assignment {
+                drone_id: drone.clone(),
+                worker_id: Some(worker.clone()),
+                max_frame_rate_hz: *hz,
+            };
+            session
+                .put(keys::assignment(drone), encode(&a).expect("encode"))
+                .wait()
+                .expect("put");
+        }
+        std::thread::sleep(Duration::from_millis(500));
+    }
+}
+
+/// What came of a flooder's queries.
+#[derive(Debug, Default)]
+struct FloodCount {
+    sent: usize,
+    fixes: usize,
+    over_rate: usize,
+    refused: usize,
+    unanswered: usize,
+}
+
+/// A client sending frames of `drone` back to back, one in flight, until `done`.
+fn flood(session: &Session, drone: &DroneId, done: &AtomicBool) -> FloodCount {
+    let mut count = FloodCount::default();
+    while !done.load(Ordering::SeqCst) {
+        let frame = cheap_frame(drone, count.sent as u64);
+        count.sent += 1;
+        let replies = session
+            .get(keys::frame(drone))
+            .payload(encode(&frame).expect("encode"))
+            .consolidation(ConsolidationMode::None)
+            .timeout(Duration::from_secs(20))
+            .wait()
+            .expect("get");
+        match replies
+            .recv()
+            .map(|r| r.result().map(|s| s.payload().to_bytes().to_vec()))
+        {
+            Ok(Ok(bytes)) => match decode_fix(&bytes).expect("fix").status {
+                FixStatus::Dropped {
+                    reason: DropReason::OverRate,
+                } => count.over_rate += 1,
+                _ => count.fixes += 1,
+            },
+            Ok(Err(_)) => count.refused += 1,
+            Err(_) => count.unanswered += 1,
+        }
+    }
+    count
+}
+
+#[test]
+fn a_one_hz_drone_keeps_its_fixes_under_a_flood_of_twenty() {
+    let _serial = serial();
+    let fx = fixture();
+    const FRAMES: usize = 15;
+    // A drone already tracked (its first, whole-map frame before the flood), then 15 frames
+    // over the map at 1 Hz with the agent's 2 s timeout.
+    let start = (0..fx.sims.len() - FRAMES)
+        .find(|&i| fx.sims[i..=i + FRAMES].iter().all(|s| s.localizable))
+        .expect("16 localizable frames in a row");
+    let endpoint = free_loopback_endpoint().expect("port");
+    let server = start_edge(&endpoint, "edge-f");
+    let worker = WorkerId::new("edge-f").expect("id");
+    let warm_up = agent_config(
+        "steady",
+        &endpoint,
+        Pacing::Lockstep,
+        Duration::from_secs(60),
+    );
+    let first = replay(&fx.captures[start..=start], &warm_up, |_| {}).expect("replay");
+    assert!(first[0].is_fix(), "{}", first[0].describe());
+
+    let session = raw_session(&endpoint);
+    let flooders: Vec<DroneId> = (0..20)
+        .map(|i| DroneId::new(format!("flooder-{i}")).expect("id"))
+        .collect();
+    // The coordinator grants the flooders 0.5 Hz, the steady drone 1 Hz; the flooders ignore
+    // theirs.
+    let mut grants: Vec<(DroneId, f32)> = flooders.iter().map(|d| (d.clone(), 0.5)).collect();
+    grants.push((DroneId::new("steady").expect("id"), 1.0));
+    let done = AtomicBool::new(false);
+    let config = agent_config(
+        "steady",
+        &endpoint,
+        Pacing::Rate(1.0),
+        Duration::from_secs(2),
+    );
+    let frames = &fx.captures[start + 1..=start + FRAMES];
+    let (rows, counts) = std::thread::scope(|scope| {
+        scope.spawn(|| grant_rates(&session, &grants, &worker, &done));
+        let floods: Vec<_> = flooders
+            .iter()
+            .map(|d| scope.spawn(|| flood(&session, d, &done)))
+            .collect();
+        std::thread::sleep(Duration::from_secs(1));
+        let rows = replay(frames, &config, |row| eprintln!("{}", row.describe()));
+        done.store(true, Ordering::SeqCst);
+        let counts: Vec<FloodCount> = floods
+            .into_iter()
+            .map(|f| f.join().expect("flooder"))
+            .collect();
+        (rows.expect("replay"), counts)
+    });
+    let total = |f: fn(&FloodCount) -> usize| counts.iter().map(f).sum::<usize>();
+    eprintln!(
+        "flooders: {} sent, {} served by the engine, {} over their grant, {} refused, {} unanswered",
+        total(|c| c.sent),
+        total(|c| c.fixes),
+        total(|c| c.over_rate),
+        total(|c| c.refused),
+        total(|c| c.unanswered)
+    );
+    assert_eq!(
+        total(|c| c.unanswered),
+        0,
+        "every flooder query ends with an answer"
+    );
+    assert!(
+        total(|c| c.over_rate) > 0,
+        "the flooders' grants are enforced"
+    );
+    assert_eq!(rows.len(), FRAMES, "one row per frame");
+    let fixed = rows
+        .iter()
+        .filter(|r| r.row.error_m().is_some_and(|e| e < LOCALIZED_THRESHOLD_M))
+        .count();
+    assert_eq!(
+        fixed,
+        rows.iter().filter(|r| r.is_fix()).count(),
+        "no wrong fix"
+    );
+    assert!(
+        fixed * 10 >= FRAMES * 9,
+        "{fixed}/{FRAMES} frames of the 1 Hz drone fixed under the flood"
+    );
+    drop(session);
     server.shutdown();
 }

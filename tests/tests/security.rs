@@ -228,12 +228,13 @@ impl Drop for Site {
     }
 }
 
-/// A valid frame of `drone_name`, captured at time 0: the worker answers it at once as stale
-/// (and publishes that answer), which is all these tests need to see who reaches it.
+/// A valid frame of `drone_name`, an hour old when sent: the worker answers it at once as
+/// stale (and publishes that answer), which is all these tests need to see who reaches it.
 fn frame_of(drone_name: &str) -> Vec<u8> {
     let capture = &fixture().captures[0];
-    let frame: Frame =
+    let mut frame: Frame =
         build_frame(capture, &drone(drone_name), 0, 0, DEFAULT_MAX_BYTES).expect("frame");
+    frame.age_at_send_us = wildfix_protocol::MAX_AGE_AT_SEND_US;
     encode(&frame).expect("encode")
 }
 

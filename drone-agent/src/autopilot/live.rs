@@ -46,9 +46,9 @@ pub fn fly(
         fc.telemetry().apply_to(&mut live.request);
         let captured_at = now_us();
         let row = match build_frame(&live, &config.drone_id, seq, captured_at, config.max_bytes) {
-            Ok(frame) => {
-                let row =
-                    FrameRow::from_exchange(seq, &live.filename, live.truth, &link.send(&frame));
+            Ok(mut frame) => {
+                let exchange = link.send(&mut frame);
+                let row = FrameRow::from_exchange(seq, &live.filename, live.truth, &exchange);
                 if let Some(position) = row.position {
                     forwarder.offer(TimedFix {
                         time_us: captured_at,

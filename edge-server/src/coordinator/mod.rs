@@ -345,11 +345,21 @@ pub fn render_fleet(report: &wildfix_protocol::FleetReport) -> String {
     }
     let _ = writeln!(
         out,
-        "{:<16} {:<16} {:>7} {:>7} {:>12} {:>12} {:>8} {:>8}",
-        "DRONE", "WORKER", "Hz", "online", "lat", "lon", "age s", "err m"
+        "{:<16} {:<16} {:>7} {:>7} {:>12} {:>12} {:>8} {:>8} {:>9}",
+        "DRONE", "WORKER", "Hz", "online", "lat", "lon", "age s", "err m", "clock s"
     );
     for d in &report.drones {
         let worker = d.worker_id.as_ref().map_or("-", WorkerId::as_str);
+        // The drone's clock as its worker estimates it (any worker that lists it otherwise).
+        let clock = report
+            .workers
+            .iter()
+            .filter(|w| d.worker_id.as_ref() == Some(&w.worker_id))
+            .chain(&report.workers)
+            .find_map(|w| w.clocks.iter().find(|c| c.drone_id == d.drone_id))
+            .map_or("-".to_owned(), |c| {
+                format!("{:+.1}", c.offset_ms as f64 / 1000.0)
+            });
         let (lat, lon, age, err) = d.last_fix.map_or(
             (
                 "-".to_owned(),
@@ -368,7 +378,7 @@ pub fn render_fleet(report: &wildfix_protocol::FleetReport) -> String {
         );
         let _ = writeln!(
             out,
-            "{:<16} {:<16} {:>7.2} {:>7} {:>12} {:>12} {:>8} {:>8}",
+            "{:<16} {:<16} {:>7.2} {:>7} {:>12} {:>12} {:>8} {:>8} {:>9}",
             d.drone_id.as_str(),
             worker,
             d.max_frame_rate_hz,
@@ -376,8 +386,77 @@ pub fn render_fleet(report: &wildfix_protocol::FleetReport) -> String {
             lat,
             lon,
             age,
-            err
+            err,
+            clock
         );
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use wildfix_protocol::{
+        DroneClock, DroneSummary, FleetReport, GeoBox, GeoPoint, LatencyPercentiles,
+    };
+
+    #[test]
+    fn fleet_table_shows_each_drones_clock_offset() {
+        let (w, d) = (
+            WorkerId::new("edge-a").unwrap(),
+            DroneId::new("d1").unwrap(),
+        );
+        let corner = GeoPoint {
+            lat_deg: 0.0,
+            lon_deg: 0.0,
+        };
+        let report = FleetReport {
+            coordinator_uptime_s: 3,
+            workers: vec![EdgeStatus {
+                worker_id: w.clone(),
+                capacity_fps: 4.0,
+                coverage: GeoBox {
+                    north_west: corner,
+                    south_east: corner,
+                },
+                frames_per_s: 1.0,
+                queue_depth: 0,
+                latency_ms: LatencyPercentiles::default(),
+                drones: vec![d.clone()],
+                clocks: vec![DroneClock {
+                    drone_id: d.clone(),
+                    offset_ms: -3_040,
+                }],
+                uptime_s: 9,
+            }],
+            drones: vec![
+                DroneSummary {
+                    drone_id: d,
+                    worker_id: Some(w),
+                    max_frame_rate_hz: 1.0,
+                    online: true,
+                    last_fix: None,
+                },
+                DroneSummary {
+                    drone_id: DroneId::new("d2").unwrap(),
+                    worker_id: None,
+                    max_frame_rate_hz: 1.0,
+                    online: false,
+                    last_fix: None,
+                },
+            ],
+        };
+        let table = render_fleet(&report);
+        let row = |name: &str| {
+            table
+                .lines()
+                .find(|l| l.starts_with(name))
+                .unwrap_or_else(|| panic!("{table}"))
+                .split_whitespace()
+                .last()
+                .map(str::to_owned)
+        };
+        assert_eq!(row("d1 ").as_deref(), Some("-3.0"), "{table}");
+        assert_eq!(row("d2 ").as_deref(), Some("-"), "{table}");
+    }
 }

@@ -415,6 +415,7 @@ mod tests {
             queue_depth: 0,
             latency_ms: LatencyPercentiles::default(),
             drones: drones.iter().map(|s| d(s)).collect(),
+            clocks: Vec::new(),
             uptime_s: 1,
         }
     }

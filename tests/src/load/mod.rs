@@ -423,7 +423,13 @@ fn fault_schedule(config: &LoadConfig) -> Vec<ScheduledFault> {
 /// Adds a fault's figures under its name, or `name#N` for its N-th injection.
 fn insert_numbered(measured: &mut BTreeMap<String, Value>, name: String, result: Value) {
     let key = (1..)
-        .map(|n| if n == 1 { name.clone() } else { format!("{name}#{n}") })
+        .map(|n| {
+            if n == 1 {
+                name.clone()
+            } else {
+                format!("{name}#{n}")
+            }
+        })
         .find(|k| !measured.contains_key(k))
         .unwrap_or(name);
     measured.insert(key, result);
