@@ -651,18 +651,21 @@ fn flood(session: &Session, drone: &DroneId, done: &AtomicBool) -> FloodCount {
             .timeout(Duration::from_secs(20))
             .wait()
             .expect("get");
-        match replies
-            .recv()
-            .map(|r| r.result().map(|s| s.payload().to_bytes().to_vec()))
-        {
-            Ok(Ok(bytes)) => match decode_fix(&bytes).expect("fix").status {
+        let Ok(reply) = replies.recv() else {
+            count.unanswered += 1;
+            continue;
+        };
+        match reply.result() {
+            Ok(sample) => match decode_fix(&sample.payload().to_bytes())
+                .expect("fix")
+                .status
+            {
                 FixStatus::Dropped {
                     reason: DropReason::OverRate,
                 } => count.over_rate += 1,
                 _ => count.fixes += 1,
             },
-            Ok(Err(_)) => count.refused += 1,
-            Err(_) => count.unanswered += 1,
+            Err(_) => count.refused += 1,
         }
     }
     count
