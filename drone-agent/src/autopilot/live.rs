@@ -196,11 +196,11 @@ fn send(
     }
     fc.telemetry().apply_to(&mut live.request);
     match build_frame(&live, &config.drone_id, c.seq, c.taken_us, config.max_bytes) {
-        Ok(frame) => {
+        Ok(mut frame) => {
             sent.insert(c.hash);
             let row = FrameRow {
                 captured_at_us: Some(c.taken_us),
-                ..FrameRow::from_exchange(c.seq, &live.filename, live.truth, &link.send(&frame))
+                ..FrameRow::from_exchange(c.seq, &live.filename, live.truth, &link.send(&mut frame))
             };
             forwarder.on_row(&row);
             row
