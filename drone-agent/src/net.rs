@@ -4,9 +4,19 @@
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
+use wildfix_protocol::MAX_FRAME_BYTES;
 use zenoh::{Session, Wait};
 
 use crate::AgentError;
+
+/// Largest message any session of the project reassembles from fragments
+/// (`transport/link/rx/max_message_size`; Zenoh's default is 1 GiB): the largest wire message,
+/// a frame of [`MAX_FRAME_BYTES`], plus room for Zenoh's own headers (key, encoding, source
+/// info). Fragments of a larger message are dropped as they arrive, so a hostile 100 MB query
+/// costs the router and the worker at most this much per link and priority, instead of being
+/// reassembled before the edge's size check. The sender gets no reply (its query times out);
+/// the agent never sends one, as `encode` refuses a frame over [`MAX_FRAME_BYTES`].
+pub const MAX_MESSAGE_BYTES: usize = MAX_FRAME_BYTES + 64 * 1024;
 
 /// Zenoh role of a session.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
@@ -134,6 +144,10 @@ impl ZenohOptions {
         )?;
         set("listen/endpoints", list(&self.listen))?;
         set("connect/endpoints", list(&self.connect))?;
+        set(
+            "transport/link/rx/max_message_size",
+            MAX_MESSAGE_BYTES.to_string(),
+        )?;
         if let Some(lease) = self.lease_ms {
             set("transport/link/tx/lease", lease.to_string())?;
         }
@@ -158,7 +172,10 @@ impl ZenohOptions {
             }
             tls.check_readable()?;
             let path = |p: &Path| quoted(&p.to_string_lossy());
-            // One identity for both directions: a worker or router may also accept links.
+            // One identity for both directions. A session that accepts TLS links needs a
+            // certificate with serverAuth: in a site only the router listens, and client
+            // certificates are clientAuth only (deploy/make-test-pki.sh), so peers refuse
+            // a client certificate presented by a listener.
             set("transport/link/tls/root_ca_certificate", path(&tls.root_ca))?;
             set("transport/link/tls/connect_certificate", path(&tls.cert))?;
             set("transport/link/tls/connect_private_key", path(&tls.key))?;
@@ -239,7 +256,15 @@ mod tests {
             listen: vec!["tcp/127.0.0.1:0".into()],
             ..ZenohOptions::default()
         };
-        good.to_config().unwrap();
+        let config = good.to_config().unwrap();
+        // Every session bounds reassembly, with room for the largest frame.
+        let max: usize = config
+            .get_json("transport/link/rx/max_message_size")
+            .unwrap()
+            .parse()
+            .unwrap();
+        assert_eq!(max, MAX_MESSAGE_BYTES);
+        assert!(max > MAX_FRAME_BYTES);
         let bad = ZenohOptions {
             connect: vec!["not an endpoint".into()],
             ..ZenohOptions::default()
