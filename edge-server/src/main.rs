@@ -197,6 +197,10 @@ struct SiteConfigArgs {
     /// TLS endpoint(s) to listen on.
     #[arg(long, default_value = "tls/0.0.0.0:7447")]
     listen: Vec<String>,
+    /// Host names/IPs clients reach the router by (router.crt's SANs, make-test-pki.sh's
+    /// ROUTER_HOSTS), comma-separated: no client may be named after one.
+    #[arg(long, value_delimiter = ',', default_value = site::DEFAULT_ROUTER_HOST)]
+    router_hosts: Vec<String>,
     /// Configuration file to write.
     #[arg(long)]
     out: PathBuf,
@@ -488,7 +492,11 @@ fn write_site_config(args: SiteConfigArgs) -> Result<(), ServiceError> {
         coordinators: args.coordinator,
         operators: args.operators,
     };
-    let text = SiteConfig::new(roster, args.listen, &args.pki).to_json5()?;
+    let site = SiteConfig {
+        router_hosts: args.router_hosts,
+        ..SiteConfig::new(roster, args.listen, &args.pki)
+    };
+    let text = site.to_json5()?;
     std::fs::write(&args.out, text)
         .map_err(|e| ServiceError::Config(format!("{}: {e}", args.out.display())))?;
     println!("wrote {}", args.out.display());

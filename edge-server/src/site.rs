@@ -10,7 +10,7 @@
 use std::collections::HashSet;
 use std::path::Path;
 
-use wildfix_agent::net::{Mode, TlsFiles, ZenohOptions};
+use wildfix_agent::net::{Mode, TlsFiles, ZenohOptions, MAX_MESSAGE_BYTES};
 use wildfix_protocol::{keys, DroneId, ProtocolError, WorkerId};
 use zenoh::{Session, Wait};
 
@@ -18,8 +18,12 @@ use crate::ServiceError;
 
 /// Name of the router's certificate and key in a PKI folder (`router.crt`, `router.key`).
 pub const ROUTER_CERT_NAME: &str = "router";
-/// Names no client may have: they are the CA's and the router's files in a PKI folder.
-const RESERVED_NAMES: [&str; 2] = ["ca", ROUTER_CERT_NAME];
+/// The host name clients reach the router by unless told otherwise: a SAN of the router's
+/// certificate (`deploy/make-test-pki.sh`'s default `ROUTER_HOSTS`).
+pub const DEFAULT_ROUTER_HOST: &str = "wildfix-router";
+/// Names no client may have, in any case: the CA's and the router's files in a PKI folder,
+/// and this host (a SAN of every router certificate the test PKI makes).
+const RESERVED_NAMES: [&str; 3] = ["ca", ROUTER_CERT_NAME, "localhost"];
 
 /// Everyone allowed on the site, by certificate common name.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
@@ -74,12 +78,20 @@ impl Roster {
     }
 
     /// Checks that every name follows the id rules (1..=32 of `[A-Za-z0-9_-]`), that no name
-    /// is used twice (two roles on one certificate name would merge their rights) and that no
-    /// name is a PKI file name (`ca`, `router`).
+    /// is used twice, even in another case (two roles on one certificate name would merge
+    /// their rights), and that no name is reserved: a PKI file name (`ca`, `router`),
+    /// `localhost`, a name of the router (the first label of each of `router_hosts`) or one
+    /// that resolvers read as an IPv4 address (`1234`, `0x7f000001`). A client certificate
+    /// named like a host clients connect to could otherwise be mistaken for the router's.
     ///
     /// # Errors
     /// [`ServiceError::Config`] naming the offending entry.
-    pub fn validate(&self) -> Result<(), ServiceError> {
+    pub fn validate(&self, router_hosts: &[String]) -> Result<(), ServiceError> {
+        let router_labels: Vec<&str> = router_hosts
+            .iter()
+            .filter(|h| h.parse::<std::net::IpAddr>().is_err())
+            .filter_map(|h| h.split('.').next())
+            .collect();
         let mut seen = HashSet::new();
         for principal in self.principals() {
             let (role, name) = (principal.role(), principal.name());
@@ -89,18 +101,39 @@ impl Roster {
                     "invalid {role} name {name:?}: {reason}"
                 )));
             }
-            if RESERVED_NAMES.contains(&name) {
+            let is = |reserved: &&str| name.eq_ignore_ascii_case(reserved);
+            let why = if RESERVED_NAMES.iter().any(is) {
+                Some("it names the PKI's own files or this host")
+            } else if router_labels.iter().any(is) {
+                Some("it is a name of the router (--router-hosts)")
+            } else if reads_as_ipv4(name) {
+                Some("resolvers read it as an IPv4 address")
+            } else {
+                None
+            };
+            if let Some(why) = why {
                 return Err(ServiceError::Config(format!(
-                    "{role} name {name:?} is reserved for the PKI's own files"
+                    "{role} name {name:?} is reserved: {why}"
                 )));
             }
-            if !seen.insert(name) {
+            if !seen.insert(name.to_ascii_lowercase()) {
                 return Err(ServiceError::Config(format!(
-                    "{name:?} appears twice in the roster: one certificate name, one role"
+                    "{name:?} appears twice in the roster (names are compared ignoring case): \
+                     one certificate name, one role"
                 )));
             }
         }
         Ok(())
+    }
+}
+
+/// Whether `inet_aton` (which `getaddrinfo` and most resolvers use) takes `name` for an IPv4
+/// address: a decimal or `0x` hexadecimal number (octal is decimal digits too).
+fn reads_as_ipv4(name: &str) -> bool {
+    let hex = name.strip_prefix("0x").or_else(|| name.strip_prefix("0X"));
+    match hex {
+        Some(digits) => digits.bytes().all(|b| b.is_ascii_hexdigit()),
+        None => name.bytes().all(|b| b.is_ascii_digit()),
     }
 }
 
@@ -213,16 +246,21 @@ pub struct SiteConfig {
     /// The site CA (clients' certificates must chain to it) and the router's certificate and
     /// key (its names must match what clients connect to).
     pub tls: TlsFiles,
+    /// Host names and IPs clients reach the router by (its certificate's SANs); no client
+    /// may be named after one.
+    pub router_hosts: Vec<String>,
 }
 
 impl SiteConfig {
     /// A site whose files are in a PKI folder laid out as `deploy/make-test-pki.sh` writes it
-    /// (`ca.crt`, `router.crt`, `router.key`).
+    /// (`ca.crt`, `router.crt`, `router.key`), with the router known as
+    /// [`DEFAULT_ROUTER_HOST`].
     pub fn new(roster: Roster, listen: Vec<String>, pki_dir: &Path) -> Self {
         Self {
             roster,
             listen,
             tls: TlsFiles::in_pki_dir(pki_dir, ROUTER_CERT_NAME),
+            router_hosts: vec![DEFAULT_ROUTER_HOST.to_owned()],
         }
     }
 
@@ -232,7 +270,7 @@ impl SiteConfig {
     /// [`ServiceError::Config`] for an invalid roster, no listen endpoint, or one that is not
     /// `tls/` (the site accepts TLS only).
     pub fn to_json5(&self) -> Result<String, ServiceError> {
-        self.roster.validate()?;
+        self.roster.validate(&self.router_hosts)?;
         if self.listen.is_empty() {
             return Err(ServiceError::Config(
                 "the router needs a listen endpoint".into(),
@@ -288,10 +326,14 @@ impl SiteConfig {
     link: {{
       // TLS links only: a clear-text link cannot be opened to or from this router.
       protocols: ["tls"],
+      // Fragments of a message larger than the largest frame are dropped as they arrive,
+      // instead of being reassembled (up to 1 GiB by default) before anyone checks its size.
+      rx: {{ max_message_size: {max_message} }},
       tls: {{
         // Every client certificate must chain to this CA.
         root_ca_certificate: {ca},
-        // Its names (SAN) must be the host names/IPs clients connect to.
+        // Its names (SAN) must be the host names/IPs clients connect to, and its extended
+        // key usage serverAuth: clients refuse a clientAuth-only (client's) certificate here.
         listen_certificate: {cert},
         listen_private_key: {key},
         // No client certificate, no link.
@@ -320,6 +362,7 @@ impl SiteConfig {
             ca = path(&self.tls.root_ca),
             cert = path(&self.tls.cert),
             key = path(&self.tls.key),
+            max_message = MAX_MESSAGE_BYTES,
         ))
     }
 
@@ -440,6 +483,10 @@ mod tests {
             get("transport/link/tls/root_ca_certificate"),
             "\"/etc/wildfix/pki/ca.crt\""
         );
+        assert_eq!(
+            get("transport/link/rx/max_message_size"),
+            MAX_MESSAGE_BYTES.to_string()
+        );
         assert_eq!(get("access_control/enabled"), "true");
         assert_eq!(get("access_control/default_permission"), "\"deny\"");
         let subjects = get("access_control/subjects");
@@ -512,8 +559,49 @@ mod tests {
         bad.roster.operators = vec!["router".into()];
         assert!(bad.to_json5().unwrap_err().to_string().contains("reserved"));
         let mut bad = site();
+        bad.roster.operators.push("D1".into());
+        assert!(bad.to_json5().unwrap_err().to_string().contains("twice"));
+        let mut bad = site();
         bad.listen = vec!["tcp/0.0.0.0:7447".into()];
         assert!(bad.to_json5().unwrap_err().to_string().contains("not tls/"));
+    }
+
+    #[test]
+    fn refuses_names_a_client_could_pass_off_as_the_router() {
+        let refused = |drone: &str, hosts: &[&str]| {
+            let mut bad = site();
+            bad.roster.drones.push(DroneId::new(drone).unwrap());
+            bad.router_hosts = hosts.iter().map(|h| h.to_string()).collect();
+            bad.to_json5().unwrap_err().to_string()
+        };
+        let err = refused("localhost", &[DEFAULT_ROUTER_HOST]);
+        assert!(
+            err.contains("drone name \"localhost\" is reserved"),
+            "{err}"
+        );
+        assert!(refused("LocalHost", &[]).contains("reserved"));
+        assert!(refused("CA", &[]).contains("PKI's own files"));
+        let err = refused("wildfix-router", &[DEFAULT_ROUTER_HOST]);
+        assert!(err.contains("is a name of the router"), "{err}");
+        // The first label of a router's DNS name; IPs have none.
+        assert!(refused("edge-site", &["edge-site.example", "10.8.0.1"]).contains("router"));
+        for ip_like in ["1234", "0x7f000001", "0X1"] {
+            assert!(refused(ip_like, &[]).contains("IPv4"), "{ip_like}");
+        }
+        // Dotted names and IPs are refused by the id rule already.
+        let mut bad = site();
+        bad.roster.operators = vec!["10.0.0.1".into()];
+        assert!(bad
+            .to_json5()
+            .unwrap_err()
+            .to_string()
+            .contains("invalid operator name"));
+        // Names merely containing digits, or a router host's name elsewhere, are fine.
+        let mut fine = site();
+        fine.roster.drones.push(DroneId::new("router2").unwrap());
+        fine.roster.drones.push(DroneId::new("0xg").unwrap());
+        fine.router_hosts = vec!["edge-site.example".into(), "10.8.0.1".into()];
+        fine.to_json5().unwrap();
     }
 
     #[test]
