@@ -7,10 +7,13 @@
 #   deploy/make-test-pki.sh DIR NAME...
 #   ROUTER_HOSTS=edge-site.example,10.8.0.1 deploy/make-test-pki.sh /etc/wildfix/pki d1 d2 w1 w2 coord op
 #
-# Writes DIR/ca.{crt,key}, DIR/router.{crt,key} (SAN: localhost, 127.0.0.1 and each of
-# ROUTER_HOSTS, default wildfix-router) and DIR/<name>.{crt,key}. Idempotent: files that
-# exist, chain to DIR/ca.crt and are valid for another day are kept (the router's also only
-# while its SAN is unchanged). Prints what it made or kept.
+# Writes DIR/ca.{crt,key}, DIR/router.{crt,key} (extendedKeyUsage serverAuth only; SAN:
+# localhost, 127.0.0.1 and each of ROUTER_HOSTS, default wildfix-router) and
+# DIR/<name>.{crt,key} (clientAuth only, no SAN: a client's certificate cannot stand in for
+# the router's). Names reserved for the router or this host (ca, router, localhost, the first
+# label of each ROUTER_HOSTS name, numbers) are refused, in any case. Idempotent: files that
+# exist, chain to DIR/ca.crt, have these usages and are valid for another day are kept (the
+# router's also only while its SAN is unchanged). Prints what it made or kept.
 set -euo pipefail
 
 if [ $# -lt 1 ]; then
@@ -22,14 +25,27 @@ shift
 days="${PKI_DAYS:-365}"
 router_hosts="${ROUTER_HOSTS:-wildfix-router}"
 
+IFS=',' read -ra hosts <<< "$router_hosts"
+is_ip() { [[ "$1" =~ ^[0-9.]+$ || "$1" == *:* ]]; }
+# The same rules as `edge-server site-config` (edge-server/src/site.rs, Roster::validate).
+reserved=(ca router localhost)
+for h in "${hosts[@]}"; do
+    [ -n "$h" ] && ! is_ip "$h" && reserved+=("${h%%.*}")
+done
 for name in "$@"; do
     # The same rule as drone and worker ids: the name is also a Zenoh key chunk.
     if ! [[ "$name" =~ ^[A-Za-z0-9_-]{1,32}$ ]]; then
         echo "invalid name '$name': 1-32 of A-Z a-z 0-9 _ -" >&2
         exit 2
     fi
-    if [ "$name" = ca ] || [ "$name" = router ]; then
-        echo "'$name' is reserved for the CA's and the router's own files" >&2
+    for r in "${reserved[@]}"; do
+        if [ "${name,,}" = "${r,,}" ]; then
+            echo "'$name' is reserved: it names the PKI's own files, this host or the router" >&2
+            exit 2
+        fi
+    done
+    if [[ "${name,,}" =~ ^([0-9]+|0x[0-9a-f]*)$ ]]; then
+        echo "'$name' is reserved: resolvers read it as an IPv4 address" >&2
         exit 2
     fi
 done
@@ -39,9 +55,11 @@ mkdir -p "$dir"
 tmp="$(mktemp -d)"
 trap 'rm -rf "$tmp"' EXIT
 
-fresh() { # fresh CERT: exists, signed by our CA, valid for at least another day
+fresh() { # fresh CERT USAGE: exists, signed by our CA, has exactly this extended key usage
+    # (as openssl prints it), valid for at least another day
     [ -s "$1" ] && [ -s "${1%.crt}.key" ] \
         && openssl verify -CAfile "$dir/ca.crt" "$1" > /dev/null 2>&1 \
+        && [ "$(openssl x509 -in "$1" -noout -ext extendedKeyUsage 2> /dev/null | sed 1d | tr -d ' ')" = "$2" ] \
         && openssl x509 -in "$1" -noout -checkend 86400 > /dev/null 2>&1
 }
 
@@ -72,34 +90,32 @@ issue() { # issue NAME EXTENSIONS
 }
 
 san="DNS:localhost,IP:127.0.0.1"
-IFS=',' read -ra hosts <<< "$router_hosts"
 for h in "${hosts[@]}"; do
     [ -z "$h" ] && continue
-    if [[ "$h" =~ ^[0-9.]+$ || "$h" == *:* ]]; then san+=",IP:$h"; else san+=",DNS:$h"; fi
+    if is_ip "$h"; then san+=",IP:$h"; else san+=",DNS:$h"; fi
 done
-if fresh "$dir/router.crt" \
+if fresh "$dir/router.crt" TLSWebServerAuthentication \
     && openssl x509 -in "$dir/router.crt" -noout -ext subjectAltName 2> /dev/null \
         | tr -d ' ' | grep -qxF "$(echo "$san" | sed 's/IP:/IPAddress:/g')"; then
     echo "kept   $dir/router.crt"
 else
-    # clientAuth too: a router may also open links to another site's router.
+    # serverAuth only: the router accepts links, it opens none.
     issue router "basicConstraints=CA:FALSE
 keyUsage=critical,digitalSignature
-extendedKeyUsage=serverAuth,clientAuth
+extendedKeyUsage=serverAuth
 subjectAltName=$san"
     echo "made   $dir/router.crt (CN=router, $san)"
 fi
 
 for name in "$@"; do
-    if fresh "$dir/$name.crt"; then
+    if fresh "$dir/$name.crt" TLSWebClientAuthentication; then
         echo "kept   $dir/$name.crt"
         continue
     fi
-    # serverAuth too: a worker in peer mode may also accept links with the same identity.
+    # clientAuth only and no SAN: clients refuse it as a router's (TLS server's) certificate.
     issue "$name" "basicConstraints=CA:FALSE
 keyUsage=critical,digitalSignature
-extendedKeyUsage=clientAuth,serverAuth
-subjectAltName=DNS:$name"
+extendedKeyUsage=clientAuth"
     echo "made   $dir/$name.crt (CN=$name)"
 done
 chmod 644 "$dir/ca.crt"
