@@ -1,10 +1,11 @@
 //! A secured site end to end: an in-process router with the generated mutual-TLS + access
 //! control configuration (`wildfix_edge::site`), a real edge worker and real drone sessions,
 //! each with its own certificate from `deploy/make-test-pki.sh`. They prove that a drone gets
-//! its own fixes, cannot query, spoof or read another drone's keys, and that a client without
-//! a valid certificate gets no link. The committed `deploy/zenohd-site.json5` runs on the
-//! in-process router and, opt-in (`deploy/zenohd-test.sh`), on a real `zenohd`. One test at a
-//! time (two shared CPU cores).
+//! its own fixes, cannot query, spoof or read another drone's keys, that a client without
+//! a valid certificate gets no link, that a client's certificate cannot pass for the router's,
+//! and that a 100 MB query is dropped before it is reassembled. The committed
+//! `deploy/zenohd-site.json5` runs on the in-process router and, opt-in
+//! (`deploy/zenohd-test.sh`), on a real `zenohd`. One test at a time (two shared CPU cores).
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -101,6 +102,12 @@ struct Site {
 impl Site {
     /// The generated configuration, run in-process.
     fn start(with_worker: bool) -> Self {
+        Self::start_as(site::ROUTER_CERT_NAME, with_worker)
+    }
+
+    /// The generated configuration, run in-process with the certificate and key of `cert`
+    /// from the site PKI (normally the router's).
+    fn start_as(cert: &str, with_worker: bool) -> Self {
         let pki = fixture().pki.path().to_path_buf();
         let roster = Roster {
             drones: DRONES.iter().map(|d| drone(d)).collect(),
@@ -112,9 +119,12 @@ impl Site {
         let deadline = Instant::now() + Duration::from_secs(10);
         let (router, endpoint) = loop {
             let endpoint = free_loopback_tls_endpoint().expect("port");
-            let config = SiteConfig::new(roster.clone(), vec![endpoint.clone()], &pki)
-                .to_zenoh()
-                .expect("router config");
+            let config = SiteConfig {
+                tls: TlsFiles::in_pki_dir(&pki, cert),
+                ..SiteConfig::new(roster.clone(), vec![endpoint.clone()], &pki)
+            }
+            .to_zenoh()
+            .expect("router config");
             match site::run_router(config) {
                 Ok(router) => break (router, endpoint),
                 Err(e) if Instant::now() < deadline => eprintln!("router not started: {e}"),
@@ -237,7 +247,9 @@ fn frame_of(drone_name: &str) -> Vec<u8> {
     encode(&frame).expect("encode")
 }
 
-/// Sends `payload` as a query on `key`: whether any reply (fix or refusal) came back.
+/// Sends `payload` as a query on `key`: whether any reply (fix or refusal) came back. The
+/// "Timeout" error the querier's own session delivers when nobody answers in time does not
+/// count (a denied query usually ends sooner, with no reply at all).
 fn answered(session: &Session, key: &str, payload: Vec<u8>) -> bool {
     let replies = session
         .get(key)
@@ -245,7 +257,10 @@ fn answered(session: &Session, key: &str, payload: Vec<u8>) -> bool {
         .timeout(Duration::from_secs(5))
         .wait()
         .expect("get");
-    replies.recv().is_ok()
+    std::iter::from_fn(|| replies.recv().ok()).any(|reply| match reply.result() {
+        Ok(_) => true,
+        Err(err) => err.payload().try_to_string().ok().as_deref() != Some("Timeout"),
+    })
 }
 
 /// What came back to a query on `key`, described (for assertion messages).
@@ -536,6 +551,17 @@ fn clients_without_a_valid_certificate_are_refused() {
         "a certificate from another CA was accepted"
     );
 
+    // The router's own certificate (serverAuth only) is no client certificate.
+    assert!(
+        client(
+            Some(TlsFiles::in_pki_dir(pki, site::ROUTER_CERT_NAME)),
+            &site.endpoint
+        )
+        .open()
+        .is_err(),
+        "the router's certificate was accepted as a client's"
+    );
+
     // A genuine certificate of a name the site does not know: linked, but allowed nothing.
     let stranger = site.open(STRANGER);
     let replies = stranger
@@ -556,6 +582,193 @@ fn clients_without_a_valid_certificate_are_refused() {
         &keys::frame(&drone("d1")),
         frame_of("d1")
     ));
+}
+
+/// `name`'s client options with the router's name left unchecked
+/// (`verify_name_on_connect: false`): only the certificate's chain and usage are verified.
+fn open_without_name_check(site: &Site, name: &str) -> zenoh::Result<Session> {
+    let mut config = site.options(name).to_config().expect("config");
+    config
+        .insert_json5("transport/link/tls/verify_name_on_connect", "false")
+        .expect("verify_name_on_connect");
+    zenoh::open(config).wait()
+}
+
+#[test]
+fn a_drone_certificate_cannot_stand_in_for_the_router() {
+    let _serial = serial();
+    // A listener showing d1's certificate: signed by the site CA, but clientAuth only.
+    let impostor = Site::start_as("d1", false);
+    assert!(
+        impostor.options("d2").open().is_err(),
+        "d2 linked to a router showing d1's certificate"
+    );
+    // Even without the name check, rustls refuses a server certificate without serverAuth.
+    assert!(
+        open_without_name_check(&impostor, "d2").is_err(),
+        "a drone's certificate passed for the router's"
+    );
+    drop(impostor);
+    // The same client links to the router's real certificate.
+    let genuine = Site::start(false);
+    open_without_name_check(&genuine, "d2").expect("d2 links to the real router");
+}
+
+#[test]
+fn names_of_the_router_or_this_host_are_refused_for_clients() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    for name in ["localhost", site::DEFAULT_ROUTER_HOST, "LOCALHOST", "1234"] {
+        let out = Command::new(repo_root().join("deploy/make-test-pki.sh"))
+            .arg(dir.path())
+            .arg(name)
+            .output()
+            .expect("run deploy/make-test-pki.sh");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && stderr.contains(&format!("'{name}' is reserved")),
+            "make-test-pki.sh issued {name}: {stderr}"
+        );
+        let roster = Roster {
+            drones: vec![drone(name)],
+            workers: vec![WorkerId::new(WORKER).expect("worker id")],
+            ..Roster::default()
+        };
+        let err = SiteConfig::new(roster, vec!["tls/127.0.0.1:7447".into()], dir.path())
+            .to_json5()
+            .expect_err("site-config accepted the name")
+            .to_string();
+        assert!(
+            err.contains(&format!("drone name {name:?} is reserved")),
+            "{err}"
+        );
+    }
+}
+
+/// Set (to `<endpoint>\n<pki dir or nothing>`) in the child process of
+/// `a_100_mb_query_is_dropped_before_reassembly`.
+const OVERSIZED_QUERY_TO: &str = "WILDFIX_OVERSIZED_QUERY_TO";
+
+/// Resident memory of this process, current (`VmRSS`) or peak (`VmHWM`), kB.
+fn memory_kb(field: &str) -> u64 {
+    let status = std::fs::read_to_string("/proc/self/status").expect("read /proc/self/status");
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix(field)?.strip_prefix(':'))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .unwrap_or_else(|| panic!("no {field} in /proc/self/status"))
+}
+
+/// Checks that the largest frame the protocol allows still goes through `session` to the
+/// worker behind `endpoint`, then has a child process send a 100 MB query there (as d1 of
+/// `pki`, or as a plain peer); how much this process's peak resident memory (router and
+/// worker, not the client) grew meanwhile, kB.
+fn peak_growth_during_oversized_query(
+    session: &Session,
+    endpoint: &str,
+    pki: Option<&Path>,
+) -> u64 {
+    let key = keys::frame(&drone("d1"));
+    // Reassembled and answered (as malformed): the limit leaves room for Zenoh's headers.
+    assert!(
+        answered(session, &key, vec![0; wildfix_protocol::MAX_FRAME_BYTES]),
+        "a query of the largest frame size was not answered"
+    );
+    let before = memory_kb("VmRSS");
+    // Resets VmHWM to the current RSS (Linux): the peak below is this step's.
+    std::fs::write("/proc/self/clear_refs", "5").expect("reset the peak RSS");
+    let pki = pki
+        .map(|p| p.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let out = Command::new(std::env::current_exe().expect("test binary"))
+        .args([
+            "oversized_query_client",
+            "--exact",
+            "--ignored",
+            "--nocapture",
+        ])
+        .env(OVERSIZED_QUERY_TO, format!("{endpoint}\n{pki}"))
+        .output()
+        .expect("run the client");
+    assert!(
+        out.status.success(),
+        "client: {}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    memory_kb("VmHWM").saturating_sub(before)
+}
+
+#[test]
+fn a_100_mb_query_is_dropped_before_reassembly() {
+    let _serial = serial();
+    const MAX_GROWTH_KB: u64 = 16 * 1024;
+    // Through the site router to its worker.
+    let site = Site::start(true);
+    let growth =
+        peak_growth_during_oversized_query(&site.open("d1"), &site.endpoint, Some(&site.pki));
+    eprintln!("100 MB query through the router: peak RSS of router + worker +{growth} kB");
+    assert!(
+        growth < MAX_GROWTH_KB,
+        "router + worker grew by {growth} kB"
+    );
+    // Others are still served.
+    assert!(answered(
+        &site.open("d2"),
+        &keys::frame(&drone("d2")),
+        frame_of("d2")
+    ));
+    drop(site);
+
+    // Straight to a worker listening on its own (edge-server serve's default topology).
+    let endpoint = wildfix_agent::net::free_loopback_endpoint().expect("port");
+    let worker = EdgeServer::start(
+        &tests::edge_config(&endpoint, WORKER),
+        fixture().localizer.clone(),
+    )
+    .expect("worker");
+    let d2 = tests::client_options(&endpoint).open().expect("d2 session");
+    assert!(
+        wait_tokens(&d2, keys::ALL_EDGES, 1, Duration::from_secs(10)),
+        "no worker"
+    );
+    let growth = peak_growth_during_oversized_query(&d2, &endpoint, None);
+    eprintln!("100 MB query to a listening worker: peak RSS of the worker +{growth} kB");
+    assert!(growth < MAX_GROWTH_KB, "the worker grew by {growth} kB");
+    assert!(answered(&d2, &keys::frame(&drone("d2")), frame_of("d2")));
+    worker.shutdown();
+}
+
+/// The client of `a_100_mb_query_is_dropped_before_reassembly`, in a child process so that
+/// its own 100 MB are not counted; does nothing when run on its own.
+#[test]
+#[ignore = "a child process of a_100_mb_query_is_dropped_before_reassembly"]
+fn oversized_query_client() {
+    let Ok(to) = std::env::var(OVERSIZED_QUERY_TO) else {
+        return;
+    };
+    let (endpoint, pki) = to.split_once('\n').expect("endpoint and PKI");
+    let options = if pki.is_empty() {
+        tests::client_options(endpoint)
+    } else {
+        site::client_options(endpoint, Path::new(pki), "d1")
+    };
+    let session = options.open().expect("client session");
+    let key = keys::frame(&drone("d1"));
+    // Answered first: the worker's queryable is known here, so the big one is sent to it.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !answered(&session, &key, b"not a frame".to_vec()) {
+        assert!(Instant::now() < deadline, "the worker never answered");
+    }
+    // Queries block on congestion by default: all 100 MB go out, none is dropped here.
+    assert!(
+        !answered(&session, &key, vec![0; 100 * 1024 * 1024]),
+        "a 100 MB query was answered: it was reassembled"
+    );
+    // Sent after it on the same link, so answered only once the 100 MB have gone through.
+    assert!(
+        answered(&session, &key, b"not a frame".to_vec()),
+        "the link no longer carries queries after the oversized one"
+    );
 }
 
 /// `zenohd`: `$ZENOHD`, else what `deploy/install-zenohd.sh` installs into `.cache/zenohd`
