@@ -20,6 +20,7 @@ use wildfix_protocol::wire::MAGIC;
 use wildfix_protocol::{
     decode_fix, decode_status, encode, keys, Altitude, AltitudeSource, Assignment, Attitude,
     Degrees, DroneId, DropReason, Fix, FixStatus, Frame, MessageKind, Metres, WorkerId,
+    MAX_FRAME_BYTES,
 };
 use zenoh::query::ConsolidationMode;
 use zenoh::sample::SampleKind;
@@ -367,7 +368,14 @@ fn bad_input_is_refused_and_others_are_served() {
                 "malformed",
             ),
             ("wrong version", key.clone(), wrong_version, "version"),
-            ("50 MB", key.clone(), vec![0x42; 50 * 1024 * 1024], "exceed"),
+            // Over the frame limit, under the transport's (a larger payload is dropped before
+            // reassembly and never reaches the edge: security.rs).
+            (
+                "frame limit + 1 KiB",
+                key.clone(),
+                vec![0x42; MAX_FRAME_BYTES + 1024],
+                "exceed",
+            ),
             (
                 "65535x65535 JPEG",
                 key.clone(),
