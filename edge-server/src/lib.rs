@@ -9,6 +9,7 @@
 //!   grants enforced, the engine worker pool and its watchdog, per-drone tracking, status.
 //! - [`coordinator`]: the swarm coordinator (who serves which drone, how fast) and the
 //!   operators' fleet report.
+//! - [`heap`]: the C allocator tuned so a long-running worker's memory stays flat.
 //! - [`demo`]: an edge and a drone agent in one process over loopback.
 //!
 //! See `docs/ARCHITECTURE.md` ("Edge offload over Zenoh") for the path of a frame and where
@@ -23,6 +24,7 @@ pub mod coordinator;
 pub mod demo;
 mod error;
 mod fair_queue;
+pub mod heap;
 pub mod service;
 pub mod site;
 

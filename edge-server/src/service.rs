@@ -142,13 +142,15 @@ pub struct EdgeServer {
 
 impl EdgeServer {
     /// Opens the Zenoh session of `config`, declares the frame queryable and the liveliness
-    /// token, and starts the worker and status threads.
+    /// token, and starts the worker and status threads. Tunes the process's C allocator for a
+    /// long run ([`crate::heap`]).
     ///
     /// # Errors
     /// [`ServiceError::Config`] for a bad configuration, [`ServiceError::Zenoh`] when the
     /// session cannot open (e.g. the listen port is taken) or a declaration fails.
     pub fn start(config: &ServiceConfig, localizer: Arc<Localizer>) -> Result<Self, ServiceError> {
         config.validate()?;
+        crate::heap::bound_heap_growth();
         let session = config.zenoh.open()?;
         let zenoh = |what| move |source| ServiceError::Zenoh { what, source };
         // Both queryables feed one channel, so the dispatcher serves them in arrival order.

@@ -136,8 +136,11 @@ impl OnnxModel {
             path: path.to_path_buf(),
             reason: e.to_string(),
         };
+        // Every photo has its own input shape (its footprint, rotated by its heading), and
+        // ORT's memory patterns are planned per shape: of no use here, so off.
         let session = Session::builder(env)
             .and_then(|b| Ok(b.with_intra_threads(threads)?))
+            .and_then(|b| Ok(b.with_memory_pattern(false)?))
             .and_then(|mut b| b.commit_from_memory(&bytes))
             .map_err(model_err)?;
         Ok(Self {

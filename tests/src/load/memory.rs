@@ -53,6 +53,13 @@ impl MemoryLog {
                 .unwrap_or(&longest.samples[0]);
             let peak = longest.samples.iter().map(|&(_, k)| k).max().unwrap_or(end);
             let growth = mb(end) - mb(start);
+            // The middle of the steady part: growth that only happens in its first half is
+            // settling, growth in both halves is a leak.
+            let &(_, middle) = longest
+                .samples
+                .iter()
+                .find(|(t, _)| *t >= (t_start + t_end) / 2.0)
+                .unwrap_or(&(t_end, end));
             let minutes = (t_end - t_start) / 60.0;
             Some((
                 role.clone(),
@@ -63,6 +70,8 @@ impl MemoryLog {
                     "end_mb": mb(end),
                     "peak_mb": mb(peak),
                     "growth_mb": (growth * 10.0).round() / 10.0,
+                    "growth_first_half_mb": ((mb(middle) - mb(start)) * 10.0).round() / 10.0,
+                    "growth_second_half_mb": ((mb(end) - mb(middle)) * 10.0).round() / 10.0,
                     "growth_mb_per_min": (minutes > 0.0)
                         .then(|| (growth / minutes * 100.0).round() / 100.0),
                 }),
@@ -105,6 +114,8 @@ mod tests {
         assert_eq!(r["router"]["start_mb"], 100.0);
         assert_eq!(r["router"]["peak_mb"], 120.0);
         assert_eq!(r["router"]["growth_mb"], 10.0);
+        assert_eq!(r["router"]["growth_first_half_mb"], 20.0);
+        assert_eq!(r["router"]["growth_second_half_mb"], -10.0);
         assert_eq!(r["router"]["growth_mb_per_min"], 10.0);
         // A respawned role (another pid) is a new instance; the longest one is reported.
         log.sample(80.0, [("router", 1)]);
