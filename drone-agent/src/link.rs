@@ -50,7 +50,8 @@ pub struct Routing {
     live_workers: Mutex<HashSet<WorkerId>>,
 }
 
-/// This drone's wall clock, microseconds since the Unix epoch.
+/// This drone's wall clock, microseconds since the Unix epoch: the clock of its frames'
+/// capture times and of the fixes it forwards.
 pub fn now_us() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)

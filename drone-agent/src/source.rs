@@ -110,18 +110,19 @@ fn jpegs(dir: &Path) -> Result<Vec<PathBuf>, AgentError> {
     Ok(files)
 }
 
-/// A camera folder watched for new photos: each call to [`FolderWatch::new_photos`] returns
-/// the JPEGs that appeared, or changed, since the previous one.
+/// A camera folder watched for new photos: [`FolderWatch::changed`] lists the JPEGs that
+/// appeared, or changed, since they were last read with [`FolderWatch::read`]. Photos are
+/// read one at a time, so a card full of old photos never sits in memory at once.
 #[derive(Debug)]
 pub struct FolderWatch {
     dir: PathBuf,
-    /// Size and modification time of every file already returned: a file still being
-    /// written comes back once complete.
+    /// Size and modification time of every file already read: a file still being written
+    /// comes back once complete.
     seen: HashMap<PathBuf, (u64, Option<SystemTime>)>,
 }
 
 impl FolderWatch {
-    /// Watches `dir`; the photos already in it count as new on the first call.
+    /// Watches `dir`; the photos already in it count as new at first.
     pub fn new(dir: &Path) -> Self {
         Self {
             dir: dir.to_path_buf(),
@@ -129,31 +130,38 @@ impl FolderWatch {
         }
     }
 
-    /// The new or changed photos, in file name order, with their file names and bytes.
+    /// The new or changed photos, in file name order.
     ///
     /// # Errors
-    /// [`AgentError::Io`] when the folder cannot be listed; an unreadable file is skipped
-    /// (and retried next time).
-    pub fn new_photos(&mut self) -> Result<Vec<(String, Vec<u8>)>, AgentError> {
-        let mut out = Vec::new();
-        for path in jpegs(&self.dir)? {
-            let Ok(meta) = std::fs::metadata(&path) else {
-                continue;
-            };
-            let stamp = (meta.len(), meta.modified().ok());
-            if self.seen.get(&path) == Some(&stamp) {
-                continue;
+    /// [`AgentError::Io`] when the folder cannot be listed.
+    pub fn changed(&self) -> Result<Vec<PathBuf>, AgentError> {
+        Ok(jpegs(&self.dir)?
+            .into_iter()
+            .filter(|path| stamp(path).is_some_and(|stamp| self.seen.get(path) != Some(&stamp)))
+            .collect())
+    }
+
+    /// A photo's file name and bytes, marking it read; `None` (and retried next time) when
+    /// it cannot be read now.
+    pub fn read(&mut self, path: &Path) -> Option<(String, Vec<u8>)> {
+        let stamp = stamp(path)?;
+        match std::fs::read(path) {
+            Ok(bytes) => {
+                self.seen.insert(path.to_path_buf(), stamp);
+                Some((file_name(path), bytes))
             }
-            match std::fs::read(&path) {
-                Ok(bytes) => {
-                    self.seen.insert(path.clone(), stamp);
-                    out.push((file_name(&path), bytes));
-                }
-                Err(e) => tracing::warn!("{}: {e}", path.display()),
+            Err(e) => {
+                tracing::warn!("{}: {e}", path.display());
+                None
             }
         }
-        Ok(out)
     }
+}
+
+/// A file's size and modification time.
+fn stamp(path: &Path) -> Option<(u64, Option<SystemTime>)> {
+    let meta = std::fs::metadata(path).ok()?;
+    Some((meta.len(), meta.modified().ok()))
 }
 
 /// When a JPEG was taken, microseconds since the Unix epoch: its EXIF `DateTimeOriginal`

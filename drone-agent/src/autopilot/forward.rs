@@ -6,13 +6,14 @@ use std::io::Write;
 use std::net::UdpSocket;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::Duration;
 
 use super::connection::{FcLink, MavAddress};
 use super::dialect::MavMessage;
 use super::gate::{Discard, GateConfig, OutputGate};
 use super::gps_input::{gps_input, GpsInputConfig, TimedFix};
 use super::{nmea, AutopilotError};
+use crate::link::now_us;
 use crate::rows::FrameRow;
 
 /// How fixes are forwarded.
@@ -241,11 +242,4 @@ fn count_discard(stats: &mut ForwardStats, why: Discard) {
         Discard::Superseded => stats.superseded += 1,
         Discard::OutOfOrder => stats.out_of_order += 1,
     }
-}
-
-/// Microseconds since the Unix epoch: the clock of the frames' capture times.
-pub fn now_us() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_micros() as u64)
 }

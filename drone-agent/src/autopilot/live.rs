@@ -14,7 +14,7 @@ use std::hash::{Hash, Hasher};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use crate::link::EdgeLink;
+use crate::link::{now_us, EdgeLink};
 use crate::prepare::build_frame;
 use crate::replay::{Pacing, ReplayConfig};
 use crate::rows::FrameRow;
@@ -22,7 +22,7 @@ use crate::source::{dji_capture, exif_capture_time_us, Capture, FolderWatch};
 use crate::AgentError;
 
 use super::connection::FcLink;
-use super::forward::{now_us, Forwarder};
+use super::forward::Forwarder;
 
 /// The folder is looked at this often at least, so a photo is not left to age.
 const MAX_POLL: Duration = Duration::from_millis(100);
@@ -91,7 +91,10 @@ pub fn fly(
     let mut waiting: Option<Candidate> = None;
     let mut next_send = Instant::now();
     while !config.stop.is_stopped() && end.is_none_or(|end| Instant::now() < end) {
-        for (filename, bytes) in watch.new_photos()? {
+        for path in watch.changed()? {
+            let Some((filename, bytes)) = watch.read(&path) else {
+                continue;
+            };
             let hash = {
                 let mut h = DefaultHasher::new();
                 bytes.hash(&mut h);

@@ -143,7 +143,7 @@ pub(super) fn now_us() -> u64 {
 /// The map.csv of each worker: the sample map, or with `split`, its tile columns (tiles with
 /// the same western edge) cut into `workers` west-to-east slices that share their border
 /// column, so a drone crossing from one slice to the next is covered by both for a while
-/// (absolute tile paths, in `dir`).
+/// (in `dir`, with copies of the tiles: a map.csv may only name files in its own folder).
 fn worker_maps(dir: &Path, workers: usize, split: bool) -> Result<Vec<PathBuf>, BoxError> {
     if !split || workers < 2 {
         return Ok(vec![sample_map(); workers]);
@@ -158,6 +158,12 @@ fn worker_maps(dir: &Path, workers: usize, split: bool) -> Result<Vec<PathBuf>, 
             columns.len()
         )
         .into());
+    }
+    for t in &map.tiles {
+        let copy = dir.join(&t.file);
+        if !copy.exists() {
+            std::fs::copy(map.tile_path(t), copy)?;
+        }
     }
     // Slice i spans columns [i*step, i*step + width), neighbours sharing one column.
     let step = (columns.len() - 1) / workers;
@@ -174,7 +180,7 @@ fn worker_maps(dir: &Path, workers: usize, split: bool) -> Result<Vec<PathBuf>, 
             {
                 csv += &format!(
                     "{},{},{},{},{}\n",
-                    map.tile_path(t).display(),
+                    t.file,
                     t.top_left.lat_deg(),
                     t.top_left.lon_deg(),
                     t.bottom_right.lat_deg(),
