@@ -6,7 +6,7 @@
 
 use std::collections::HashSet;
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use wildfix_protocol::{
     decode_assignment, decode_fix, encode, keys, Assignment, DroneId, Fix, Frame, WorkerId,
@@ -19,6 +19,7 @@ use zenoh::sample::{Sample, SampleKind};
 use zenoh::{Session, Wait};
 
 use crate::net::ZenohOptions;
+use wildfix_geo::UnixMicros;
 
 /// What came back for one frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -48,14 +49,6 @@ pub struct Exchange {
 pub struct Routing {
     assignment: Mutex<Option<Assignment>>,
     live_workers: Mutex<HashSet<WorkerId>>,
-}
-
-/// This drone's wall clock, microseconds since the Unix epoch: the clock of its frames'
-/// capture times and of the fixes it forwards.
-pub fn now_us() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| u64::try_from(d.as_micros()).unwrap_or(u64::MAX))
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -241,7 +234,7 @@ impl EdgeLink {
     /// the edge never compares the two clocks), sends it and waits for its answer, at most the
     /// link's timeout.
     pub fn send(&mut self, frame: &mut Frame) -> Exchange {
-        let age_us = now_us().saturating_sub(frame.capture_time_us);
+        let age_us = UnixMicros::now().0.saturating_sub(frame.capture_time_us);
         frame.age_at_send_us = u32::try_from(age_us)
             .unwrap_or(u32::MAX)
             .min(MAX_AGE_AT_SEND_US);

@@ -6,8 +6,8 @@ use std::io::Cursor;
 use image::codecs::jpeg::JpegEncoder;
 use image::{imageops, DynamicImage, GrayImage};
 use wildfix_protocol::{
-    jpeg, Altitude, AltitudeSource, Attitude, Degrees, DroneId, Frame, GeoPoint, Metres,
-    PositionPrior, MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE,
+    jpeg, Altitude, AltitudeSource, Attitude, Degrees, DroneId, Frame, Metres, MAX_IMAGE_PIXELS,
+    MAX_IMAGE_SIDE,
 };
 
 use crate::source::Capture;
@@ -121,11 +121,6 @@ pub fn build_frame(
         .request
         .altitude
         .ok_or("no altitude in the metadata")?;
-    let (yaw, yaw_sigma) = match capture.request.yaw_deg {
-        Some(yaw) => (yaw.rem_euclid(360.0), COMPASS_SIGMA_DEG),
-        // Heading unknown: the protocol's way of saying so is a sigma of 180 deg.
-        None => (0.0, 180.0),
-    };
     let jpeg = fit_jpeg(&capture.request.bytes, max_bytes)?;
     let frame = Frame {
         drone_id: drone_id.clone(),
@@ -139,20 +134,17 @@ pub fn build_frame(
         attitude: Attitude {
             roll: Degrees(capture.request.roll_deg.unwrap_or(0.0)),
             pitch: Degrees(capture.request.pitch_deg.unwrap_or(-90.0)),
-            yaw: Degrees(yaw),
-            yaw_sigma: Degrees(yaw_sigma),
+            yaw: capture
+                .request
+                .yaw_deg
+                .map(|y| Degrees(y.rem_euclid(360.0))),
+            yaw_sigma: Degrees(COMPASS_SIGMA_DEG),
         },
         altitude: Altitude {
             agl: Metres(agl),
             source: AltitudeSource::Barometric,
         },
-        prior: capture.request.prior.map(|p| PositionPrior {
-            center: GeoPoint {
-                lat_deg: p.centre.lat_deg(),
-                lon_deg: p.centre.lon_deg(),
-            },
-            radius: Metres(p.radius.0),
-        }),
+        prior: capture.request.prior,
         jpeg: jpeg.bytes,
     };
     frame.validate().map_err(|e| e.to_string())?;
@@ -197,7 +189,7 @@ mod tests {
         };
         let id = DroneId::new("d1").unwrap();
         let frame = build_frame(&capture, &id, 3, 1, DEFAULT_MAX_BYTES).unwrap();
-        assert_eq!(frame.attitude.yaw_sigma, Degrees(180.0));
+        assert_eq!(frame.attitude.yaw, None);
         assert_eq!((frame.width, frame.height), (320, 240));
         let mut no_alt = capture.clone();
         no_alt.request.altitude = None;

@@ -7,16 +7,17 @@ use std::sync::mpsc;
 use std::sync::{Condvar, Mutex};
 use std::time::{Duration, Instant};
 
-use wildfix_engine::geo::LatLon;
+use wildfix_geo::LatLon;
 use wildfix_protocol::{DroneId, Frame};
 
-use crate::link::{now_us, EdgeLink, Routing};
+use crate::link::{EdgeLink, Routing};
 use crate::net::ZenohOptions;
 use crate::prepare::{build_frame, DEFAULT_MAX_BYTES};
 use crate::rows::FrameRow;
 use crate::source::Capture;
 use crate::stop::Stop;
 use crate::AgentError;
+use wildfix_geo::UnixMicros;
 
 /// When frames are captured.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -167,7 +168,7 @@ pub fn replay(
     }
     // A photo that cannot become a frame is a row at once; boxed, as rows are large.
     let prepare = |seq: u64, capture: &Capture| -> Result<Pending, Box<FrameRow>> {
-        let captured_at = now_us();
+        let captured_at = UnixMicros::now().0;
         match build_frame(
             capture,
             &config.drone_id,

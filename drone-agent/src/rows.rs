@@ -5,9 +5,9 @@ use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
-use wildfix_engine::geo::{Heading, LatLon, Metres};
 use wildfix_engine::report::{self, ResultRow, Summary};
 use wildfix_engine::{NoFixReason, Outcome, StageTimes};
+use wildfix_geo::{Heading, LatLon, Metres};
 use wildfix_protocol::{DropReason, FixStatus, LatencyBreakdown, Position};
 
 use crate::link::{Answer, Exchange};
@@ -184,7 +184,7 @@ pub fn drop_text(reason: DropReason) -> &'static str {
 
 fn engine_fix(p: &Position) -> Option<wildfix_engine::Fix> {
     Some(wildfix_engine::Fix {
-        position: LatLon::new(p.point.lat_deg, p.point.lon_deg).ok()?,
+        position: p.point,
         error_estimate: Metres(p.horizontal_error.0),
         confidence: f64::from(p.confidence),
         heading: Heading::from_degrees(p.heading.0)?,

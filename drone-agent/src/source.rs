@@ -5,10 +5,10 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::SystemTime;
 
-use wildfix_engine::geo::LatLon;
 use wildfix_engine::localizer::PhotoRequest;
 use wildfix_engine::photo::{self, PathPolicy, PhotoMeta};
 use wildfix_engine::EngineError;
+use wildfix_geo::LatLon;
 
 use crate::AgentError;
 

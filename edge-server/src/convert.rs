@@ -3,36 +3,23 @@
 
 use std::time::Duration;
 
-use wildfix_engine::geo::{EastNorth, LatLon, Metres as EngineMetres};
 use wildfix_engine::localizer::PhotoRequest;
-use wildfix_engine::photo::Prior;
 use wildfix_engine::{NoFixReason, Outcome};
+use wildfix_geo::EastNorth;
 use wildfix_protocol::{
-    Degrees, DropReason, Fix, FixStatus, Frame, GeoPoint, LatencyBreakdown, Metres, NoFixCode,
-    Position, Velocity, MAX_REASON_BYTES,
+    Degrees, DropReason, Fix, FixStatus, Frame, LatencyBreakdown, NoFixCode, Position, Velocity,
+    MAX_REASON_BYTES,
 };
-
-/// A yaw sigma at or above this means the drone does not know its heading.
-const UNKNOWN_HEADING_SIGMA_DEG: f64 = 180.0;
 
 /// The engine request for a decoded (hence validated) frame. The JPEG is moved, not copied.
 pub fn photo_request(frame: Frame) -> PhotoRequest {
-    let heading_known = frame.attitude.yaw_sigma.0 < UNKNOWN_HEADING_SIGMA_DEG;
     PhotoRequest {
         altitude: Some(frame.altitude.agl.0),
-        yaw_deg: heading_known.then_some(frame.attitude.yaw.0),
+        yaw_deg: frame.attitude.yaw.map(|d| d.0),
         pitch_deg: Some(frame.attitude.pitch.0),
         roll_deg: Some(frame.attitude.roll.0),
         hfov_deg: frame.hfov.map(|d| d.0),
-        // Validation has range-checked the centre, so this only filters what cannot happen.
-        prior: frame.prior.and_then(|p| {
-            LatLon::new(p.center.lat_deg, p.center.lon_deg)
-                .ok()
-                .map(|centre| Prior {
-                    centre,
-                    radius: EngineMetres(p.radius.0),
-                })
-        }),
+        prior: frame.prior,
         bytes: frame.jpeg,
     }
 }
@@ -65,11 +52,8 @@ pub fn reason_text(text: &str) -> String {
 pub fn fix_status(outcome: &Outcome, velocity: Option<EastNorth>) -> FixStatus {
     match &outcome.result {
         Ok(fix) => FixStatus::Fix(Position {
-            point: GeoPoint {
-                lat_deg: fix.position.lat_deg(),
-                lon_deg: fix.position.lon_deg(),
-            },
-            horizontal_error: Metres(fix.error_estimate.0),
+            point: fix.position,
+            horizontal_error: fix.error_estimate,
             heading: Degrees(fix.heading.degrees()),
             velocity: velocity.map(|v| Velocity {
                 east_mps: v.east.0,
@@ -137,14 +121,14 @@ pub fn dropped(frame: &Frame, reason: DropReason, latency: LatencyBreakdown) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use wildfix_engine::geo::Heading;
     use wildfix_engine::StageTimes;
+    use wildfix_geo::{Heading, LatLon, Metres};
 
     #[test]
     fn maps_outcomes_and_cuts_reasons() {
         let fix = wildfix_engine::Fix {
             position: LatLon::new(60.4, 22.46).unwrap(),
-            error_estimate: EngineMetres(3.0),
+            error_estimate: Metres(3.0),
             confidence: 1.2,
             heading: Heading::from_degrees(-10.0).unwrap(),
             inliers: 150,
@@ -154,8 +138,8 @@ mod tests {
             times: StageTimes::default(),
         };
         let v = EastNorth {
-            east: EngineMetres(5000.0),
-            north: EngineMetres(0.0),
+            east: Metres(5000.0),
+            north: Metres(0.0),
         };
         let FixStatus::Fix(p) = sanitized(fix_status(&outcome, Some(v))) else {
             panic!("a fix")

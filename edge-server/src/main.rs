@@ -9,13 +9,14 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use wildfix_engine::batch::{self, BatchOptions};
 use wildfix_engine::engine::{self, EngineConfig, ExtractorKind, MatcherKind, MethodKind};
-use wildfix_engine::geo::{LatLon, Metres};
 use wildfix_engine::map::Map;
 use wildfix_engine::map_index::IndexParams;
-use wildfix_engine::photo::{read_photo_metadata, PathPolicy, Prior};
+use wildfix_engine::photo::{read_photo_metadata, PathPolicy};
 use wildfix_engine::report::{self, Summary};
 use wildfix_engine::simulate::{self, SimConfig};
 use wildfix_engine::EngineError;
+use wildfix_geo::Prior;
+use wildfix_geo::{LatLon, Metres};
 
 use wildfix_agent::net::{Mode, ZenohOptions};
 use wildfix_agent::replay::Pacing;

@@ -16,13 +16,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::thread::JoinHandle;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use wildfix_engine::localizer::Localizer;
 use wildfix_engine::tracking::{Tracker, TrackerParams};
 use wildfix_protocol::{
     decode_assignment, decode_frame, encode, keys, DroneClock, DroneId, DropReason, EdgeStatus,
-    Fix, FixStatus, Frame, GeoBox, GeoPoint, LatencyPercentiles, NoFixCode, MAX_FRAME_BYTES,
+    Fix, FixStatus, Frame, GeoBox, LatencyPercentiles, NoFixCode, MAX_FRAME_BYTES,
     MAX_LISTED_DRONES,
 };
 use zenoh::liveliness::LivelinessToken;
@@ -36,6 +36,7 @@ use crate::config::ServiceConfig;
 use crate::convert;
 use crate::fair_queue::{Admitted, FairQueue};
 use crate::ServiceError;
+use wildfix_geo::UnixMicros;
 
 /// How often the dispatcher looks up from an empty queryable to check for shutdown.
 const POLL: Duration = Duration::from_millis(50);
@@ -120,12 +121,6 @@ struct Shared {
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     // A panicking engine call is caught; its poisoned lock still guards consistent data.
     m.lock().unwrap_or_else(PoisonError::into_inner)
-}
-
-fn now_us() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| u64::try_from(d.as_micros()).unwrap_or(u64::MAX))
 }
 
 /// A running edge server. Stop it with [`EdgeServer::shutdown`] (dropping it does the same).
@@ -475,7 +470,7 @@ fn checked_frame(query: &Query) -> Option<Frame> {
 
 fn admit(shared: &Shared, query: Query) {
     let received = Instant::now();
-    let received_us = now_us();
+    let received_us = UnixMicros::now().0;
     let Some(frame) = checked_frame(&query) else {
         return;
     };
@@ -545,13 +540,9 @@ fn shutting_down(frame: &Frame, received: Instant) -> Fix {
 /// The part of the map this worker's engine holds.
 fn coverage(localizer: &Localizer) -> GeoBox {
     let (nw, se) = localizer.index().map.bounds();
-    let point = |p: wildfix_engine::geo::LatLon| GeoPoint {
-        lat_deg: p.lat_deg(),
-        lon_deg: p.lon_deg(),
-    };
     GeoBox {
-        north_west: point(nw),
-        south_east: point(se),
+        north_west: nw,
+        south_east: se,
     }
 }
 

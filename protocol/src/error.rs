@@ -57,9 +57,9 @@ pub enum ProtocolError {
     #[error("malformed message body: {0}")]
     Malformed(postcard::Error),
     /// A value inside the body was refused by its own type while parsing: an
-    /// invalid drone/worker id or an unknown enum variant. (postcard drops the
-    /// detail, so this cannot say which.)
-    #[error("invalid value in message body (bad drone/worker id or unknown enum variant)")]
+    /// invalid drone/worker id, a position out of range or an unknown enum variant.
+    /// (postcard drops the detail, so this cannot say which.)
+    #[error("invalid value in message body (bad drone/worker id, position out of range or unknown enum variant)")]
     InvalidValue,
     /// Bytes were left over after the body; a well-formed sender never does this.
     #[error("{count} trailing bytes after the message body")]
@@ -86,7 +86,7 @@ pub enum ProtocolError {
     /// A number is finite but outside its allowed range.
     #[error("{field} = {value} is out of range (expected {expected})")]
     OutOfRange {
-        /// The field, e.g. `prior.center.lat_deg`.
+        /// The field, e.g. `prior.radius`.
         field: &'static str,
         /// The value found.
         value: f64,

@@ -3,7 +3,9 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{check_f32, check_f64, check_text, ProtocolError};
-use crate::{Degrees, DroneId, GeoPoint, Metres};
+use wildfix_geo::{Degrees, LatLon, Metres};
+
+use crate::DroneId;
 
 /// Longest accepted free-text reason, in bytes.
 pub const MAX_REASON_BYTES: usize = 256;
@@ -47,7 +49,7 @@ pub enum FixStatus {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Position {
     /// Where the camera was.
-    pub point: GeoPoint,
+    pub point: LatLon,
     /// Estimated horizontal error (1 sigma) in metres, >= 0.
     pub horizontal_error: Metres,
     /// Camera heading from the match, degrees clockwise from north, in [0, 360].
@@ -144,7 +146,6 @@ impl Fix {
 impl Position {
     /// Check that every number is finite and in range.
     pub fn validate(&self) -> Result<(), ProtocolError> {
-        self.point.check("position.lat_deg", "position.lon_deg")?;
         check_f64(
             "position.horizontal_error",
             self.horizontal_error.0,
@@ -181,10 +182,7 @@ pub(crate) mod tests {
             drone_id: DroneId::new("m30t-07").unwrap(),
             seq: 42,
             status: FixStatus::Fix(Position {
-                point: GeoPoint {
-                    lat_deg: 47.397_123_4,
-                    lon_deg: 8.545_678_9,
-                },
+                point: LatLon::new(47.397_123_4, 8.545_678_9).unwrap(),
                 horizontal_error: Metres(3.2),
                 heading: Degrees(347.7),
                 velocity: Some(Velocity {
@@ -232,14 +230,6 @@ pub(crate) mod tests {
             }
             f.validate()
         };
-        assert!(matches!(
-            with(|p| p.point.lat_deg = -90.5),
-            Err(ProtocolError::OutOfRange {
-                field: "position.lat_deg",
-                ..
-            })
-        ));
-        assert!(with(|p| p.point.lon_deg = f64::NAN).is_err());
         assert!(with(|p| p.horizontal_error = Metres(-1.0)).is_err());
         assert!(with(|p| p.heading = Degrees(400.0)).is_err());
         assert!(with(|p| p.confidence = f32::NAN).is_err());

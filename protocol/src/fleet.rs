@@ -4,7 +4,9 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{check_f32, check_len, ProtocolError};
-use crate::{DroneId, EdgeStatus, GeoPoint, Metres, WorkerId, MAX_LISTED_DRONES};
+use wildfix_geo::{LatLon, Metres};
+
+use crate::{DroneId, EdgeStatus, WorkerId, MAX_LISTED_DRONES};
 
 /// Most workers one report lists.
 pub const MAX_LISTED_WORKERS: usize = 64;
@@ -40,7 +42,7 @@ pub struct DroneSummary {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct LastFix {
     /// Where it was.
-    pub point: GeoPoint,
+    pub point: LatLon,
     /// The fix's error estimate (1 sigma).
     pub horizontal_error: Metres,
     /// How long ago the coordinator received it, milliseconds.
@@ -61,7 +63,6 @@ impl FleetReport {
                 ">= 0",
             )?;
             d.last_fix.map_or(Ok(()), |f| {
-                f.point.check("last_fix.lat_deg", "last_fix.lon_deg")?;
                 crate::error::check_f64(
                     "last_fix.horizontal_error",
                     f.horizontal_error.0,
@@ -89,10 +90,7 @@ pub(crate) mod tests {
                 max_frame_rate_hz: 2.0,
                 online: true,
                 last_fix: Some(LastFix {
-                    point: GeoPoint {
-                        lat_deg: 60.405,
-                        lon_deg: 22.45,
-                    },
+                    point: LatLon::new(60.405, 22.45).unwrap(),
                     horizontal_error: Metres(3.2),
                     age_ms: 420,
                 }),

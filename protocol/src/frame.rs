@@ -6,7 +6,9 @@ use std::fmt;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{check_f64, ProtocolError};
-use crate::{jpeg, Degrees, DroneId, GeoPoint, Metres};
+use wildfix_geo::{Degrees, Metres, Prior};
+
+use crate::{jpeg, DroneId};
 
 /// Largest accepted image side, in pixels (by the frame fields and the JPEG header).
 pub const MAX_IMAGE_SIDE: u32 = 8192;
@@ -44,9 +46,10 @@ pub struct Attitude {
     /// because some gimbals tilt past nadir.
     pub pitch: Degrees,
     /// Absolute camera heading in degrees clockwise from true north; [-180, 180]
-    /// (DJI) and [0, 360] are both accepted.
-    pub yaw: Degrees,
-    /// One-sigma uncertainty of `yaw` in degrees, in [0, 180] (180 = heading unknown).
+    /// (DJI) and [0, 360] are both accepted. `None`: no usable compass, the edge searches
+    /// every heading.
+    pub yaw: Option<Degrees>,
+    /// One-sigma uncertainty of `yaw` in degrees, in [0, 180]; ignored without a `yaw`.
     pub yaw_sigma: Degrees,
 }
 
@@ -65,12 +68,14 @@ impl Attitude {
             |v| (-120.0..=90.0).contains(&v),
             "[-120, 90]",
         )?;
-        check_f64(
-            "attitude.yaw",
-            self.yaw.0,
-            |v| (-180.0..=360.0).contains(&v),
-            "[-180, 360]",
-        )?;
+        if let Some(yaw) = self.yaw {
+            check_f64(
+                "attitude.yaw",
+                yaw.0,
+                |v| (-180.0..=360.0).contains(&v),
+                "[-180, 360]",
+            )?;
+        }
         check_f64(
             "attitude.yaw_sigma",
             self.yaw_sigma.0,
@@ -101,27 +106,14 @@ impl Altitude {
     }
 }
 
-/// Where the drone believes it is, to narrow the map search.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct PositionPrior {
-    /// Centre of the search area.
-    pub center: GeoPoint,
-    /// Radius around `center` in metres, in (0, [`MAX_PRIOR_RADIUS_M`]].
-    pub radius: Metres,
-}
-
-impl PositionPrior {
-    /// Check the centre and radius.
-    pub fn validate(&self) -> Result<(), ProtocolError> {
-        self.center
-            .check("prior.center.lat_deg", "prior.center.lon_deg")?;
-        check_f64(
-            "prior.radius",
-            self.radius.0,
-            |v| v > 0.0 && v <= MAX_PRIOR_RADIUS_M,
-            "(0, 1000000] m",
-        )
-    }
+/// Check a position prior's radius (its centre is a valid position by construction).
+fn check_prior(prior: &Prior) -> Result<(), ProtocolError> {
+    check_f64(
+        "prior.radius",
+        prior.radius.0,
+        |v| v > 0.0 && v <= MAX_PRIOR_RADIUS_M,
+        "(0, 1000000] m",
+    )
 }
 
 /// One camera frame from a drone, sent as a Zenoh query on
@@ -151,7 +143,7 @@ pub struct Frame {
     /// Height above ground at capture.
     pub altitude: Altitude,
     /// Optional position prior to narrow the search.
-    pub prior: Option<PositionPrior>,
+    pub prior: Option<Prior>,
     /// The image, JPEG-encoded. Serialised as bytes rather than a sequence:
     /// postcard then copies it in one go (~8 us instead of ~200 us for 200 KB).
     #[serde(with = "serde_bytes")]
@@ -168,7 +160,7 @@ impl Frame {
         self.attitude.validate()?;
         self.altitude.validate()?;
         if let Some(prior) = &self.prior {
-            prior.validate()?;
+            check_prior(prior)?;
         }
         if self.age_at_send_us > MAX_AGE_AT_SEND_US {
             return Err(ProtocolError::OutOfRange {
@@ -256,18 +248,15 @@ pub(crate) mod tests {
             attitude: Attitude {
                 roll: Degrees(0.5),
                 pitch: Degrees(-90.0),
-                yaw: Degrees(-12.3),
+                yaw: Some(Degrees(-12.3)),
                 yaw_sigma: Degrees(5.0),
             },
             altitude: Altitude {
                 agl: Metres(120.0),
                 source: AltitudeSource::Barometric,
             },
-            prior: Some(PositionPrior {
-                center: GeoPoint {
-                    lat_deg: 47.397,
-                    lon_deg: 8.545,
-                },
+            prior: Some(Prior {
+                centre: wildfix_geo::LatLon::new(47.397, 8.545).unwrap(),
                 radius: Metres(500.0),
             }),
             jpeg: jpeg(640, 480),
@@ -293,7 +282,7 @@ pub(crate) mod tests {
         f.attitude.roll = Degrees(f64::NEG_INFINITY);
         assert!(matches!(f.validate(), Err(ProtocolError::NotFinite { .. })));
         let mut f = sample_frame();
-        f.attitude.yaw = Degrees(361.0);
+        f.attitude.yaw = Some(Degrees(361.0));
         assert!(matches!(
             f.validate(),
             Err(ProtocolError::OutOfRange {
@@ -323,18 +312,6 @@ pub(crate) mod tests {
         f.prior = None;
         f.altitude.source = AltitudeSource::Unknown;
         f.validate().unwrap();
-        let mut f = sample_frame();
-        f.prior.as_mut().unwrap().center.lat_deg = 91.0;
-        assert!(matches!(
-            f.validate(),
-            Err(ProtocolError::OutOfRange {
-                field: "prior.center.lat_deg",
-                ..
-            })
-        ));
-        let mut f = sample_frame();
-        f.prior.as_mut().unwrap().center.lon_deg = 181.0;
-        assert!(f.validate().is_err());
         let mut f = sample_frame();
         f.prior.as_mut().unwrap().radius = Metres(0.0);
         assert!(f.validate().is_err());

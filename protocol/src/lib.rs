@@ -32,14 +32,16 @@ pub use fix::{
 };
 pub use fleet::{DroneSummary, FleetReport, LastFix, MAX_LISTED_WORKERS};
 pub use frame::{
-    Altitude, AltitudeSource, Attitude, Frame, PositionPrior, MAX_AGE_AT_SEND_US,
-    MAX_ALTITUDE_AGL_M, MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE, MAX_PRIOR_RADIUS_M,
+    Altitude, AltitudeSource, Attitude, Frame, MAX_AGE_AT_SEND_US, MAX_ALTITUDE_AGL_M,
+    MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE, MAX_PRIOR_RADIUS_M,
 };
 pub use ids::{DroneId, WorkerId, MAX_ID_LEN};
 pub use status::{
     Assignment, DroneClock, EdgeStatus, LatencyPercentiles, MAX_ASSIGNED_FPS, MAX_LISTED_DRONES,
 };
-pub use units::{Degrees, GeoBox, GeoPoint, Metres};
+pub use units::GeoBox;
+// The geo types every message is made of, so a protocol user needs no second import.
+pub use wildfix_geo::{Degrees, LatLon, Metres, Prior};
 pub use wire::{
     decode, decode_assignment, decode_fix, decode_fleet, decode_frame, decode_status, encode,
     Message, MessageKind, MAX_FLEET_BYTES, MAX_FRAME_BYTES, MAX_SMALL_MESSAGE_BYTES,

@@ -110,14 +110,8 @@ pub(crate) mod tests {
             worker_id: WorkerId::new("edge-a1").unwrap(),
             capacity_fps: 20.0,
             coverage: GeoBox {
-                north_west: crate::GeoPoint {
-                    lat_deg: 60.41,
-                    lon_deg: 22.44,
-                },
-                south_east: crate::GeoPoint {
-                    lat_deg: 60.40,
-                    lon_deg: 22.46,
-                },
+                north_west: wildfix_geo::LatLon::new(60.41, 22.44).unwrap(),
+                south_east: wildfix_geo::LatLon::new(60.40, 22.46).unwrap(),
             },
             frames_per_s: 14.5,
             queue_depth: 3,

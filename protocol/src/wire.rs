@@ -22,7 +22,8 @@ use crate::{Assignment, EdgeStatus, Fix, FleetReport, Frame, ProtocolError};
 
 /// Version of this wire format; bump on any incompatible change to a message.
 /// v3: `Frame::age_at_send_us`, `EdgeStatus::clocks`, `DropReason::OverRate`.
-pub const PROTOCOL_VERSION: u16 = 3;
+/// v4: `Attitude::yaw` optional (no sigma sentinel); positions decode range-checked.
+pub const PROTOCOL_VERSION: u16 = 4;
 /// First two bytes of every message.
 pub const MAGIC: [u8; 2] = *b"WF";
 /// Length of the envelope before the postcard body.
@@ -289,7 +290,7 @@ mod tests {
     #[test]
     fn envelope_layout() {
         let bytes = encode(&sample_status()).unwrap();
-        assert_eq!(&bytes[..HEADER_LEN], &[b'W', b'F', 0, 3, 3]);
+        assert_eq!(&bytes[..HEADER_LEN], &[b'W', b'F', 0, 4, 3]);
         let frame = sample_frame();
         let bytes = encode(&frame).unwrap();
         assert_eq!(bytes[4], MessageKind::Frame as u8);
@@ -355,7 +356,7 @@ mod tests {
         );
         assert_eq!(
             err.to_string(),
-            "protocol version mismatch: got v1, this side speaks v3"
+            "protocol version mismatch: got v1, this side speaks v4"
         );
     }
 
@@ -424,18 +425,13 @@ mod tests {
             })
         );
 
-        let mut fix = sample_fix();
-        if let FixStatus::Fix(p) = &mut fix.status {
-            p.point.lat_deg = 95.0;
-        }
-        let bytes = encode_unvalidated(&fix).unwrap();
-        assert!(matches!(
-            decode_fix(&bytes),
-            Err(ProtocolError::OutOfRange {
-                field: "position.lat_deg",
-                ..
-            })
-        ));
+        // A position out of range cannot be built; hostile bytes carrying one are refused.
+        let fix = sample_fix();
+        let lat = fix.position().unwrap().point.lat_deg().to_le_bytes();
+        let mut bytes = encode(&fix).unwrap();
+        let at = bytes.windows(8).position(|w| w == lat).unwrap();
+        bytes[at..at + 8].copy_from_slice(&95.0f64.to_le_bytes());
+        assert_eq!(decode_fix(&bytes), Err(ProtocolError::InvalidValue));
 
         let mut frame = sample_frame();
         frame.jpeg = jpeg(65_535, 65_535);
@@ -482,8 +478,8 @@ mod proptests {
     use crate::frame::tests::sample_frame;
     use crate::jpeg::testing::jpeg_with_sof;
     use crate::{
-        Altitude, AltitudeSource, Attitude, Degrees, DroneId, FixStatus, GeoPoint,
-        LatencyBreakdown, Metres, Position, PositionPrior, Velocity,
+        Altitude, AltitudeSource, Attitude, Degrees, DroneId, FixStatus, LatLon, LatencyBreakdown,
+        Metres, Position, Prior, Velocity,
     };
 
     /// Every decoder on the same input; none may panic (the fuzz target does the same).
@@ -505,9 +501,8 @@ mod proptests {
         "[A-Za-z0-9_-]{1,32}".prop_map(|s| DroneId::new(s).unwrap())
     }
 
-    fn geo() -> impl Strategy<Value = GeoPoint> {
-        (-90.0..=90.0f64, -180.0..=180.0f64)
-            .prop_map(|(lat_deg, lon_deg)| GeoPoint { lat_deg, lon_deg })
+    fn geo() -> impl Strategy<Value = LatLon> {
+        (-90.0..=90.0f64, -180.0..=180.0f64).prop_map(|(lat, lon)| LatLon::new(lat, lon).unwrap())
     }
 
     prop_compose! {
@@ -523,7 +518,7 @@ mod proptests {
             hfov in prop::option::of(1.001..178.999f64),
             roll in -180.0..=180.0f64,
             pitch in -120.0..=90.0f64,
-            yaw in -180.0..=360.0f64,
+            yaw in prop::option::of(-180.0..=360.0f64),
             yaw_sigma in 0.0..=180.0f64,
             agl in 0.001..=10_000.0f64,
             source in prop::sample::select(vec![
@@ -545,11 +540,11 @@ mod proptests {
                 attitude: Attitude {
                     roll: Degrees(roll),
                     pitch: Degrees(pitch),
-                    yaw: Degrees(yaw),
+                    yaw: yaw.map(Degrees),
                     yaw_sigma: Degrees(yaw_sigma),
                 },
                 altitude: Altitude { agl: Metres(agl), source },
-                prior: prior.map(|(center, r)| PositionPrior { center, radius: Metres(r) }),
+                prior: prior.map(|(centre, r)| Prior { centre, radius: Metres(r) }),
                 jpeg,
             }
         }

@@ -29,6 +29,7 @@ use zenoh::{Session, Wait};
 use tests::{
     agent_config, client_options, edge_config, sample_flight, sample_localizer, wait_tokens,
 };
+use wildfix_geo::UnixMicros;
 
 const FLIGHT_FRAMES: usize = 50;
 
@@ -294,7 +295,7 @@ fn small_frame(seq: u64) -> Frame {
         attitude: Attitude {
             roll: Degrees(0.0),
             pitch: Degrees(-90.0),
-            yaw: Degrees(0.0),
+            yaw: Some(Degrees(0.0)),
             yaw_sigma: Degrees(10.0),
         },
         altitude: Altitude {
@@ -461,7 +462,7 @@ fn bad_input_is_refused_and_others_are_served() {
 /// A raw frame of `drone` from `capture`, captured `age` ago on a clock `offset_us` away
 /// from the edge's (what `EdgeLink` stamps, for a drone whose clock is off).
 fn skewed_frame(capture: &Capture, drone: &DroneId, offset_us: i64, age: Duration) -> Frame {
-    let now = i64::try_from(wildfix_agent::link::now_us()).expect("clock");
+    let now = i64::try_from(UnixMicros::now().0).expect("clock");
     let age_us = u32::try_from(age.as_micros()).expect("age");
     let captured = u64::try_from(now + offset_us - i64::from(age_us)).expect("capture time");
     let mut frame = build_frame(capture, drone, 0, captured, DEFAULT_MAX_BYTES).expect("frame");
@@ -608,7 +609,7 @@ fn cheap_frame(drone: &DroneId, seq: u64) -> Frame {
     Frame {
         drone_id: drone.clone(),
         seq,
-        capture_time_us: wildfix_agent::link::now_us(),
+        capture_time_us: UnixMicros::now().0,
         jpeg: jpeg.into_inner(),
         altitude: Altitude {
             agl: Metres(5.0),

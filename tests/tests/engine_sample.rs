@@ -8,13 +8,14 @@ use std::sync::{Arc, OnceLock};
 use image::{GrayImage, Luma, RgbImage};
 use wildfix_engine::batch::{self, BatchOptions};
 use wildfix_engine::engine::{self, EngineConfig, MethodKind};
-use wildfix_engine::geo::{LatLon, Metres};
 use wildfix_engine::localizer::{Localizer, PhotoRequest};
 use wildfix_engine::map::Map;
-use wildfix_engine::photo::{read_photo_metadata, PhotoMeta, Prior};
+use wildfix_engine::photo::{read_photo_metadata, PhotoMeta};
 use wildfix_engine::report::ResultRow;
 use wildfix_engine::simulate::{self, SimConfig, SimPhoto};
 use wildfix_engine::{EngineError, NoFixReason};
+use wildfix_geo::Prior;
+use wildfix_geo::{LatLon, Metres};
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")

@@ -6,7 +6,7 @@ use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::{mpsc, Arc, Mutex, MutexGuard, OnceLock};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use serde_json::Value;
 use tempfile::TempDir;
@@ -18,7 +18,6 @@ use wildfix_agent::autopilot::gps_input::GpsInputConfig;
 use wildfix_agent::autopilot::live::{self, LiveConfig};
 use wildfix_agent::autopilot::modes::Autopilot;
 use wildfix_agent::autopilot::navigator::End;
-use wildfix_agent::autopilot::ned::Offset;
 use wildfix_agent::autopilot::offboard::{self, OffboardConfig, OnFailure};
 use wildfix_agent::autopilot::safety::Profile;
 use wildfix_agent::autopilot::AutopilotError;
@@ -29,9 +28,11 @@ use wildfix_agent::source::Capture;
 use wildfix_agent::stop::Stop;
 use wildfix_edge::service::EdgeServer;
 use wildfix_engine::localizer::{Localizer, PhotoRequest};
+use wildfix_geo::Offset;
 use wildfix_protocol::Metres;
 
 use tests::{agent_config, edge_config, repo_root, sample_flight, sample_localizer, with_exif};
+use wildfix_geo::UnixMicros;
 
 /// Simulated frames, plus a blank one (edge no-fix) and a corrupt one (not sent).
 const SIM_FRAMES: usize = 10;
@@ -289,8 +290,8 @@ fn fixes_reach_the_autopilot_as_gps_input() {
             .captured_at_us
             .expect("the replay knows the capture time");
         assert_eq!(num(msg, "time_usec") as u64, captured);
-        assert!((num(msg, "lat") - (p.point.lat_deg * 1e7).round()).abs() <= 1.0);
-        assert!((num(msg, "lon") - (p.point.lon_deg * 1e7).round()).abs() <= 1.0);
+        assert!((num(msg, "lat") - (p.point.lat_deg() * 1e7).round()).abs() <= 1.0);
+        assert!((num(msg, "lon") - (p.point.lon_deg() * 1e7).round()).abs() <= 1.0);
         assert_eq!(
             num(msg, "horiz_accuracy") as f32,
             p.horizontal_error.0 as f32
@@ -344,14 +345,6 @@ fn fixes_reach_the_autopilot_as_gps_input() {
     assert!(t.heartbeat.is_some_and(|h| !h.armed));
 }
 
-/// Microseconds since the Unix epoch now.
-fn unix_now_us() -> i64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .expect("clock after 1970")
-        .as_micros() as i64
-}
-
 #[test]
 fn fly_sends_only_fresh_photos_and_forwards_their_fixes() {
     let _serial = serial();
@@ -391,7 +384,7 @@ fn fly_sends_only_fresh_photos_and_forwards_their_fixes() {
     .expect("forwarder");
     let camera = dir.path().join("camera");
     std::fs::create_dir(&camera).expect("camera folder");
-    let an_hour_ago = unix_now_us() - 3_600_000_000;
+    let an_hour_ago = (UnixMicros::now().0 as i64) - 3_600_000_000;
     std::fs::write(
         camera.join("old.jpg"),
         with_exif(&photo.request.bytes, an_hour_ago, hfov),
@@ -423,7 +416,7 @@ fn fly_sends_only_fresh_photos_and_forwards_their_fixes() {
         assert!(!old.is_fix() && why.contains("s ago"), "{why}");
 
         // A new photo, written whole under a name the watch ignores, then renamed.
-        let taken = unix_now_us();
+        let taken = UnixMicros::now().0 as i64;
         let fresh = with_exif(&photo.request.bytes, taken, hfov);
         std::fs::write(camera.join("fresh.part"), &fresh).expect("fresh photo");
         std::fs::rename(camera.join("fresh.part"), camera.join("fresh.jpg")).expect("rename");

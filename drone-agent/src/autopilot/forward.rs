@@ -13,8 +13,8 @@ use super::dialect::MavMessage;
 use super::gate::{Discard, GateConfig, OutputGate};
 use super::gps_input::{gps_input, GpsInputConfig, TimedFix};
 use super::{nmea, AutopilotError};
-use crate::link::now_us;
 use crate::rows::FrameRow;
+use wildfix_geo::UnixMicros;
 
 /// How fixes are forwarded.
 #[derive(Debug, Clone, PartialEq)]
@@ -133,7 +133,7 @@ impl Forwarder {
     /// and not replaced by a newer one).
     pub fn offer(&self, fix: TimedFix) {
         let mut state = self.shared.lock();
-        let offered = state.gate.offer(fix, now_us());
+        let offered = state.gate.offer(fix, UnixMicros::now().0);
         if let Some((_, why)) = offered.discarded {
             count_discard(&mut state.stats, why);
         }
@@ -179,7 +179,7 @@ impl Shared {
     fn run_timer(&self) {
         let mut state = self.lock();
         while !state.stop {
-            let now = now_us();
+            let now = UnixMicros::now().0;
             let (send, discarded) = state.gate.poll(now);
             if let Some((_, why)) = discarded {
                 count_discard(&mut state.stats, why);
@@ -215,7 +215,7 @@ impl Shared {
             msg.ve,
             msg.speed_accuracy,
             msg.ignore_flags.bits(),
-            now_us().saturating_sub(fix.time_us) as f64 / 1e3
+            UnixMicros::now().0.saturating_sub(fix.time_us) as f64 / 1e3
         );
         let hdop = f64::from(msg.hdop);
         match self.link.send(&MavMessage::GPS_INPUT(msg)) {

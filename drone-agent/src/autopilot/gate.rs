@@ -136,13 +136,13 @@ impl OutputGate {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use wildfix_protocol::{Degrees, GeoPoint, Metres, Position};
+    use wildfix_protocol::{Degrees, LatLon, Metres, Position};
 
     fn fix(time_us: u64) -> TimedFix {
         TimedFix {
             time_us,
             position: Position {
-                point: GeoPoint::default(),
+                point: LatLon::new(0.0, 0.0).unwrap(),
                 horizontal_error: Metres(1.0),
                 heading: Degrees(0.0),
                 velocity: None,

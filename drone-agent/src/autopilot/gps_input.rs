@@ -104,8 +104,8 @@ pub fn gps_input(
         time_usec: fix.time_us,
         time_week_ms: time.week_ms,
         time_week: time.week,
-        lat: degrees_e7(p.point.lat_deg),
-        lon: degrees_e7(p.point.lon_deg),
+        lat: degrees_e7(p.point.lat_deg()),
+        lon: degrees_e7(p.point.lon_deg()),
         alt: 0.0,
         hdop: (sigma / config.uere.0) as f32,
         vdop: 0.0,
@@ -130,16 +130,13 @@ fn degrees_e7(deg: f64) -> i32 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use wildfix_protocol::{Degrees, GeoPoint, Velocity};
+    use wildfix_protocol::{Degrees, LatLon, Velocity};
 
     fn fix(time_us: u64, velocity: Option<Velocity>) -> TimedFix {
         TimedFix {
             time_us,
             position: Position {
-                point: GeoPoint {
-                    lat_deg: 47.397_123_4,
-                    lon_deg: -8.545_678_9,
-                },
+                point: LatLon::new(47.397_123_4, -8.545_678_9).unwrap(),
                 horizontal_error: Metres(2.5),
                 heading: Degrees(10.0),
                 velocity,

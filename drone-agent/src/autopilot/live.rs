@@ -14,12 +14,13 @@ use std::hash::{Hash, Hasher};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use crate::link::{now_us, EdgeLink};
+use crate::link::EdgeLink;
 use crate::prepare::build_frame;
 use crate::replay::{Pacing, ReplayConfig};
 use crate::rows::FrameRow;
 use crate::source::{dji_capture, exif_capture_time_us, Capture, FolderWatch};
 use crate::AgentError;
+use wildfix_geo::UnixMicros;
 
 use super::connection::FcLink;
 use super::forward::Forwarder;
@@ -110,7 +111,9 @@ pub fn fly(
                 taken_us
                     .ok_or_else(|| "not sent: no EXIF capture time (DateTimeOriginal)".to_owned())
             }
-            .and_then(|taken_us| freshness(taken_us, now_us(), max_age_us).map(|()| taken_us));
+            .and_then(|taken_us| {
+                freshness(taken_us, UnixMicros::now().0, max_age_us).map(|()| taken_us)
+            });
             match refused {
                 Err(why) => emit(FrameRow::not_sent(
                     this,
@@ -194,7 +197,7 @@ fn send(
     sent: &mut HashSet<u64>,
 ) -> FrameRow {
     let mut live = c.capture;
-    if let Err(why) = freshness(c.taken_us, now_us(), max_age_us) {
+    if let Err(why) = freshness(c.taken_us, UnixMicros::now().0, max_age_us) {
         return FrameRow::not_sent(c.seq, &live.filename, live.truth, why);
     }
     fc.telemetry().apply_to(&mut live.request);

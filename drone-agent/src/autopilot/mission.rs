@@ -5,8 +5,8 @@ use std::path::Path;
 
 use wildfix_protocol::Metres;
 
-use super::ned::Offset;
 use super::AutopilotError;
+use wildfix_geo::Offset;
 
 /// Parses a mission.
 ///

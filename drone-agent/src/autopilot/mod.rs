@@ -20,7 +20,6 @@ pub mod live;
 pub mod mission;
 pub mod modes;
 pub mod navigator;
-pub mod ned;
 pub mod nmea;
 pub mod offboard;
 pub mod safety;

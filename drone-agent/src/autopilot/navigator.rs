@@ -10,7 +10,7 @@ use std::time::Duration;
 use wildfix_protocol::Metres;
 
 use super::modes::{Autopilot, FlightMode};
-use super::ned::{Ned, Offset};
+use wildfix_geo::{Ned, Offset};
 
 /// How to fly the mission.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -10,8 +10,8 @@ const KNOTS_PER_MPS: f64 = 1.943_844_5;
 pub fn sentences(fix: &TimedFix, satellites: u8, hdop: f64) -> [String; 2] {
     let p = &fix.position;
     let time = UtcTime::from_unix_us(fix.time_us);
-    let (lat, ns) = angle(p.point.lat_deg, 2, 'N', 'S');
-    let (lon, ew) = angle(p.point.lon_deg, 3, 'E', 'W');
+    let (lat, ns) = angle(p.point.lat_deg(), 2, 'N', 'S');
+    let (lon, ew) = angle(p.point.lon_deg(), 3, 'E', 'W');
     let hms = time.hms();
     // Quality 1 (GPS fix): readers treat other codes (6 = estimated) as no fix.
     let gga = format!("GPGGA,{hms},{lat},{ns},{lon},{ew},1,{satellites:02},{hdop:.1},,M,,M,,");
@@ -110,7 +110,7 @@ fn civil_from_days(days: i64) -> (i64, u32, u32) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use wildfix_protocol::{Degrees, GeoPoint, Metres, Position, Velocity};
+    use wildfix_protocol::{Degrees, LatLon, Metres, Position, Velocity};
 
     #[test]
     fn checksum_of_a_textbook_sentence() {
@@ -127,10 +127,7 @@ mod tests {
             // 2024-02-29T12:35:19.25Z
             time_us: 1_709_210_119_250_000,
             position: Position {
-                point: GeoPoint {
-                    lat_deg: 48.1173,
-                    lon_deg: -11.516_666_7,
-                },
+                point: LatLon::new(48.1173, -11.516_666_7).unwrap(),
                 horizontal_error: Metres(2.0),
                 heading: Degrees(0.0),
                 velocity: Some(Velocity {

@@ -12,10 +12,10 @@ use super::dialect::{
 };
 use super::modes::{Autopilot, FlightMode, Target};
 use super::navigator::{Action, End, NavConfig, Navigator, Phase, Vehicle};
-use super::ned::{Ned, Offset};
 use super::safety::{Profile, SafetyLimits, SafetyRelay};
 use super::AutopilotError;
 use crate::stop::Stop;
+use wildfix_geo::{Ned, Offset};
 
 /// PX4 leaves offboard when setpoints come slower than this.
 pub const MIN_SETPOINT_RATE_HZ: f64 = 2.0;

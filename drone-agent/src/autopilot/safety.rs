@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use wildfix_protocol::Metres;
 
-use super::ned::Ned;
+use wildfix_geo::Ned;
 
 /// The relay's limits.
 #[derive(Debug, Clone, Copy, PartialEq)]

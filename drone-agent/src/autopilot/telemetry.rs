@@ -6,7 +6,7 @@ use wildfix_engine::localizer::PhotoRequest;
 use wildfix_protocol::{Degrees, Metres};
 
 use super::dialect::{GimbalDeviceFlags, MavAutopilot, MavMessage, MavModeFlag, HEARTBEAT_DATA};
-use super::ned::Ned;
+use wildfix_geo::Ned;
 
 /// What the latest `HEARTBEAT` of the autopilot said.
 #[derive(Debug, Clone, Copy, PartialEq)]

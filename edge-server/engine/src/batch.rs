@@ -5,9 +5,10 @@ use std::path::Path;
 
 use crate::localizer::{Localizer, PhotoRequest};
 use crate::outcome::{NoFixReason, Outcome};
-use crate::photo::{listed_path, read_bytes, PathPolicy, PhotoMeta, Prior};
+use crate::photo::{listed_path, read_bytes, PathPolicy, PhotoMeta};
 use crate::report::ResultRow;
 use crate::tracking::{Tracker, TrackerParams};
+use wildfix_geo::Prior;
 
 /// How to run a dataset.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]

@@ -10,7 +10,7 @@
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::geo::{EastNorth, Heading, Metres};
+use wildfix_geo::{EastNorth, Heading, Metres};
 
 /// A pixel position in a photo as captured (x right, y down, pixel centres at `i + 0.5`).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]

@@ -18,7 +18,6 @@ pub mod camera;
 pub mod engine;
 mod error;
 pub mod features;
-pub mod geo;
 pub mod geometry;
 pub mod localizer;
 pub mod map;

@@ -12,7 +12,6 @@ use std::time::Instant;
 use nalgebra::Point2;
 
 use crate::camera::PhotoPx;
-use crate::geo::{Heading, Metres};
 use crate::geometry::{
     ransac_homography, refit_affine, shape_at, Homography, HomographyFit, PointPair, RansacParams,
     PERSPECTIVE_REFERENCE_PX,
@@ -20,8 +19,9 @@ use crate::geometry::{
 use crate::map_index::MapIndex;
 use crate::method::{Correspondences, Method, Region};
 use crate::outcome::{Fix, NoFixReason, Outcome, StageTimes};
-use crate::photo::{self, NormalisedPhoto, PhotoGeometry, PhotoMeta, Prior, DEFAULT_HFOV_DEG};
+use crate::photo::{self, NormalisedPhoto, PhotoGeometry, PhotoMeta, DEFAULT_HFOV_DEG};
 use crate::EngineError;
+use wildfix_geo::{Heading, Metres, Prior};
 
 /// What the localizer is told about a photo: its pixels and the drone's own estimates.
 /// There is deliberately no ground truth in here.

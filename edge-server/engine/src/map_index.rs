@@ -13,9 +13,9 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use crate::features::{Extractor, Features};
-use crate::geo::{LatLon, Metres};
 use crate::map::{Georef, Map, MapPx, Mosaic};
 use crate::EngineError;
+use wildfix_geo::{LatLon, Metres};
 
 const MAGIC: &[u8; 8] = b"WFIXMAP\0";
 /// Version of the cache layout; bump on any change to [`MapIndex`]'s serialised form.

@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
-use crate::geo::{Heading, LatLon, Metres};
+use wildfix_geo::{Heading, LatLon, Metres};
 
 /// A confident position of the drone.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -8,21 +8,12 @@ use image::{imageops, GrayImage, Luma};
 use nalgebra::{Matrix3, Point2};
 
 use crate::camera::{Attitude, Camera, PhotoPx};
-use crate::geo::{Heading, LatLon, Metres};
 use crate::EngineError;
+use wildfix_geo::{Heading, LatLon, Metres, Prior};
 
 /// Horizontal field of view assumed when neither EXIF nor the user give one: a 24 mm-equivalent
 /// lens on a 4:3 sensor, the common wide camera of DJI drones (2 atan(18/24)).
 pub const DEFAULT_HFOV_DEG: f64 = 73.7;
-
-/// A position prior: the drone is believed to be within `radius` of `centre`.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Prior {
-    /// Believed position.
-    pub centre: LatLon,
-    /// Radius that contains the true position.
-    pub radius: Metres,
-}
 
 /// One row of `photo_metadata.csv`. Missing or unparsable values are `None`; truth columns are
 /// kept apart and are never read by the localizer.

@@ -18,9 +18,9 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
-use crate::geo::LatLon;
 use crate::outcome::{Fix, Outcome};
 use crate::EngineError;
+use wildfix_geo::LatLon;
 
 /// A fix closer than this to the true position counts as localized (the thesis' criterion).
 pub const LOCALIZED_THRESHOLD_M: f64 = 50.0;
@@ -741,8 +741,8 @@ mod tests {
     use std::time::Duration;
 
     use super::*;
-    use crate::geo::{EastNorth, Heading, Metres};
     use crate::outcome::{NoFixReason, StageTimes};
+    use wildfix_geo::{EastNorth, Heading, Metres};
 
     fn origin() -> LatLon {
         LatLon::new(60.403, 22.462).unwrap()

@@ -21,9 +21,9 @@ use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use crate::camera::{Attitude, Camera, PhotoPx};
-use crate::geo::{EastNorth, Heading, LatLon, Metres};
 use crate::map::{Map, MapPx, Mosaic};
 use crate::EngineError;
+use wildfix_geo::{EastNorth, Heading, LatLon, Metres};
 
 /// Name of the metadata file [`simulate`] writes next to the photos.
 pub const METADATA_FILE: &str = "photo_metadata.csv";

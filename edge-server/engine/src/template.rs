@@ -7,13 +7,13 @@ use std::time::Instant;
 use image::{imageops, GrayImage};
 use nalgebra::Point2;
 
-use crate::geo::Metres;
 use crate::geometry::PointPair;
 use crate::localizer::LocalizerParams;
 use crate::map::{Map, Mosaic};
 use crate::method::{Correspondences, Method, Region};
 use crate::photo::NormalisedPhoto;
 use crate::EngineError;
+use wildfix_geo::Metres;
 
 /// Patch grid over the normalised photo's bounding box (patches off the rotated photo are
 /// skipped) and patch side in coarse pixels.

@@ -2,10 +2,10 @@
 //! next photo was taken, so it is matched against a small region (faster, and a far-away
 //! look-alike cannot win). When the prior fails, the whole map is searched again.
 
-use crate::geo::{EastNorth, LatLon, Metres};
 use crate::localizer::{Localizer, PhotoRequest};
 use crate::outcome::{Fix, Outcome};
-use crate::photo::Prior;
+use wildfix_geo::Prior;
+use wildfix_geo::{EastNorth, LatLon, Metres};
 
 /// How the prior grows with time.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -146,7 +146,7 @@ impl Tracker {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geo::Heading;
+    use wildfix_geo::Heading;
 
     fn fix(p: LatLon) -> Fix {
         Fix {

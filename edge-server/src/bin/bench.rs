@@ -10,15 +10,16 @@ use std::time::{Duration, Instant};
 use clap::Parser;
 use wildfix_engine::batch::{self, BatchOptions};
 use wildfix_engine::engine::{self, EngineConfig, MatcherKind, MethodKind};
-use wildfix_engine::geo::{EastNorth, Metres};
 use wildfix_engine::localizer::{Localizer, LocalizerParams, PhotoRequest};
 use wildfix_engine::map::Map;
 use wildfix_engine::map_index::{IndexParams, MapIndex};
 use wildfix_engine::method::DeepFeatures;
-use wildfix_engine::photo::{read_photo_metadata, Prior};
+use wildfix_engine::photo::read_photo_metadata;
 use wildfix_engine::report::{ResultRow, Summary};
 use wildfix_engine::simulate::{self, SimConfig};
 use wildfix_engine::{EngineError, Outcome, StageTimes};
+use wildfix_geo::Prior;
+use wildfix_geo::{EastNorth, Metres};
 
 #[derive(Parser)]
 struct Args {

@@ -369,8 +369,8 @@ pub fn render_fleet(report: &wildfix_protocol::FleetReport) -> String {
             ),
             |f| {
                 (
-                    format!("{:.6}", f.point.lat_deg),
-                    format!("{:.6}", f.point.lon_deg),
+                    format!("{:.6}", f.point.lat_deg()),
+                    format!("{:.6}", f.point.lon_deg()),
                     format!("{:.1}", f.age_ms as f64 / 1000.0),
                     format!("{:.1}", f.horizontal_error.0),
                 )
@@ -397,7 +397,7 @@ pub fn render_fleet(report: &wildfix_protocol::FleetReport) -> String {
 mod tests {
     use super::*;
     use wildfix_protocol::{
-        DroneClock, DroneSummary, FleetReport, GeoBox, GeoPoint, LatencyPercentiles,
+        DroneClock, DroneSummary, FleetReport, GeoBox, LatLon, LatencyPercentiles,
     };
 
     #[test]
@@ -406,10 +406,7 @@ mod tests {
             WorkerId::new("edge-a").unwrap(),
             DroneId::new("d1").unwrap(),
         );
-        let corner = GeoPoint {
-            lat_deg: 0.0,
-            lon_deg: 0.0,
-        };
+        let corner = LatLon::new(0.0, 0.0).unwrap();
         let report = FleetReport {
             coordinator_uptime_s: 3,
             workers: vec![EdgeStatus {

@@ -13,7 +13,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::time::{Duration, Instant};
 
 use wildfix_protocol::{
-    Assignment, DroneId, DroneSummary, EdgeStatus, Fix, FixStatus, FleetReport, GeoPoint, LastFix,
+    Assignment, DroneId, DroneSummary, EdgeStatus, Fix, FixStatus, FleetReport, LastFix, LatLon,
     Metres, WorkerId, MAX_ASSIGNED_FPS, MAX_LISTED_DRONES, MAX_LISTED_WORKERS,
 };
 
@@ -66,7 +66,7 @@ impl WorkerState {
             .max(0.01)
     }
 
-    fn covers(&self, p: Option<GeoPoint>) -> bool {
+    fn covers(&self, p: Option<LatLon>) -> bool {
         match (p, &self.status) {
             (Some(p), Some(s)) => s.coverage.contains(p),
             _ => false,
@@ -79,7 +79,7 @@ struct DroneState {
     online: bool,
     /// When it went offline.
     offline_since: Option<Instant>,
-    last_fix: Option<(GeoPoint, Metres, Instant)>,
+    last_fix: Option<(LatLon, Metres, Instant)>,
     assignment: Option<Assignment>,
     moved_at: Option<Instant>,
 }
@@ -303,7 +303,7 @@ impl SwarmView {
     }
 
     /// Live workers covering `position`, or all live workers when none does.
-    fn candidates(&self, position: Option<GeoPoint>) -> Vec<WorkerId> {
+    fn candidates(&self, position: Option<LatLon>) -> Vec<WorkerId> {
         let covering: Vec<WorkerId> = self
             .workers
             .iter()
@@ -396,14 +396,8 @@ mod tests {
     }
     fn area(lat0: f64, lat1: f64) -> GeoBox {
         GeoBox {
-            north_west: GeoPoint {
-                lat_deg: lat1,
-                lon_deg: 22.0,
-            },
-            south_east: GeoPoint {
-                lat_deg: lat0,
-                lon_deg: 23.0,
-            },
+            north_west: LatLon::new(lat1, 22.0).unwrap(),
+            south_east: LatLon::new(lat0, 23.0).unwrap(),
         }
     }
     fn status(id: &str, capacity: f32, coverage: GeoBox, drones: &[&str]) -> EdgeStatus {
@@ -424,10 +418,7 @@ mod tests {
             drone_id: d(drone),
             seq: 0,
             status: FixStatus::Fix(Position {
-                point: GeoPoint {
-                    lat_deg: lat,
-                    lon_deg: 22.5,
-                },
+                point: LatLon::new(lat, 22.5).unwrap(),
                 horizontal_error: Metres(2.0),
                 heading: Degrees(0.0),
                 velocity: None,

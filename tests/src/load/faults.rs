@@ -15,8 +15,9 @@ use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
 use super::nodes::Site;
-use super::{lock, now_us, LoadConfig};
+use super::{lock, LoadConfig};
 use crate::{percentile, wait_tokens};
+use wildfix_geo::UnixMicros;
 
 /// The flooding drone's rate and how long it floods.
 const FLOOD_HZ: f64 = 50.0;
@@ -281,12 +282,16 @@ fn flood(session: &Session, flight: &[Capture], hz: f64, length: Duration) -> Va
     let ended = Arc::new(AtomicU64::new(0));
     let mut sent = 0u64;
     let start = Instant::now();
-    let start_us = now_us();
+    let start_us = UnixMicros::now().0;
     while start.elapsed() < length {
         let capture = &flight[sent as usize % flight.len()];
-        let Ok(frame) =
-            wildfix_agent::prepare::build_frame(capture, &drone, sent, now_us(), 150_000)
-        else {
+        let Ok(frame) = wildfix_agent::prepare::build_frame(
+            capture,
+            &drone,
+            sent,
+            UnixMicros::now().0,
+            150_000,
+        ) else {
             break;
         };
         if let Ok(bytes) = encode(&frame) {
@@ -305,7 +310,7 @@ fn flood(session: &Session, flight: &[Capture], hz: f64, length: Duration) -> Va
         }
         std::thread::sleep(Duration::from_secs_f64(1.0 / hz));
     }
-    let end_us = now_us();
+    let end_us = UnixMicros::now().0;
     std::thread::sleep(DRAIN);
     json!({
         "sent": sent,

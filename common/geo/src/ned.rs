@@ -1,7 +1,7 @@
 //! Positions in the autopilot's local north-east-down frame and offsets from the take-off
 //! point, in metres. Named fields everywhere: north/east swaps are the classic bug.
 
-use wildfix_protocol::Metres;
+use crate::Metres;
 
 /// A point in the autopilot's local NED frame (`LOCAL_POSITION_NED`,
 /// `SET_POSITION_TARGET_LOCAL_NED`), metres from its local origin; `down` grows downwards.

@@ -1,43 +1,14 @@
-//! Geodetic value types: latitude/longitude, metres, headings, and local east/north offsets.
+//! Latitude/longitude, offsets on the local tangent plane, and position priors.
 //!
-//! Newtypes keep latitude and longitude, metres and pixels from being swapped by accident.
 //! Distances over the few kilometres a map covers use a local tangent plane; the error of
 //! that approximation is millimetres at this scale.
 
 use serde::{Deserialize, Serialize};
 
+use crate::Metres;
+
 /// Mean Earth radius (IUGG), metres.
 pub const EARTH_RADIUS_M: f64 = 6_371_008.8;
-
-/// A distance or length in metres.
-#[derive(Debug, Clone, Copy, PartialEq, PartialOrd, Default, Serialize, Deserialize)]
-pub struct Metres(pub f64);
-
-/// A heading in degrees clockwise from true north, normalised to `[0, 360)`.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-pub struct Heading(f64);
-
-impl Heading {
-    /// A heading from any angle in degrees (wrapped into `[0, 360)`); `None` when not finite.
-    pub fn from_degrees(deg: f64) -> Option<Self> {
-        deg.is_finite().then(|| Self(deg.rem_euclid(360.0)))
-    }
-
-    /// Degrees clockwise from north in `[0, 360)`.
-    pub fn degrees(self) -> f64 {
-        self.0
-    }
-
-    /// Signed smallest difference `self - other` in degrees, in `(-180, 180]`.
-    pub fn difference(self, other: Heading) -> f64 {
-        let d = (self.0 - other.0).rem_euclid(360.0);
-        if d > 180.0 {
-            d - 360.0
-        } else {
-            d
-        }
-    }
-}
 
 /// An offset on the local tangent plane.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
@@ -55,8 +26,10 @@ impl EastNorth {
     }
 }
 
-/// A WGS-84 position in degrees. Construction validates range and finiteness.
+/// A WGS-84 position in degrees. Construction validates range and finiteness, deserialising
+/// included: a decoded `LatLon` is always in range.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "RawLatLon", into = "RawLatLon")]
 pub struct LatLon {
     lat: f64,
     lon: f64,
@@ -70,6 +43,29 @@ pub struct InvalidLatLon {
     pub lat: f64,
     /// The longitude given.
     pub lon: f64,
+}
+
+/// The serialised form (two `f64`, latitude first), checked on the way in.
+#[derive(Serialize, Deserialize)]
+struct RawLatLon {
+    lat: f64,
+    lon: f64,
+}
+
+impl TryFrom<RawLatLon> for LatLon {
+    type Error = InvalidLatLon;
+    fn try_from(raw: RawLatLon) -> Result<Self, InvalidLatLon> {
+        LatLon::new(raw.lat, raw.lon)
+    }
+}
+
+impl From<LatLon> for RawLatLon {
+    fn from(p: LatLon) -> Self {
+        Self {
+            lat: p.lat,
+            lon: p.lon,
+        }
+    }
 }
 
 impl LatLon {
@@ -136,9 +132,28 @@ impl LatLon {
     }
 }
 
+/// A position prior: the drone is believed to be within `radius` of `centre`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Prior {
+    /// Believed position.
+    pub centre: LatLon,
+    /// Radius that contains the true position.
+    pub radius: Metres,
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn decoding_checks_the_range() {
+        let bytes = |lat: f64, lon: f64| postcard::to_allocvec(&(lat, lon)).unwrap();
+        let ok: LatLon = postcard::from_bytes(&bytes(60.4, 22.46)).unwrap();
+        assert_eq!(ok, LatLon::new(60.4, 22.46).unwrap());
+        assert_eq!(postcard::to_allocvec(&ok).unwrap(), bytes(60.4, 22.46));
+        assert!(postcard::from_bytes::<LatLon>(&bytes(91.0, 0.0)).is_err());
+        assert!(postcard::from_bytes::<LatLon>(&bytes(0.0, f64::NAN)).is_err());
+    }
 
     #[test]
     fn rejects_out_of_range_and_nan() {
@@ -174,16 +189,5 @@ mod tests {
         let back = a.offset_to(b);
         assert!((back.east.0 - 120.0).abs() < 1e-6 && (back.north.0 + 75.0).abs() < 1e-6);
         assert!((a.haversine(b).0 - off.norm().0).abs() < 0.05);
-    }
-
-    #[test]
-    fn heading_wraps_and_differences() {
-        let h = Heading::from_degrees(-92.6).unwrap();
-        assert!((h.degrees() - 267.4).abs() < 1e-9);
-        let n = Heading::from_degrees(350.0).unwrap();
-        let e = Heading::from_degrees(10.0).unwrap();
-        assert!((e.difference(n) - 20.0).abs() < 1e-9);
-        assert!((n.difference(e) + 20.0).abs() < 1e-9);
-        assert!(Heading::from_degrees(f64::NAN).is_none());
     }
 }
