@@ -24,9 +24,9 @@ pub enum AgentError {
         #[source]
         source: std::io::Error,
     },
-    /// Reading the dataset or writing the report failed.
+    /// Reading the dataset or writing the results failed.
     #[error(transparent)]
-    Engine(#[from] wildfix_engine::EngineError),
+    Dataset(#[from] wildfix_dataset::DatasetError),
     /// A photo could not be turned into a frame.
     #[error("{file}: {reason}")]
     Frame {

@@ -26,7 +26,7 @@ use wildfix_agent::replay::{self, Pacing, ReplayConfig};
 use wildfix_agent::rows;
 use wildfix_agent::stop::Stop;
 use wildfix_agent::{source, AgentError};
-use wildfix_engine::photo::PathPolicy;
+use wildfix_dataset::PathPolicy;
 use wildfix_protocol::DroneId;
 
 #[derive(Parser)]

@@ -117,11 +117,9 @@ pub fn build_frame(
     capture_time_us: u64,
     max_bytes: usize,
 ) -> Result<Frame, String> {
-    let agl = capture
-        .request
-        .altitude
-        .ok_or("no altitude in the metadata")?;
-    let jpeg = fit_jpeg(&capture.request.bytes, max_bytes)?;
+    let meta = &capture.meta;
+    let agl = meta.altitude.ok_or("no altitude in the metadata")?;
+    let jpeg = fit_jpeg(&capture.jpeg, max_bytes)?;
     let frame = Frame {
         drone_id: drone_id.clone(),
         seq,
@@ -130,21 +128,18 @@ pub fn build_frame(
         age_at_send_us: 0,
         width: jpeg.width,
         height: jpeg.height,
-        hfov: capture.request.hfov_deg.map(Degrees),
+        hfov: meta.hfov_deg.map(Degrees),
         attitude: Attitude {
-            roll: Degrees(capture.request.roll_deg.unwrap_or(0.0)),
-            pitch: Degrees(capture.request.pitch_deg.unwrap_or(-90.0)),
-            yaw: capture
-                .request
-                .yaw_deg
-                .map(|y| Degrees(y.rem_euclid(360.0))),
+            roll: Degrees(meta.gimbal_roll.unwrap_or(0.0)),
+            pitch: Degrees(meta.gimbal_pitch.unwrap_or(-90.0)),
+            yaw: meta.gimbal_yaw.map(|y| Degrees(y.rem_euclid(360.0))),
             yaw_sigma: Degrees(COMPASS_SIGMA_DEG),
         },
         altitude: Altitude {
             agl: Metres(agl),
             source: AltitudeSource::Barometric,
         },
-        prior: capture.request.prior,
+        prior: meta.prior,
         jpeg: jpeg.bytes,
     };
     frame.validate().map_err(|e| e.to_string())?;
@@ -155,7 +150,7 @@ pub fn build_frame(
 mod tests {
     use super::*;
     use image::Luma;
-    use wildfix_engine::localizer::PhotoRequest;
+    use wildfix_dataset::PhotoMeta;
 
     fn noisy_jpeg(w: u32, h: u32) -> Vec<u8> {
         let img = GrayImage::from_fn(w, h, |x, y| Luma([((x * 7919 + y * 104_729) % 251) as u8]));
@@ -178,21 +173,20 @@ mod tests {
 
     #[test]
     fn frame_needs_altitude_and_marks_unknown_heading() {
-        let capture = Capture {
-            filename: "a.jpg".into(),
-            truth: None,
-            request: PhotoRequest {
-                bytes: noisy_jpeg(320, 240),
+        let capture = Capture::new(
+            PhotoMeta {
+                filename: "a.jpg".into(),
                 altitude: Some(120.0),
-                ..PhotoRequest::default()
+                ..PhotoMeta::default()
             },
-        };
+            noisy_jpeg(320, 240),
+        );
         let id = DroneId::new("d1").unwrap();
         let frame = build_frame(&capture, &id, 3, 1, DEFAULT_MAX_BYTES).unwrap();
         assert_eq!(frame.attitude.yaw, None);
         assert_eq!((frame.width, frame.height), (320, 240));
         let mut no_alt = capture.clone();
-        no_alt.request.altitude = None;
+        no_alt.meta.altitude = None;
         assert!(build_frame(&no_alt, &id, 3, 1, DEFAULT_MAX_BYTES).is_err());
     }
 }

@@ -178,14 +178,14 @@ pub fn replay(
         ) {
             Ok(frame) => Ok(Pending {
                 seq,
-                filename: capture.filename.clone(),
-                truth: capture.truth,
+                filename: capture.meta.filename.clone(),
+                truth: capture.meta.truth,
                 frame,
             }),
             Err(why) => Err(Box::new(FrameRow::not_sent(
                 seq,
-                &capture.filename,
-                capture.truth,
+                &capture.meta.filename,
+                capture.meta.truth,
                 format!("not sent: {why}"),
             ))),
         }
@@ -251,8 +251,8 @@ pub fn replay(
                         if let Some(granted) = throttled(&routing, hz, last_sent) {
                             let _ = tx.send(FrameRow::not_sent(
                                 seq,
-                                &capture.filename,
-                                capture.truth,
+                                &capture.meta.filename,
+                                capture.meta.truth,
                                 format!("throttled: the coordinator grants {granted:.2} Hz"),
                             ));
                             continue;
@@ -291,7 +291,12 @@ pub fn replay(
         .enumerate()
         .map(|(i, (row, c))| {
             row.unwrap_or_else(|| {
-                FrameRow::not_sent(i as u64, &c.filename, c.truth, "lost by the agent".into())
+                FrameRow::not_sent(
+                    i as u64,
+                    &c.meta.filename,
+                    c.meta.truth,
+                    "lost by the agent".into(),
+                )
             })
         })
         .collect())

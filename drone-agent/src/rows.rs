@@ -1,44 +1,71 @@
-//! One result row per frame, in the engine's `results.csv` columns, so agent runs and
-//! `edge-server localize` runs compare with the same tools.
+//! One row per frame, as the drone saw it: the protocol's answer (or why there was none)
+//! with its timings. Written in the results CSV columns of `wildfix-dataset`, so agent runs
+//! and `edge-server localize` runs compare with the same tools.
 
-use std::fs::File;
-use std::path::{Path, PathBuf};
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::path::Path;
+use std::time::Duration;
 
-use wildfix_engine::report::{self, ResultRow, Summary};
-use wildfix_engine::{NoFixReason, Outcome, StageTimes};
-use wildfix_geo::{Heading, LatLon, Metres};
-use wildfix_protocol::{DropReason, FixStatus, LatencyBreakdown, Position};
+use wildfix_dataset::{ResultRow, ResultsWriter, Summary};
+use wildfix_geo::{LatLon, UnixMicros};
+use wildfix_protocol::{DropReason, FixStatus, LatencyBreakdown, NoFixCode, Position};
 
 use crate::link::{Answer, Exchange};
 use crate::AgentError;
 
+/// How a frame ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum FrameOutcome {
+    /// The edge's position (with its tracked velocity): what goes on to the flight controller.
+    Fix(Position),
+    /// The edge processed the frame and found no position.
+    NoFix {
+        /// The edge's machine-readable reason.
+        code: NoFixCode,
+        /// The edge's words.
+        reason: String,
+    },
+    /// The edge did not process the frame.
+    Dropped(DropReason),
+    /// No answer came: no edge reachable, the query timed out, or the edge refused it.
+    NotAnswered(String),
+    /// The frame never left the drone (dropped here, or it could not be prepared).
+    NotSent(String),
+}
+
 /// The result of one frame as the drone saw it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FrameRow {
-    /// Sequence number of the frame (its index in the replay).
+    /// Sequence number of the frame.
     pub seq: u64,
-    /// The engine's row: the fix or no-fix, the round trip as the latency, and the truth.
-    pub row: ResultRow,
-    /// Why there is no fix (the edge's reason, a drop or a link failure); `None` for fixes.
-    pub reason: Option<String>,
+    /// The frame's name (its photo's file name, or its capture time).
+    pub filename: String,
+    /// True position (evaluation only; never sent).
+    pub truth: Option<LatLon>,
+    /// How the frame ended.
+    pub outcome: FrameOutcome,
+    /// From sending the frame to its answer (zero for frames never sent).
+    pub round_trip: Duration,
     /// The edge's own time on the frame, when it answered.
     pub server: Option<LatencyBreakdown>,
-    /// The edge's position as received (with its tracked velocity), for fixes only: what
-    /// goes on to the flight controller.
-    pub position: Option<Position>,
     /// When the frame was sent to the edge (or, for frames never sent, given up on),
     /// microseconds since the Unix epoch: its capture time plus preparation and queueing.
     pub sent_at_us: u64,
-    /// When the frame was captured, microseconds since the Unix epoch, when the replay knows
-    /// it: the time a position fix is valid for.
+    /// When the frame was captured, microseconds since the Unix epoch, when known: the time
+    /// a position fix is valid for.
     pub captured_at_us: Option<u64>,
 }
 
 impl FrameRow {
     /// A frame that never reached the edge (dropped on the drone, or could not be prepared).
     pub fn not_sent(seq: u64, filename: &str, truth: Option<LatLon>, reason: String) -> Self {
-        Self::no_fix(seq, filename, truth, reason, Duration::ZERO, None)
+        Self::new(
+            seq,
+            filename,
+            truth,
+            FrameOutcome::NotSent(reason),
+            Duration::ZERO,
+            None,
+        )
     }
 
     /// The row for a frame's exchange with the edge.
@@ -48,126 +75,111 @@ impl FrameRow {
         truth: Option<LatLon>,
         exchange: &Exchange,
     ) -> Self {
-        let rtt = exchange.round_trip;
-        let fix = match &exchange.answer {
-            Answer::Fix(fix) => fix,
-            Answer::Rejected(why) => {
-                return Self::no_fix(seq, filename, truth, format!("rejected: {why}"), rtt, None)
-            }
-            Answer::Unavailable => {
-                return Self::no_fix(seq, filename, truth, "edge unavailable".into(), rtt, None)
-            }
-            Answer::TimedOut => {
-                return Self::no_fix(seq, filename, truth, "timeout".into(), rtt, None)
-            }
+        let (outcome, server) = match &exchange.answer {
+            Answer::Fix(fix) => (
+                match &fix.status {
+                    FixStatus::Fix(position) => FrameOutcome::Fix(*position),
+                    FixStatus::NoFix { code, reason } => FrameOutcome::NoFix {
+                        code: *code,
+                        reason: reason.clone(),
+                    },
+                    FixStatus::Dropped { reason } => FrameOutcome::Dropped(*reason),
+                },
+                Some(fix.latency),
+            ),
+            Answer::Rejected(why) => (FrameOutcome::NotAnswered(format!("rejected: {why}")), None),
+            Answer::Unavailable => (FrameOutcome::NotAnswered("edge unavailable".into()), None),
+            Answer::TimedOut => (FrameOutcome::NotAnswered("timeout".into()), None),
         };
-        let server = Some(fix.latency);
-        let reason = match &fix.status {
-            FixStatus::Fix(position) => match engine_fix(position) {
-                Some(engine) => {
-                    let times = StageTimes {
-                        total: rtt,
-                        ..StageTimes::default()
-                    };
-                    let row = ResultRow {
-                        filename: filename.to_owned(),
-                        outcome: Outcome {
-                            result: Ok(engine),
-                            times,
-                        },
-                        truth,
-                    };
-                    return Self {
-                        seq,
-                        row,
-                        reason: None,
-                        server,
-                        position: Some(*position),
-                        sent_at_us: sent_at_us(rtt),
-                        captured_at_us: None,
-                    };
-                }
-                None => "rejected: position out of range".to_owned(),
-            },
-            FixStatus::NoFix { reason, .. } => reason.clone(),
-            FixStatus::Dropped { reason } => format!("dropped: {}", drop_text(*reason)),
-        };
-        Self::no_fix(seq, filename, truth, reason, rtt, server)
+        Self::new(seq, filename, truth, outcome, exchange.round_trip, server)
     }
 
-    fn no_fix(
+    fn new(
         seq: u64,
         filename: &str,
         truth: Option<LatLon>,
-        reason: String,
-        rtt: Duration,
+        outcome: FrameOutcome,
+        round_trip: Duration,
         server: Option<LatencyBreakdown>,
     ) -> Self {
-        let outcome = Outcome {
-            result: Err(NoFixReason::Remote(reason.clone())),
-            times: StageTimes {
-                total: rtt,
-                ..StageTimes::default()
-            },
-        };
+        let sent_at_us = UnixMicros::now()
+            .0
+            .saturating_sub(u64::try_from(round_trip.as_micros()).unwrap_or(u64::MAX));
         Self {
             seq,
-            row: ResultRow {
-                filename: filename.to_owned(),
-                outcome,
-                truth,
-            },
-            reason: Some(reason),
+            filename: filename.to_owned(),
+            truth,
+            outcome,
+            round_trip,
             server,
-            position: None,
-            sent_at_us: sent_at_us(rtt),
+            sent_at_us,
             captured_at_us: None,
+        }
+    }
+
+    /// The edge's position, for fixes.
+    pub fn position(&self) -> Option<&Position> {
+        match &self.outcome {
+            FrameOutcome::Fix(p) => Some(p),
+            _ => None,
         }
     }
 
     /// Whether the frame got a position.
     pub fn is_fix(&self) -> bool {
-        self.row.outcome.result.is_ok()
+        self.position().is_some()
     }
 
-    /// The round trip (zero for frames never sent).
-    pub fn round_trip(&self) -> Duration {
-        self.row.outcome.times.total
+    /// Why there is no fix (the edge's reason, a drop, a link failure); `None` for fixes.
+    pub fn reason(&self) -> Option<String> {
+        match &self.outcome {
+            FrameOutcome::Fix(_) => None,
+            FrameOutcome::NoFix { reason, .. } => Some(reason.clone()),
+            FrameOutcome::Dropped(why) => Some(format!("dropped: {}", drop_text(*why))),
+            FrameOutcome::NotAnswered(why) | FrameOutcome::NotSent(why) => Some(why.clone()),
+        }
     }
 
-    /// One line for logs: sequence number, file, fix (with its error when the truth is known)
-    /// or reason, and round trip.
+    /// Distance in metres between the fix and the truth; `None` without either.
+    pub fn error_m(&self) -> Option<f64> {
+        Some(self.position()?.point.haversine(self.truth?).0)
+    }
+
+    /// This frame's row of the results CSV (the round trip as the latency).
+    pub fn result_row(&self) -> ResultRow {
+        ResultRow {
+            filename: self.filename.clone(),
+            result: self
+                .position()
+                .map(Position::to_fix)
+                .ok_or_else(|| self.reason().unwrap_or_default()),
+            latency: self.round_trip,
+            truth: self.truth,
+        }
+    }
+
+    /// One line for logs: sequence number, frame, fix (with its error when the truth is
+    /// known) or reason, and round trip.
     pub fn describe(&self) -> String {
-        let rtt = self.round_trip().as_secs_f64() * 1e3;
-        let what = match (&self.row.outcome.result, self.row.error_m()) {
-            (Ok(fix), error) => {
-                let error = error.map_or_else(String::new, |e| format!(" error {e:.1} m"));
+        let rtt = self.round_trip.as_secs_f64() * 1e3;
+        let what = match self.position() {
+            Some(p) => {
+                let error = self
+                    .error_m()
+                    .map_or_else(String::new, |e| format!(" error {e:.1} m"));
                 format!(
                     "fix {:.7},{:.7}{error}",
-                    fix.position.lat_deg(),
-                    fix.position.lon_deg()
+                    p.point.lat_deg(),
+                    p.point.lon_deg()
                 )
             }
-            (Err(_), _) => format!("no fix: {}", self.reason.as_deref().unwrap_or("")),
+            None => format!("no fix: {}", self.reason().unwrap_or_default()),
         };
         format!(
             "#{:<4} {:<24} {what} [rtt {rtt:.1} ms]",
-            self.seq, self.row.filename
+            self.seq, self.filename
         )
     }
-
-    /// The CSV fields of this row, in [`report::results_csv_header`] order.
-    pub fn csv_fields(&self) -> Vec<String> {
-        report::row_fields(&self.row)
-    }
-}
-
-/// Now minus the round trip, in microseconds since the Unix epoch.
-fn sent_at_us(round_trip: Duration) -> u64 {
-    let now = SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_micros() as u64);
-    now.saturating_sub(round_trip.as_micros() as u64)
 }
 
 /// Short text of a drop reason for the Reason column.
@@ -182,69 +194,36 @@ pub fn drop_text(reason: DropReason) -> &'static str {
     }
 }
 
-fn engine_fix(p: &Position) -> Option<wildfix_engine::Fix> {
-    Some(wildfix_engine::Fix {
-        position: p.point,
-        error_estimate: Metres(p.horizontal_error.0),
-        confidence: f64::from(p.confidence),
-        heading: Heading::from_degrees(p.heading.0)?,
-        inliers: p.inliers as usize,
-    })
-}
-
-/// A results CSV written row by row, each row flushed to the file as it is written: a run
-/// killed outright loses at most the row in progress.
-pub struct CsvWriter {
-    path: PathBuf,
-    writer: csv::Writer<File>,
-}
+/// A results CSV of frame rows, each flushed as it is written.
+pub struct CsvWriter(ResultsWriter);
 
 impl CsvWriter {
     /// Creates (or truncates) `path` and writes the header.
     ///
     /// # Errors
-    /// [`AgentError::Io`] when the file cannot be written.
+    /// [`AgentError::Dataset`] when the file cannot be written.
     pub fn create(path: &Path) -> Result<Self, AgentError> {
-        let file = File::create(path).map_err(|source| AgentError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        let mut out = Self {
-            path: path.to_path_buf(),
-            writer: csv::Writer::from_writer(file),
-        };
-        out.write_fields(report::results_csv_header())?;
-        Ok(out)
+        Ok(Self(ResultsWriter::create(path)?))
     }
 
     /// Appends one row and flushes it.
     ///
     /// # Errors
-    /// [`AgentError::Io`] when the file cannot be written.
+    /// [`AgentError::Dataset`] when the file cannot be written.
     pub fn write(&mut self, row: &FrameRow) -> Result<(), AgentError> {
-        self.write_fields(row.csv_fields())
-    }
-
-    fn write_fields<I: IntoIterator<Item = T>, T: AsRef<[u8]>>(
-        &mut self,
-        fields: I,
-    ) -> Result<(), AgentError> {
-        let io = |source| AgentError::Io {
-            path: self.path.clone(),
-            source,
-        };
-        self.writer.write_record(fields).map_err(|e| io(e.into()))?;
-        self.writer.flush().map_err(io)
+        Ok(self.0.write(&row.result_row())?)
     }
 }
 
 /// Writes the rows as a results CSV.
 ///
 /// # Errors
-/// [`AgentError::Io`] when the file cannot be written.
+/// [`AgentError::Dataset`] when the file cannot be written.
 pub fn write_csv(path: &Path, rows: &[FrameRow]) -> Result<(), AgentError> {
-    let mut writer = CsvWriter::create(path)?;
-    rows.iter().try_for_each(|row| writer.write(row))
+    Ok(wildfix_dataset::write_results_csv(
+        path,
+        &result_rows(rows),
+    )?)
 }
 
 /// The summary table of `edge-server localize` for these rows.
@@ -252,29 +231,71 @@ pub fn summary(rows: &[FrameRow]) -> Summary {
     Summary::from_rows(&result_rows(rows))
 }
 
-/// The engine rows, for the report's plots.
+/// The results rows, for the summary and the report's plots.
 pub fn result_rows(rows: &[FrameRow]) -> Vec<ResultRow> {
-    rows.iter().map(|r| r.row.clone()).collect()
+    rows.iter().map(FrameRow::result_row).collect()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use wildfix_protocol::{Degrees, Fix, Metres};
+
+    fn answered(status: FixStatus) -> FrameRow {
+        let fix = Fix {
+            drone_id: wildfix_protocol::DroneId::new("d1").unwrap(),
+            seq: 3,
+            status,
+            latency: LatencyBreakdown::default(),
+        };
+        let exchange = Exchange {
+            answer: Answer::Fix(fix),
+            round_trip: Duration::from_millis(40),
+        };
+        FrameRow::from_exchange(3, "a.jpg", LatLon::new(60.4, 22.46).ok(), &exchange)
+    }
 
     #[test]
-    fn each_row_is_on_disk_once_written() {
-        let dir = std::env::temp_dir().join(format!("wildfix-rows-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("fixes.csv");
-        let mut csv = CsvWriter::create(&path).unwrap();
-        let lines = || std::fs::read_to_string(&path).unwrap().lines().count();
-        assert_eq!(lines(), 1, "the header at once");
-        for seq in 0..2 {
-            csv.write(&FrameRow::not_sent(seq, "a.jpg", None, "test".into()))
-                .unwrap();
-            assert_eq!(lines(), 2 + seq as usize, "row {seq} flushed");
-        }
-        drop(csv);
-        std::fs::remove_dir_all(&dir).unwrap();
+    fn rows_keep_the_protocol_outcome_and_write_its_columns() {
+        let position = Position {
+            point: LatLon::new(60.4, 22.46).unwrap(),
+            horizontal_error: Metres(2.5),
+            heading: Degrees(91.0),
+            velocity: None,
+            inliers: 40,
+            confidence: 0.9,
+        };
+        let fix = answered(FixStatus::Fix(position));
+        assert_eq!(fix.position(), Some(&position));
+        assert_eq!(fix.error_m(), Some(0.0));
+        let row = fix.result_row();
+        assert_eq!(row.result.as_ref().unwrap().inliers, 40);
+        assert_eq!(row.latency, Duration::from_millis(40));
+
+        let miss = answered(FixStatus::NoFix {
+            code: NoFixCode::TooFewInliers,
+            reason: "too few inliers (3 < 12)".into(),
+        });
+        assert!(matches!(
+            miss.outcome,
+            FrameOutcome::NoFix {
+                code: NoFixCode::TooFewInliers,
+                ..
+            }
+        ));
+        assert_eq!(
+            miss.result_row().result,
+            Err("too few inliers (3 < 12)".into())
+        );
+        let dropped = answered(FixStatus::Dropped {
+            reason: DropReason::QueueFull,
+        });
+        assert_eq!(
+            dropped.reason().as_deref(),
+            Some("dropped: edge queue full")
+        );
+        let never = FrameRow::not_sent(4, "b.jpg", None, "no altitude".into());
+        assert_eq!(never.reason().as_deref(), Some("no altitude"));
+        assert!(never.round_trip.is_zero() && never.server.is_none());
     }
 }

@@ -11,7 +11,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use wildfix_agent::net::{free_loopback_endpoint, ZenohOptions};
-use wildfix_engine::report::results_csv_header;
+use wildfix_dataset::HEADER;
 use wildfix_protocol::{
     decode_frame, encode, keys, Fix, FixStatus, LatencyBreakdown, NoFixCode, WorkerId,
 };
@@ -167,7 +167,7 @@ fn sigterm_mid_replay_leaves_one_row_per_frame() {
     let mut reader = csv::Reader::from_reader(text.as_bytes());
     assert_eq!(
         reader.headers().expect("header").iter().collect::<Vec<_>>(),
-        results_csv_header()
+        HEADER
     );
     // Strict reader: a short or long line is an error.
     let rows: Vec<csv::StringRecord> = reader

@@ -35,7 +35,6 @@ pub fn no_fix_code(reason: &NoFixReason) -> NoFixCode {
             NoFixCode::LowConfidence
         }
         NoFixReason::DegenerateGeometry(_) => NoFixCode::Implausible,
-        NoFixReason::Remote(_) => NoFixCode::Internal,
     }
 }
 
@@ -126,7 +125,7 @@ mod tests {
 
     #[test]
     fn maps_outcomes_and_cuts_reasons() {
-        let fix = wildfix_engine::Fix {
+        let fix = wildfix_geo::Fix {
             position: LatLon::new(60.4, 22.46).unwrap(),
             error_estimate: Metres(3.0),
             confidence: 1.2,

@@ -9,11 +9,11 @@ use wildfix_agent::net::{free_loopback_endpoint, ZenohOptions};
 use wildfix_agent::replay::{self, Pacing, ReplayConfig};
 use wildfix_agent::rows::{self, FrameRow};
 use wildfix_agent::source;
+use wildfix_dataset::PathPolicy;
 use wildfix_engine::engine::{self, EngineConfig};
 use wildfix_engine::map::Map;
-use wildfix_engine::photo::PathPolicy;
+use wildfix_engine::onnx;
 use wildfix_engine::simulate::{self, SimConfig, METADATA_FILE};
-use wildfix_engine::{onnx, report};
 use wildfix_protocol::DroneId;
 
 use crate::config::ServiceConfig;
@@ -108,6 +108,6 @@ pub fn run(
 
     let csv = options.out.join("fixes.csv");
     rows::write_csv(&csv, &rows)?;
-    let plots = report::write_plots(&options.out, &rows::result_rows(&rows))?;
+    let plots = wildfix_eval::write_plots(&options.out, &rows::result_rows(&rows))?;
     Ok(DemoReport { rows, csv, plots })
 }

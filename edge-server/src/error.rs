@@ -18,7 +18,13 @@ pub enum ServiceError {
     /// Opening the session, or the demo's drone agent, failed.
     #[error(transparent)]
     Agent(#[from] wildfix_agent::AgentError),
-    /// The engine could not be built, or a dataset or report file failed.
+    /// The engine could not be built, or the map failed.
     #[error(transparent)]
     Engine(#[from] wildfix_engine::EngineError),
+    /// A dataset could not be read, or a results file written.
+    #[error(transparent)]
+    Dataset(#[from] wildfix_dataset::DatasetError),
+    /// A figure of the report could not be written.
+    #[error(transparent)]
+    Plot(#[from] wildfix_eval::PlotError),
 }

@@ -7,12 +7,11 @@ use std::time::Duration;
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
+use wildfix_dataset::{read_photo_metadata, write_results_csv, PathPolicy, ResultRow, Summary};
 use wildfix_engine::batch::{self, BatchOptions};
 use wildfix_engine::engine::{self, EngineConfig, ExtractorKind, MatcherKind, MethodKind};
 use wildfix_engine::map::Map;
 use wildfix_engine::map_index::IndexParams;
-use wildfix_engine::photo::{read_photo_metadata, PathPolicy};
-use wildfix_engine::report::{self, Summary};
 use wildfix_engine::simulate::{self, SimConfig};
 use wildfix_engine::EngineError;
 use wildfix_geo::Prior;
@@ -328,7 +327,7 @@ fn build_map(
     Ok(())
 }
 
-fn localize(args: &LocalizeArgs) -> Result<(), EngineError> {
+fn localize(args: &LocalizeArgs) -> Result<(), ServiceError> {
     let prior = match (args.prior_lat, args.prior_lon, args.prior_radius_m) {
         (Some(lat), Some(lon), Some(r)) => Some(Prior {
             centre: LatLon::new(lat, lon).map_err(|e| EngineError::Invalid(e.to_string()))?,
@@ -372,7 +371,7 @@ fn localize(args: &LocalizeArgs) -> Result<(), EngineError> {
         photos.len()
     );
     let rows = batch::run(&localizer, &photos, &images, options, |row| {
-        let what = match (&row.outcome.result, row.error_m()) {
+        let what = match (&row.outcome.result, row.to_row().error_m()) {
             (Ok(fix), Some(err)) => format!(
                 "fix {:.7},{:.7} error {err:.1} m (est. {:.1} m)",
                 fix.position.lat_deg(),
@@ -393,10 +392,11 @@ fn localize(args: &LocalizeArgs) -> Result<(), EngineError> {
             row.outcome.times.total.as_secs_f64() * 1e3
         );
     });
-    report::write_results_csv(&args.out, &rows)?;
+    let rows: Vec<ResultRow> = rows.iter().map(batch::Localized::to_row).collect();
+    write_results_csv(&args.out, &rows)?;
     println!("{}", Summary::from_rows(&rows));
     if let Some(dir) = &args.plot {
-        for p in report::write_plots(dir, &rows)? {
+        for p in wildfix_eval::write_plots(dir, &rows)? {
             println!("wrote {}", p.display());
         }
     }
@@ -546,7 +546,7 @@ fn run(cli: Cli) -> Result<(), ServiceError> {
             index,
             extractor,
         } => Ok(build_map(&map, &out, &index, extractor)?),
-        Command::Localize(args) => Ok(localize(&args)?),
+        Command::Localize(args) => localize(&args),
         Command::Serve(args) => serve(args),
         Command::Demo(args) => run_demo(args),
         Command::Coordinate(session) => coordinate(session),

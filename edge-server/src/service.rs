@@ -18,6 +18,7 @@ use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use wildfix_dataset::summary::{percentile, sorted};
 use wildfix_engine::localizer::Localizer;
 use wildfix_engine::tracking::{Tracker, TrackerParams};
 use wildfix_protocol::{
@@ -92,12 +93,9 @@ fn mean_ms(window: &VecDeque<u64>) -> f32 {
     (window.iter().sum::<u64>() as f64 / window.len() as f64 / 1000.0) as f32
 }
 
-/// The `p` quantile of a sorted window, in milliseconds (0 when empty).
-fn quantile_ms(sorted: &[u64], p: f64) -> f32 {
-    let Some(last) = sorted.len().checked_sub(1) else {
-        return 0.0;
-    };
-    sorted[((last as f64) * p).round() as usize] as f32 / 1000.0
+/// Percentile `p` (0..=100) of sorted milliseconds (0 when empty).
+fn percentile_ms(sorted_ms: &[f64], p: f64) -> f32 {
+    percentile(sorted_ms, p).unwrap_or(0.0) as f32
 }
 
 /// State the threads share.
@@ -338,18 +336,13 @@ impl StatusSource {
     fn status(&self) -> EdgeStatus {
         let (processed, latency_ms, engine_mean_ms) = {
             let stats = lock(&self.shared.stats);
-            let sorted = |w: &VecDeque<u64>| {
-                let mut v: Vec<u64> = w.iter().copied().collect();
-                v.sort_unstable();
-                v
-            };
-            let total = sorted(&stats.latencies_us);
+            let total = sorted(stats.latencies_us.iter().map(|&us| us as f64 / 1000.0));
             (
                 stats.processed,
                 LatencyPercentiles {
-                    p50: quantile_ms(&total, 0.50),
-                    p95: quantile_ms(&total, 0.95),
-                    p99: quantile_ms(&total, 0.99),
+                    p50: percentile_ms(&total, 50.0),
+                    p95: percentile_ms(&total, 95.0),
+                    p99: percentile_ms(&total, 99.0),
                 },
                 mean_ms(&stats.engine_us),
             )

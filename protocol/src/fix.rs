@@ -3,7 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{check_f32, check_f64, check_text, ProtocolError};
-use wildfix_geo::{Degrees, LatLon, Metres};
+use wildfix_geo::{Degrees, Heading, LatLon, Metres};
 
 use crate::DroneId;
 
@@ -144,6 +144,18 @@ impl Fix {
 }
 
 impl Position {
+    /// The position as a [`wildfix_geo::Fix`] (the results schema's and the engine's fix).
+    pub fn to_fix(&self) -> wildfix_geo::Fix {
+        wildfix_geo::Fix {
+            position: self.point,
+            error_estimate: self.horizontal_error,
+            confidence: f64::from(self.confidence),
+            // A validated position's heading is finite, so this never falls back.
+            heading: Heading::from_degrees(self.heading.0).unwrap_or_default(),
+            inliers: self.inliers as usize,
+        }
+    }
+
     /// Check that every number is finite and in range.
     pub fn validate(&self) -> Result<(), ProtocolError> {
         check_f64(

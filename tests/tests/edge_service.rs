@@ -11,10 +11,10 @@ use wildfix_agent::prepare::{build_frame, DEFAULT_MAX_BYTES};
 use wildfix_agent::replay::{replay, Pacing};
 use wildfix_agent::rows::FrameRow;
 use wildfix_agent::source::Capture;
+use wildfix_dataset::LOCALIZED_THRESHOLD_M;
 use wildfix_edge::config::ServiceConfig;
 use wildfix_edge::service::EdgeServer;
 use wildfix_engine::localizer::Localizer;
-use wildfix_engine::report::LOCALIZED_THRESHOLD_M;
 use wildfix_engine::simulate::SimPhoto;
 use wildfix_protocol::wire::MAGIC;
 use wildfix_protocol::{
@@ -95,7 +95,7 @@ fn raw_session(endpoint: &str) -> Session {
 
 fn is_link_failure(row: &FrameRow) -> bool {
     matches!(
-        row.reason.as_deref(),
+        row.reason().as_deref(),
         Some("edge unavailable" | "timeout" | "edge shutting down")
     )
 }
@@ -131,11 +131,11 @@ fn flight_over_zenoh_localizes_like_the_engine() {
     let mut good = 0;
     for (row, sim) in rows.iter().zip(&fx.sims) {
         assert!(
-            !(row.is_fix() && row.reason.is_some()),
+            !(row.is_fix() && row.reason().is_some()),
             "reason only on no-fixes"
         );
         assert!(
-            row.is_fix() || row.reason.as_deref().is_some_and(|r| !r.is_empty()),
+            row.is_fix() || row.reason().as_deref().is_some_and(|r| !r.is_empty()),
             "#{}: no reason",
             row.seq
         );
@@ -143,9 +143,9 @@ fn flight_over_zenoh_localizes_like_the_engine() {
             !is_link_failure(row),
             "#{}: every frame answered, got {:?}",
             row.seq,
-            row.reason
+            row.reason()
         );
-        let error = row.row.error_m();
+        let error = row.error_m();
         if let Some(e) = error {
             assert!(
                 e < LOCALIZED_THRESHOLD_M,
@@ -236,7 +236,7 @@ fn agent_survives_an_edge_restart() {
     for (i, row) in rows.iter().enumerate() {
         assert_eq!(row.seq, i as u64);
         assert!(
-            row.is_fix() || row.reason.is_some(),
+            row.is_fix() || row.reason().is_some(),
             "#{i} has neither fix nor reason"
         );
     }
@@ -424,11 +424,11 @@ fn bad_input_is_refused_and_others_are_served() {
             !is_link_failure(row),
             "#{}: the honest drone was affected: {:?}",
             row.seq,
-            row.reason
+            row.reason()
         );
         if sim.localizable {
             assert!(
-                row.row.error_m().is_some_and(|e| e < LOCALIZED_THRESHOLD_M),
+                row.error_m().is_some_and(|e| e < LOCALIZED_THRESHOLD_M),
                 "#{}: {}",
                 row.seq,
                 row.describe()
@@ -754,7 +754,7 @@ fn a_one_hz_drone_keeps_its_fixes_under_a_flood_of_twenty() {
     assert_eq!(rows.len(), FRAMES, "one row per frame");
     let fixed = rows
         .iter()
-        .filter(|r| r.row.error_m().is_some_and(|e| e < LOCALIZED_THRESHOLD_M))
+        .filter(|r| r.error_m().is_some_and(|e| e < LOCALIZED_THRESHOLD_M))
         .count();
     assert_eq!(
         fixed,

@@ -6,12 +6,11 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
 
 use image::{GrayImage, Luma, RgbImage};
-use wildfix_engine::batch::{self, BatchOptions};
+use wildfix_dataset::{read_photo_metadata, PhotoMeta};
+use wildfix_engine::batch::{self, BatchOptions, Localized};
 use wildfix_engine::engine::{self, EngineConfig, MethodKind};
 use wildfix_engine::localizer::{Localizer, PhotoRequest};
 use wildfix_engine::map::Map;
-use wildfix_engine::photo::{read_photo_metadata, PhotoMeta};
-use wildfix_engine::report::ResultRow;
 use wildfix_engine::simulate::{self, SimConfig, SimPhoto};
 use wildfix_engine::{EngineError, NoFixReason};
 use wildfix_geo::Prior;
@@ -49,18 +48,18 @@ fn flight(name: &str, cfg: SimConfig) -> (PathBuf, Vec<SimPhoto>) {
     (dir, photos)
 }
 
-fn run(dir: &Path, options: BatchOptions) -> (Vec<PhotoMeta>, Vec<ResultRow>) {
+fn run(dir: &Path, options: BatchOptions) -> (Vec<PhotoMeta>, Vec<Localized>) {
     let metas = read_photo_metadata(&dir.join(simulate::METADATA_FILE)).unwrap();
     let rows = batch::run(localizer(), &metas, dir, options, |_| {});
     (metas, rows)
 }
 
 /// Localizable photos within 50 m (share), MAE of those, and fixes >= 50 m off.
-fn score(photos: &[SimPhoto], rows: &[ResultRow]) -> (f64, f64, usize) {
+fn score(photos: &[SimPhoto], rows: &[Localized]) -> (f64, f64, usize) {
     let mut within = Vec::new();
     let mut wrong = 0;
     for (p, r) in photos.iter().zip(rows) {
-        match r.error_m() {
+        match r.to_row().error_m() {
             Some(e) if e >= 50.0 => wrong += 1,
             Some(e) if p.localizable => within.push(e),
             _ => {}
@@ -88,7 +87,7 @@ fn simulated_photos_are_localized_to_metres_and_never_wrongly() {
             p.file,
             p.localizable,
             r.outcome.result.as_ref().err(),
-            r.error_m()
+            r.to_row().error_m()
         );
     }
     assert_eq!(wrong, 0, "no fix may be 50 m or more off");
@@ -133,7 +132,7 @@ fn tracking_a_flight_uses_the_previous_fix() {
     assert!(mae <= 5.0, "MAE {mae:.2} m");
 }
 
-fn real_rows(blank_truth: bool) -> Vec<ResultRow> {
+fn real_rows(blank_truth: bool) -> Vec<Localized> {
     let dir = repo().join("data/sample/real");
     let mut metas = read_photo_metadata(&dir.join("photo_metadata.csv")).unwrap();
     let truth: Vec<_> = metas.iter().map(|m| m.truth).collect();
@@ -149,6 +148,7 @@ fn real_rows(blank_truth: bool) -> Vec<ResultRow> {
 fn real_wildnav_photos_within_ten_metres() {
     for row in real_rows(false) {
         let err = row
+            .to_row()
             .error_m()
             .unwrap_or_else(|| panic!("{}: {:?}", row.filename, row.outcome.result));
         assert!(err < 10.0, "{}: {err:.1} m", row.filename);
@@ -367,7 +367,7 @@ fn template_baseline_runs_through_the_same_pipeline() {
     // The baseline may miss photos, but every answer is a fix or a reasoned no-fix, and its
     // fixes pass the same checks.
     for r in &rows {
-        if let Some(e) = r.error_m() {
+        if let Some(e) = r.to_row().error_m() {
             assert!(e < 50.0, "{}: template fix {e:.0} m off", r.filename);
         }
     }

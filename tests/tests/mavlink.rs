@@ -26,8 +26,9 @@ use wildfix_agent::replay::{replay, Pacing};
 use wildfix_agent::rows::FrameRow;
 use wildfix_agent::source::Capture;
 use wildfix_agent::stop::Stop;
+use wildfix_dataset::PhotoMeta;
 use wildfix_edge::service::EdgeServer;
-use wildfix_engine::localizer::{Localizer, PhotoRequest};
+use wildfix_engine::localizer::Localizer;
 use wildfix_geo::Offset;
 use wildfix_protocol::Metres;
 
@@ -159,7 +160,7 @@ fn fixture() -> &'static Fixture {
             .expect("ONNX Runtime and the models must be installed (scripts/setup-onnxruntime.sh)");
         let dir = tempfile::tempdir().expect("temp dir");
         let (_, mut captures) = sample_flight(dir.path(), SIM_FRAMES, 5).expect("render flight");
-        let template = captures[0].request.clone();
+        let template = captures[0].meta.clone();
         // A blank photo reaches the edge and comes back as a no-fix ...
         let blank = image::GrayImage::from_pixel(640, 480, image::Luma([128]));
         let mut jpeg = std::io::Cursor::new(Vec::new());
@@ -169,24 +170,24 @@ fn fixture() -> &'static Fixture {
         captures.insert(
             4,
             Capture {
-                filename: "blank.jpg".into(),
-                truth: None,
-                request: PhotoRequest {
-                    bytes: jpeg.into_inner(),
+                meta: PhotoMeta {
+                    filename: "blank.jpg".into(),
+                    truth: None,
                     ..template.clone()
                 },
+                jpeg: jpeg.into_inner(),
             },
         );
         // ... and a corrupt one never leaves the drone.
         captures.insert(
             7,
             Capture {
-                filename: "corrupt.jpg".into(),
-                truth: None,
-                request: PhotoRequest {
-                    bytes: b"not a photo".to_vec(),
+                meta: PhotoMeta {
+                    filename: "corrupt.jpg".into(),
+                    truth: None,
                     ..template
                 },
+                jpeg: b"not a photo".to_vec(),
             },
         );
         Fixture {
@@ -285,7 +286,7 @@ fn fixes_reach_the_autopilot_as_gps_input() {
     let mut with_velocity = 0;
     let mut latencies_ms = Vec::new();
     for (row, msg) in fixes.iter().zip(&msgs) {
-        let p = row.position.expect("a fix has a position");
+        let p = row.position().copied().expect("a fix has a position");
         let captured = row
             .captured_at_us
             .expect("the replay knows the capture time");
@@ -312,7 +313,7 @@ fn fixes_reach_the_autopilot_as_gps_input() {
         }
         // From the fix's arrival at the agent to the fake's receipt of the GPS_INPUT (one
         // machine, one wall clock).
-        let answered_us = row.sent_at_us as f64 + row.round_trip().as_micros() as f64;
+        let answered_us = row.sent_at_us as f64 + row.round_trip.as_micros() as f64;
         latencies_ms.push((num(msg, "wall") * 1e6 - answered_us) / 1e3);
     }
     latencies_ms.sort_by(f64::total_cmp);
@@ -350,15 +351,11 @@ fn fly_sends_only_fresh_photos_and_forwards_their_fixes() {
     let _serial = serial();
     let fx = fixture();
     let photo = &fx.captures[0];
-    let hfov = photo.request.hfov_deg.expect("simulated field of view");
+    let hfov = photo.meta.hfov_deg.expect("simulated field of view");
     let dir = tempfile::tempdir().expect("dir");
     // The autopilot reports the attitude and height the photo was taken with.
-    let yaw = photo.request.yaw_deg.expect("simulated yaw").to_string();
-    let height = photo
-        .request
-        .altitude
-        .expect("simulated height")
-        .to_string();
+    let yaw = photo.meta.gimbal_yaw.expect("simulated yaw").to_string();
+    let height = photo.meta.altitude.expect("simulated height").to_string();
     let fake = FakeAutopilot::start(dir.path(), "px4", &["--yaw", &yaw, "--rel-alt", &height]);
     let fc = Arc::new(FcLink::open(&fake.address()).expect("link"));
     fc.wait_for_heartbeat(Duration::from_secs(10))
@@ -387,7 +384,7 @@ fn fly_sends_only_fresh_photos_and_forwards_their_fixes() {
     let an_hour_ago = (UnixMicros::now().0 as i64) - 3_600_000_000;
     std::fs::write(
         camera.join("old.jpg"),
-        with_exif(&photo.request.bytes, an_hour_ago, hfov),
+        with_exif(&photo.jpeg, an_hour_ago, hfov),
     )
     .expect("old photo");
     let config = agent_config(
@@ -411,24 +408,24 @@ fn fly_sends_only_fresh_photos_and_forwards_their_fixes() {
         });
         let next = || rx.recv_timeout(Duration::from_secs(60)).expect("a row");
         let old = next();
-        assert_eq!(old.row.filename, "old.jpg");
-        let why = old.reason.clone().unwrap_or_default();
+        assert_eq!(old.filename, "old.jpg");
+        let why = old.reason().unwrap_or_default();
         assert!(!old.is_fix() && why.contains("s ago"), "{why}");
 
         // A new photo, written whole under a name the watch ignores, then renamed.
         let taken = UnixMicros::now().0 as i64;
-        let fresh = with_exif(&photo.request.bytes, taken, hfov);
+        let fresh = with_exif(&photo.jpeg, taken, hfov);
         std::fs::write(camera.join("fresh.part"), &fresh).expect("fresh photo");
         std::fs::rename(camera.join("fresh.part"), camera.join("fresh.jpg")).expect("rename");
         let row = next();
-        assert_eq!(row.row.filename, "fresh.jpg");
-        assert!(row.is_fix(), "fresh photo: {:?}", row.reason);
+        assert_eq!(row.filename, "fresh.jpg");
+        assert!(row.is_fix(), "fresh photo: {:?}", row.reason());
         assert_eq!(row.captured_at_us, Some(taken as u64), "EXIF capture time");
 
         // The same photo again is never re-sent.
         std::fs::write(camera.join("again.jpg"), &fresh).expect("copy");
         let again = next();
-        let why = again.reason.clone().unwrap_or_default();
+        let why = again.reason().unwrap_or_default();
         assert!(why.contains("already sent"), "{why}");
         config.stop.stop();
         (taken, flying.join().expect("fly thread").expect("fly"))

@@ -348,7 +348,7 @@ fn drone_gets_its_fixes_through_the_secured_router() {
     assert!(
         rows.iter().filter(|r| r.is_fix()).count() >= 3,
         "fixes over mTLS + ACL: {:?}",
-        rows.iter().map(|r| &r.reason).collect::<Vec<_>>()
+        rows.iter().map(|r| r.reason()).collect::<Vec<_>>()
     );
     let sample = fixes
         .recv_timeout(Duration::from_secs(3))

@@ -147,7 +147,7 @@ impl Forwarder {
     /// The replay hook: forwards the row's fix, if it has one, stamped with the frame's capture
     /// time (its send time when the capture time is unknown).
     pub fn on_row(&self, row: &FrameRow) {
-        if let Some(position) = row.position {
+        if let Some(&position) = row.position() {
             self.offer(TimedFix {
                 time_us: row.captured_at_us.unwrap_or(row.sent_at_us),
                 position,

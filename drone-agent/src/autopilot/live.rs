@@ -18,8 +18,9 @@ use crate::link::EdgeLink;
 use crate::prepare::build_frame;
 use crate::replay::{Pacing, ReplayConfig};
 use crate::rows::FrameRow;
-use crate::source::{dji_capture, exif_capture_time_us, Capture, FolderWatch};
+use crate::source::{Capture, FolderWatch};
 use crate::AgentError;
+use wildfix_dataset::exif::exif_capture_time_us;
 use wildfix_geo::UnixMicros;
 
 use super::connection::FcLink;
@@ -86,7 +87,12 @@ pub fn fly(
         rows.push(row);
     };
     let skipped = |c: Candidate, why: &str| {
-        FrameRow::not_sent(c.seq, &c.capture.filename, c.capture.truth, why.into())
+        FrameRow::not_sent(
+            c.seq,
+            &c.capture.meta.filename,
+            c.capture.meta.truth,
+            why.into(),
+        )
     };
     let mut seq = 0u64;
     let mut waiting: Option<Candidate> = None;
@@ -102,7 +108,7 @@ pub fn fly(
                 h.finish()
             };
             let taken_us = exif_capture_time_us(&bytes);
-            let capture = dji_capture(filename, bytes);
+            let capture = Capture::dji(filename, bytes);
             let this = seq;
             seq += 1;
             let refused = if sent.contains(&hash) {
@@ -117,8 +123,8 @@ pub fn fly(
             match refused {
                 Err(why) => emit(FrameRow::not_sent(
                     this,
-                    &capture.filename,
-                    capture.truth,
+                    &capture.meta.filename,
+                    capture.meta.truth,
                     why,
                 )),
                 Ok(taken_us) => {
@@ -198,23 +204,28 @@ fn send(
 ) -> FrameRow {
     let mut live = c.capture;
     if let Err(why) = freshness(c.taken_us, UnixMicros::now().0, max_age_us) {
-        return FrameRow::not_sent(c.seq, &live.filename, live.truth, why);
+        return FrameRow::not_sent(c.seq, &live.meta.filename, live.meta.truth, why);
     }
-    fc.telemetry().apply_to(&mut live.request);
+    fc.telemetry().apply_to(&mut live.meta);
     match build_frame(&live, &config.drone_id, c.seq, c.taken_us, config.max_bytes) {
         Ok(mut frame) => {
             sent.insert(c.hash);
             let row = FrameRow {
                 captured_at_us: Some(c.taken_us),
-                ..FrameRow::from_exchange(c.seq, &live.filename, live.truth, &link.send(&mut frame))
+                ..FrameRow::from_exchange(
+                    c.seq,
+                    &live.meta.filename,
+                    live.meta.truth,
+                    &link.send(&mut frame),
+                )
             };
             forwarder.on_row(&row);
             row
         }
         Err(why) => FrameRow::not_sent(
             c.seq,
-            &live.filename,
-            live.truth,
+            &live.meta.filename,
+            live.meta.truth,
             format!("not sent: {why}"),
         ),
     }

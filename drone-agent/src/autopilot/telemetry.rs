@@ -2,7 +2,7 @@
 //! armed, mode), `ATTITUDE`, `GLOBAL_POSITION_INT`/`ALTITUDE` (height above home),
 //! `LOCAL_POSITION_NED` and `GIMBAL_DEVICE_ATTITUDE_STATUS` when a gimbal reports.
 
-use wildfix_engine::localizer::PhotoRequest;
+use wildfix_dataset::PhotoMeta;
 use wildfix_protocol::{Degrees, Metres};
 
 use super::dialect::{GimbalDeviceFlags, MavAutopilot, MavMessage, MavModeFlag, HEARTBEAT_DATA};
@@ -102,27 +102,27 @@ impl Telemetry {
     /// camera pitch = -90 + vehicle pitch, camera roll = -vehicle roll (a right-down roll
     /// tilts the view left) and heading = vehicle yaw. Streams not heard yet leave the
     /// request's values as they were.
-    pub fn apply_to(&self, request: &mut PhotoRequest) {
+    pub fn apply_to(&self, request: &mut PhotoMeta) {
         if let Some(alt) = self.relative_altitude {
             request.altitude = Some(alt.0);
         }
         match (self.gimbal, self.attitude) {
             (Some(g), vehicle) => {
-                request.pitch_deg = Some(g.attitude.pitch.0);
-                request.roll_deg = Some(g.attitude.roll.0);
+                request.gimbal_pitch = Some(g.attitude.pitch.0);
+                request.gimbal_roll = Some(g.attitude.roll.0);
                 let yaw = match (g.yaw_absolute, vehicle) {
                     (true, _) => Some(g.attitude.yaw.0),
                     (false, Some(v)) => Some(v.yaw.0 + g.attitude.yaw.0),
                     (false, None) => None,
                 };
                 if let Some(yaw) = yaw {
-                    request.yaw_deg = Some(yaw.rem_euclid(360.0));
+                    request.gimbal_yaw = Some(yaw.rem_euclid(360.0));
                 }
             }
             (None, Some(v)) => {
-                request.pitch_deg = Some(-90.0 + v.pitch.0);
-                request.roll_deg = Some(-v.roll.0);
-                request.yaw_deg = Some(v.yaw.0);
+                request.gimbal_pitch = Some(-90.0 + v.pitch.0);
+                request.gimbal_roll = Some(-v.roll.0);
+                request.gimbal_yaw = Some(v.yaw.0);
             }
             (None, None) => {}
         }
@@ -185,15 +185,15 @@ mod tests {
             ..GLOBAL_POSITION_INT_DATA::default()
         }));
         assert!(t.heartbeat.is_some_and(|h| h.armed && h.custom_mode == 4));
-        let mut r = PhotoRequest {
+        let mut r = PhotoMeta {
             altitude: Some(1.0),
-            ..PhotoRequest::default()
+            ..PhotoMeta::default()
         };
         t.apply_to(&mut r);
         assert!(close(r.altitude, 120.5));
-        assert!(close(r.pitch_deg, -85.0));
-        assert!(close(r.roll_deg, -2.0));
-        assert!(close(r.yaw_deg, 330.0));
+        assert!(close(r.gimbal_pitch, -85.0));
+        assert!(close(r.gimbal_roll, -2.0));
+        assert!(close(r.gimbal_yaw, 330.0));
     }
 
     #[test]
@@ -211,10 +211,10 @@ mod tests {
                 ..GIMBAL_DEVICE_ATTITUDE_STATUS_DATA::default()
             },
         ));
-        let mut r = PhotoRequest::default();
+        let mut r = PhotoMeta::default();
         t.apply_to(&mut r);
-        assert!(r.pitch_deg.is_some_and(|p| (p + 89.0).abs() < 1e-3));
-        assert!(r.yaw_deg.is_some());
+        assert!(r.gimbal_pitch.is_some_and(|p| (p + 89.0).abs() < 1e-3));
+        assert!(r.gimbal_yaw.is_some());
         // A GCS heartbeat is not the autopilot's.
         t.apply(&MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()));
         assert!(t.heartbeat.is_none());

@@ -3,12 +3,12 @@
 
 use std::path::Path;
 
+use wildfix_dataset::{listed_path, PathPolicy, PhotoMeta, ResultRow};
+use wildfix_geo::{LatLon, Prior};
+
 use crate::localizer::{Localizer, PhotoRequest};
 use crate::outcome::{NoFixReason, Outcome};
-use crate::photo::{listed_path, read_bytes, PathPolicy, PhotoMeta};
-use crate::report::ResultRow;
 use crate::tracking::{Tracker, TrackerParams};
-use wildfix_geo::Prior;
 
 /// How to run a dataset.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -23,6 +23,25 @@ pub struct BatchOptions {
     pub paths: PathPolicy,
 }
 
+/// One photo of a run: the engine's outcome (with its no-fix reason and stage times) and the
+/// truth to judge it by.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Localized {
+    /// The photo's file name, as listed in the metadata.
+    pub filename: String,
+    /// What localizing it ended in.
+    pub outcome: Outcome,
+    /// Its true position, when the metadata has one (never shown to the localizer).
+    pub truth: Option<LatLon>,
+}
+
+impl Localized {
+    /// The photo's row of the results CSV.
+    pub fn to_row(&self) -> ResultRow {
+        self.outcome.to_row(&self.filename, self.truth)
+    }
+}
+
 /// Localizes every photo of `photos` (files under `images`), calling `progress` after each.
 /// Truth is copied into the rows for evaluation and never shown to the localizer.
 pub fn run(
@@ -30,14 +49,14 @@ pub fn run(
     photos: &[PhotoMeta],
     images: &Path,
     options: BatchOptions,
-    mut progress: impl FnMut(&ResultRow),
-) -> Vec<ResultRow> {
+    mut progress: impl FnMut(&Localized),
+) -> Vec<Localized> {
     let mut tracker = Tracker::new(TrackerParams::default());
     let mut rows = Vec::with_capacity(photos.len());
     for (i, meta) in photos.iter().enumerate() {
         let bytes = listed_path(images, &meta.filename, options.paths)
             .map_err(|why| format!("refused: {why} (--allow-outside-paths reads it)"))
-            .and_then(|path| read_bytes(&path).map_err(|e| e.to_string()));
+            .and_then(|path| std::fs::read(&path).map_err(|e| format!("{}: {e}", path.display())));
         let outcome = match bytes {
             Err(why) => Outcome {
                 result: Err(NoFixReason::UnreadableImage(why)),
@@ -55,7 +74,7 @@ pub fn run(
                 }
             }
         };
-        let row = ResultRow {
+        let row = Localized {
             filename: meta.filename.clone(),
             outcome,
             truth: meta.truth,

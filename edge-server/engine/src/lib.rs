@@ -27,10 +27,9 @@ pub mod method;
 pub mod onnx;
 pub mod outcome;
 pub mod photo;
-pub mod report;
 pub mod simulate;
 pub mod template;
 pub mod tracking;
 
 pub use error::EngineError;
-pub use outcome::{Fix, NoFixReason, Outcome, StageTimes};
+pub use outcome::{NoFixReason, Outcome, StageTimes};

@@ -18,10 +18,12 @@ use crate::geometry::{
 };
 use crate::map_index::MapIndex;
 use crate::method::{Correspondences, Method, Region};
-use crate::outcome::{Fix, NoFixReason, Outcome, StageTimes};
-use crate::photo::{self, NormalisedPhoto, PhotoGeometry, PhotoMeta, DEFAULT_HFOV_DEG};
+use crate::outcome::{NoFixReason, Outcome, StageTimes};
+use crate::photo::{self, NormalisedPhoto, PhotoGeometry, DEFAULT_HFOV_DEG};
 use crate::EngineError;
-use wildfix_geo::{Heading, Metres, Prior};
+use wildfix_dataset::exif::exif_hfov_deg;
+use wildfix_dataset::PhotoMeta;
+use wildfix_geo::{Fix, Heading, Metres, Prior};
 
 /// What the localizer is told about a photo: its pixels and the drone's own estimates.
 /// There is deliberately no ground truth in here.
@@ -201,7 +203,7 @@ impl Localizer {
                     .to_string(),
             )
         })?;
-        let given_hfov = req.hfov_deg.or_else(|| photo::exif_hfov_deg(&req.bytes));
+        let given_hfov = req.hfov_deg.or_else(|| exif_hfov_deg(&req.bytes));
         let hfov = given_hfov.unwrap_or(self.params.default_hfov_deg);
         let (geom, yaw_known) = PhotoGeometry::new(
             gray.dimensions(),

@@ -11,8 +11,8 @@ use std::path::{Path, PathBuf};
 use image::{imageops, GrayImage, Rgb, RgbImage};
 use serde::{Deserialize, Serialize};
 
-use crate::photo::{listed_path, PathPolicy};
 use crate::EngineError;
+use wildfix_dataset::{listed_path, PathPolicy};
 use wildfix_geo::{LatLon, Metres};
 
 /// A position in mosaic pixels (x right/east, y down/south) at the mosaic's ground sampling distance.

@@ -5,22 +5,8 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
-use wildfix_geo::{Heading, LatLon, Metres};
-
-/// A confident position of the drone.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Fix {
-    /// The point on the ground straight below the drone.
-    pub position: LatLon,
-    /// Estimated horizontal error (about one standard deviation of the radial error).
-    pub error_estimate: Metres,
-    /// Confidence in `[0, 1]`; fixes below the localizer's bar are not reported as fixes.
-    pub confidence: f64,
-    /// Heading of the photo's top edge recovered from the match (clockwise from north).
-    pub heading: Heading,
-    /// RANSAC inliers supporting the fix.
-    pub inliers: usize,
-}
+use wildfix_dataset::ResultRow;
+use wildfix_geo::{Fix, LatLon};
 
 /// Why a photo did not yield a fix. Every no-fix carries one.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -58,9 +44,6 @@ pub enum NoFixReason {
         /// The confidence reached.
         confidence: f64,
     },
-    /// Reported from elsewhere: the edge server's reason, a dropped frame or a link failure,
-    /// as the drone agent records it.
-    Remote(String),
 }
 
 impl fmt::Display for NoFixReason {
@@ -79,7 +62,6 @@ impl fmt::Display for NoFixReason {
             ),
             Self::DegenerateGeometry(why) => write!(f, "degenerate geometry: {why}"),
             Self::LowConfidence { confidence } => write!(f, "low confidence ({confidence:.2})"),
-            Self::Remote(why) => f.write_str(why),
         }
     }
 }
@@ -116,4 +98,17 @@ pub struct Outcome {
     pub result: Result<Fix, NoFixReason>,
     /// Where the time went.
     pub times: StageTimes,
+}
+
+impl Outcome {
+    /// The results-CSV row of this outcome for the photo `filename` (the reason as text, the
+    /// total time as the latency).
+    pub fn to_row(&self, filename: &str, truth: Option<LatLon>) -> ResultRow {
+        ResultRow {
+            filename: filename.to_owned(),
+            result: self.result.clone().map_err(|reason| reason.to_string()),
+            latency: self.times.total,
+            truth,
+        }
+    }
 }

@@ -1,161 +1,18 @@
-//! Drone photos in: WildNav's `photo_metadata.csv`, decoding, camera field of view from EXIF,
-//! and normalisation to the map's frame (north-up, at the map's ground sampling distance).
+//! Drone photos in: decoding, and normalisation to the map's frame (north-up, at the map's
+//! ground sampling distance). Reading photo metadata is `wildfix-dataset`'s job.
 
-use std::collections::HashMap;
-use std::path::{Component, Path, PathBuf};
+use std::path::Path;
 
 use image::{imageops, GrayImage, Luma};
 use nalgebra::{Matrix3, Point2};
 
 use crate::camera::{Attitude, Camera, PhotoPx};
 use crate::EngineError;
-use wildfix_geo::{Heading, LatLon, Metres, Prior};
+use wildfix_geo::{Heading, Metres};
 
 /// Horizontal field of view assumed when neither EXIF nor the user give one: a 24 mm-equivalent
 /// lens on a 4:3 sensor, the common wide camera of DJI drones (2 atan(18/24)).
 pub const DEFAULT_HFOV_DEG: f64 = 73.7;
-
-/// One row of `photo_metadata.csv`. Missing or unparsable values are `None`; truth columns are
-/// kept apart and are never read by the localizer.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct PhotoMeta {
-    /// Image file name, relative to the images folder.
-    pub filename: String,
-    /// Ground truth position (evaluation only).
-    pub truth: Option<LatLon>,
-    /// Altitude above ground in metres.
-    pub altitude: Option<f64>,
-    /// Gimbal yaw: absolute camera heading, degrees clockwise from north.
-    pub gimbal_yaw: Option<f64>,
-    /// Gimbal pitch, -90 = nadir.
-    pub gimbal_pitch: Option<f64>,
-    /// Gimbal roll.
-    pub gimbal_roll: Option<f64>,
-    /// Horizontal field of view, when the file carries one (`Hfov_Deg` column).
-    pub hfov_deg: Option<f64>,
-    /// Position prior from `Prior_Lat,Prior_Lon,Prior_Radius_m` columns, when present.
-    pub prior: Option<Prior>,
-    /// Capture time in seconds (`Timestamp_s` column), for tracking along a sequence.
-    pub timestamp_s: Option<f64>,
-}
-
-/// Reads WildNav's `photo_metadata.csv`
-/// (`Filename,Latitude,Longitude,Altitude,Gimball_Roll,Gimball_Yaw,Gimball_Pitch,Flight_Roll,Flight_Yaw,Flight_Pitch`).
-/// Columns are found by name, so extra columns (the simulator's `Hfov_Deg`, priors) are welcome.
-pub fn read_photo_metadata(path: &Path) -> Result<Vec<PhotoMeta>, EngineError> {
-    let text = std::fs::read_to_string(path).map_err(|e| EngineError::io(path, e))?;
-    let mut reader = csv::ReaderBuilder::new()
-        .trim(csv::Trim::All)
-        .flexible(true)
-        .from_reader(text.as_bytes());
-    let bad = |why: String| EngineError::Invalid(format!("{}: {why}", path.display()));
-    let header: HashMap<String, usize> = reader
-        .headers()
-        .map_err(|e| bad(e.to_string()))?
-        .iter()
-        .enumerate()
-        .map(|(i, h)| (h.trim_matches('"').to_ascii_lowercase(), i))
-        .collect();
-    let col = |name: &str| header.get(&name.to_ascii_lowercase()).copied();
-    let file_col = col("Filename").ok_or_else(|| bad("no Filename column".into()))?;
-    let mut out = Vec::new();
-    for (i, record) in reader.records().enumerate() {
-        let record = record.map_err(|e| bad(format!("line {}: {e}", i + 2)))?;
-        let num = |name: &str| -> Option<f64> {
-            let v = record.get(col(name)?)?.trim_matches('"');
-            v.parse::<f64>().ok().filter(|v| v.is_finite())
-        };
-        let filename = record
-            .get(file_col)
-            .unwrap_or("")
-            .trim_matches('"')
-            .to_string();
-        if filename.is_empty() {
-            continue;
-        }
-        let truth = match (num("Latitude"), num("Longitude")) {
-            (Some(lat), Some(lon)) => LatLon::new(lat, lon).ok(),
-            _ => None,
-        };
-        let prior = match (num("Prior_Lat"), num("Prior_Lon"), num("Prior_Radius_m")) {
-            (Some(lat), Some(lon), Some(r)) if r > 0.0 => {
-                LatLon::new(lat, lon).ok().map(|centre| Prior {
-                    centre,
-                    radius: Metres(r),
-                })
-            }
-            _ => None,
-        };
-        out.push(PhotoMeta {
-            filename,
-            truth,
-            altitude: num("Altitude"),
-            gimbal_yaw: num("Gimball_Yaw"),
-            gimbal_pitch: num("Gimball_Pitch"),
-            gimbal_roll: num("Gimball_Roll"),
-            hfov_deg: num("Hfov_Deg"),
-            prior,
-            timestamp_s: num("Timestamp_s"),
-        });
-    }
-    Ok(out)
-}
-
-/// Whether file names listed in a CSV (photos, map tiles) may point outside its folder.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum PathPolicy {
-    /// Only files inside the folder: no absolute names, no `..`, no symlink leading out.
-    #[default]
-    Confined,
-    /// Any path (`--allow-outside-paths`), for CSVs from a trusted source.
-    Anywhere,
-}
-
-/// `dir/name` for a file name read from a CSV; under [`PathPolicy::Confined`] refused, with
-/// why, when `name` is absolute, has a `..` component or resolves through a symlink to a file
-/// outside `dir`. A CSV is data: it must not make a process read whatever file it names.
-/// A file that does not exist passes, to fail at its read like any missing file.
-pub fn listed_path(dir: &Path, name: &str, policy: PathPolicy) -> Result<PathBuf, String> {
-    let path = dir.join(name);
-    if policy == PathPolicy::Anywhere {
-        return Ok(path);
-    }
-    if !Path::new(name)
-        .components()
-        .all(|c| matches!(c, Component::Normal(_) | Component::CurDir))
-    {
-        return Err(format!(
-            "{name:?} is absolute or has a '..' component: files must be inside {}",
-            dir.display()
-        ));
-    }
-    let root = if dir.as_os_str().is_empty() {
-        Path::new(".")
-    } else {
-        dir
-    };
-    if let (Ok(real), Ok(root)) = (path.canonicalize(), root.canonicalize()) {
-        if !real.starts_with(&root) {
-            return Err(format!(
-                "{name:?} resolves to {}, outside {}",
-                real.display(),
-                root.display()
-            ));
-        }
-    }
-    Ok(path)
-}
-
-/// Horizontal field of view from EXIF (`FocalLengthIn35mmFilm`), when the bytes are a JPEG with it.
-pub fn exif_hfov_deg(bytes: &[u8]) -> Option<f64> {
-    let exif = exif::Reader::new()
-        .read_from_container(&mut std::io::Cursor::new(bytes))
-        .ok()?;
-    let field = exif.get_field(exif::Tag::FocalLengthIn35mmFilm, exif::In::PRIMARY)?;
-    let f35 = f64::from(field.value.get_uint(0)?);
-    // A 35 mm frame is 36 mm wide.
-    (f35 > 0.0).then(|| 2.0 * (18.0 / f35).atan().to_degrees())
-}
 
 /// Decodes image bytes to grayscale; `source` names them in the error.
 pub fn decode_gray(bytes: &[u8], source: &Path) -> Result<GrayImage, EngineError> {
@@ -164,11 +21,6 @@ pub fn decode_gray(bytes: &[u8], source: &Path) -> Result<GrayImage, EngineError
         reason: e.to_string(),
     })?;
     Ok(img.to_luma8())
-}
-
-/// Reads a file into memory.
-pub fn read_bytes(path: &Path) -> Result<Vec<u8>, EngineError> {
-    std::fs::read(path).map_err(|e| EngineError::io(PathBuf::from(path), e))
 }
 
 /// What the localizer needs to know about a photo besides its pixels.
@@ -335,62 +187,6 @@ fn bilinear(img: &GrayImage, x: f64, y: f64) -> Option<u8> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn listed_paths_stay_in_their_folder() {
-        let root = std::env::temp_dir().join(format!("wildfix-listed-{}", std::process::id()));
-        let dir = root.join("images");
-        std::fs::create_dir_all(dir.join("sub")).unwrap();
-        std::fs::write(root.join("secret.jpg"), b"x").unwrap();
-        std::fs::write(dir.join("sub/a.jpg"), b"x").unwrap();
-        let confined = |name: &str| listed_path(&dir, name, PathPolicy::Confined);
-        assert_eq!(confined("sub/a.jpg"), Ok(dir.join("sub/a.jpg")));
-        assert_eq!(confined("./missing.jpg"), Ok(dir.join("./missing.jpg")));
-        for bad in ["../secret.jpg", "sub/../../secret.jpg", "/etc/passwd"] {
-            let why = confined(bad).unwrap_err();
-            assert!(why.contains("absolute or has a '..'"), "{bad}: {why}");
-        }
-        #[cfg(unix)]
-        {
-            std::os::unix::fs::symlink(root.join("secret.jpg"), dir.join("link.jpg")).unwrap();
-            std::os::unix::fs::symlink(dir.join("sub/a.jpg"), dir.join("inside.jpg")).unwrap();
-            let why = confined("link.jpg").unwrap_err();
-            assert!(why.contains("outside"), "{why}");
-            assert!(
-                confined("inside.jpg").is_ok(),
-                "a symlink within the folder is fine"
-            );
-            assert!(listed_path(&dir, "link.jpg", PathPolicy::Anywhere).is_ok());
-        }
-        assert_eq!(
-            listed_path(&dir, "../secret.jpg", PathPolicy::Anywhere),
-            Ok(dir.join("../secret.jpg"))
-        );
-        std::fs::remove_dir_all(&root).unwrap();
-    }
-
-    #[test]
-    fn reads_wildnav_metadata_and_extra_columns() {
-        let dir = std::env::temp_dir().join(format!("wildfix-photo-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let p = dir.join("photo_metadata.csv");
-        std::fs::write(
-            &p,
-            "Filename,Latitude,Longitude,Altitude,Gimball_Roll,Gimball_Yaw,Gimball_Pitch,Flight_Roll,Flight_Yaw,Flight_Pitch,Hfov_Deg\n\
-             drone_image_1.jpg,60.403241666666666,22.462133333333334,+119.98,+0.00,-4.70,-90.30,-8.50,+1.60,-11.00,80\n\
-             b.jpg,,,120,0,nan,-90,0,0,0\n",
-        )
-        .unwrap();
-        let rows = read_photo_metadata(&p).unwrap();
-        assert_eq!(rows.len(), 2);
-        assert_eq!(rows[0].filename, "drone_image_1.jpg");
-        assert!((rows[0].altitude.unwrap() - 119.98).abs() < 1e-9);
-        assert!((rows[0].gimbal_yaw.unwrap() + 4.7).abs() < 1e-9);
-        assert_eq!(rows[0].hfov_deg, Some(80.0));
-        assert!(rows[0].truth.is_some());
-        assert_eq!(rows[1].truth, None);
-        assert_eq!(rows[1].gimbal_yaw, None, "NaN heading is treated as absent");
-    }
 
     #[test]
     fn geometry_validation() {

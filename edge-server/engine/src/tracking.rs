@@ -3,7 +3,8 @@
 //! look-alike cannot win). When the prior fails, the whole map is searched again.
 
 use crate::localizer::{Localizer, PhotoRequest};
-use crate::outcome::{Fix, Outcome};
+use crate::outcome::Outcome;
+use wildfix_geo::Fix;
 use wildfix_geo::Prior;
 use wildfix_geo::{EastNorth, LatLon, Metres};
 

@@ -8,14 +8,14 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use clap::Parser;
-use wildfix_engine::batch::{self, BatchOptions};
+use wildfix_dataset::summary::{percentile, sorted};
+use wildfix_dataset::{read_photo_metadata, ResultRow, Summary};
+use wildfix_engine::batch::{self, BatchOptions, Localized};
 use wildfix_engine::engine::{self, EngineConfig, MatcherKind, MethodKind};
 use wildfix_engine::localizer::{Localizer, LocalizerParams, PhotoRequest};
 use wildfix_engine::map::Map;
 use wildfix_engine::map_index::{IndexParams, MapIndex};
 use wildfix_engine::method::DeepFeatures;
-use wildfix_engine::photo::read_photo_metadata;
-use wildfix_engine::report::{ResultRow, Summary};
 use wildfix_engine::simulate::{self, SimConfig};
 use wildfix_engine::{EngineError, Outcome, StageTimes};
 use wildfix_geo::Prior;
@@ -47,12 +47,14 @@ fn ms(d: Duration) -> f64 {
     d.as_secs_f64() * 1e3
 }
 
-fn percentile(mut v: Vec<f64>, q: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * q).round() as usize]
+/// Percentile `p` (0..=100) of `values` in milliseconds; NaN when there are none.
+fn p_ms(values: impl Iterator<Item = f64>, p: f64) -> f64 {
+    percentile(&sorted(values), p).unwrap_or(f64::NAN)
+}
+
+/// The results rows of a run, for its summary table.
+fn result_rows(rows: &[Localized]) -> Vec<ResultRow> {
+    rows.iter().map(Localized::to_row).collect()
 }
 
 /// Peak resident memory of this process (Linux `VmHWM`), MiB.
@@ -68,10 +70,10 @@ fn peak_rss_mib() -> Option<f64> {
     Some(kb / 1024.0)
 }
 
-fn stage_table(title: &str, rows: &[ResultRow]) {
+fn stage_table(title: &str, rows: &[Localized]) {
     let get = |f: fn(&StageTimes) -> Duration| -> (f64, f64) {
-        let v: Vec<f64> = rows.iter().map(|r| ms(f(&r.outcome.times))).collect();
-        (percentile(v.clone(), 0.5), percentile(v, 0.95))
+        let v = || rows.iter().map(|r| ms(f(&r.outcome.times)));
+        (p_ms(v(), 50.0), p_ms(v(), 95.0))
     };
     println!("\n## {title} ({} photos)", rows.len());
     println!("| stage | p50 ms | p95 ms |\n| --- | ---: | ---: |");
@@ -88,7 +90,7 @@ fn stage_table(title: &str, rows: &[ResultRow]) {
         let (p50, p95) = get(f);
         println!("| {name} | {p50:.1} | {p95:.1} |");
     }
-    println!("\n{}", Summary::from_rows(rows));
+    println!("\n{}", Summary::from_rows(&result_rows(rows)));
 }
 
 /// WildNav's Algorithm 1 cost model: for each photo, extract every tile's features afresh,
@@ -133,7 +135,7 @@ fn exhaustive(
     Ok(out)
 }
 
-fn main() -> Result<(), EngineError> {
+fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args = Args::parse();
     wildfix_engine::onnx::init_runtime()?;
     let extractor = engine::extractor(Default::default())?;
@@ -236,26 +238,22 @@ fn main() -> Result<(), EngineError> {
                 IndexParams::default(),
                 &PhotoRequest::from_meta(meta, bytes),
             )?;
-            rows.push(ResultRow {
+            rows.push(Localized {
                 filename: meta.filename.clone(),
                 outcome,
                 truth: meta.truth,
             });
         }
-        let p50 = percentile(
-            rows.iter().map(|r| ms(r.outcome.times.total)).collect(),
-            0.5,
-        );
-        let ours = percentile(
+        let p50 = p_ms(rows.iter().map(|r| ms(r.outcome.times.total)), 50.0);
+        let ours = p_ms(
             global
                 .iter()
                 .take(rows.len())
-                .map(|r| ms(r.outcome.times.total))
-                .collect(),
-            0.5,
+                .map(|r| ms(r.outcome.times.total)),
+            50.0,
         );
         println!("\n## WildNav exhaustive per-tile mode ({} photos)\np50 {p50:.0} ms per photo vs {ours:.0} ms with the prebuilt index: {:.1}x", rows.len(), p50 / ours);
-        println!("\n{}", Summary::from_rows(&rows));
+        println!("\n{}", Summary::from_rows(&result_rows(&rows)));
     }
     if let Some(mib) = peak_rss_mib() {
         println!("\npeak resident memory {mib:.0} MiB");

@@ -13,7 +13,6 @@ use wildfix_agent::replay::{replay, Pacing};
 use wildfix_agent::rows::FrameRow;
 use wildfix_agent::source::Capture;
 use wildfix_edge::service::EdgeServer;
-use wildfix_engine::localizer::PhotoRequest;
 
 use tests::{agent_config, edge_config, percentile, sample_flight, sample_localizer};
 
@@ -50,12 +49,9 @@ fn noise_capture(template: &Capture, bytes: usize) -> Result<Capture, String> {
         let jpeg = out.into_inner();
         if jpeg.len() <= bytes {
             let mut capture = template.clone();
-            capture.request = PhotoRequest {
-                bytes: jpeg,
-                prior: None,
-                pitch_deg: Some(0.0),
-                ..capture.request
-            };
+            capture.jpeg = jpeg;
+            capture.meta.prior = None;
+            capture.meta.gimbal_pitch = Some(0.0);
             return Ok(capture);
         }
     }
@@ -74,7 +70,7 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
     };
     let server = EdgeServer::start(&fast, localizer.clone())?;
     let frame = noise_capture(&flight[0], 140_000)?;
-    let frame_bytes = frame.request.bytes.len();
+    let frame_bytes = frame.jpeg.len();
     eprintln!(
         "{OVERHEAD_FRAMES} frames of {frame_bytes} B, then a {FLIGHT_FRAMES}-frame flight..."
     );
@@ -89,13 +85,13 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
         .iter()
         .skip(10) // warm-up
         .filter_map(|r: &FrameRow| {
-            Some(r.round_trip().as_secs_f64() * 1e3 - r.server?.total_us as f64 / 1e3)
+            Some(r.round_trip.as_secs_f64() * 1e3 - r.server?.total_us as f64 / 1e3)
         })
         .collect();
     let rtt_fast: Vec<f64> = rows
         .iter()
         .skip(10)
-        .map(|r| r.round_trip().as_secs_f64() * 1e3)
+        .map(|r| r.round_trip.as_secs_f64() * 1e3)
         .collect();
 
     let endpoint = free_loopback_endpoint()?;
@@ -114,7 +110,7 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
     let e2e: Vec<f64> = rows
         .iter()
         .filter(|r| r.is_fix())
-        .map(|r| r.round_trip().as_secs_f64() * 1e3)
+        .map(|r| r.round_trip.as_secs_f64() * 1e3)
         .collect();
     let server_ms: Vec<f64> = rows
         .iter()
@@ -123,7 +119,7 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
         .collect();
     let flight_overhead: Vec<f64> = rows
         .iter()
-        .filter_map(|r| Some(r.round_trip().as_secs_f64() * 1e3 - r.server?.total_us as f64 / 1e3))
+        .filter_map(|r| Some(r.round_trip.as_secs_f64() * 1e3 - r.server?.total_us as f64 / 1e3))
         .collect();
 
     println!("| measurement (loopback, ms) | p50 | p99 | n |");

@@ -375,7 +375,7 @@ pub(super) fn compare_during(fault: &mut Value, rows: &[Vec<FrameRow>]) {
             .iter()
             .flatten()
             .filter(|r| r.server.is_some() && keep(r.sent_at_us))
-            .map(|r| r.round_trip().as_secs_f64() * 1e3)
+            .map(|r| r.round_trip.as_secs_f64() * 1e3)
             .collect();
         v.sort_by(f64::total_cmp);
         percentile(&v, 0.95).unwrap_or(0.0).round()

@@ -19,8 +19,8 @@ pub(super) fn summarize(rows: &[Vec<FrameRow>], expected: usize) -> LoadReport {
     for drone in rows {
         r.unanswered += expected.saturating_sub(drone.len());
         for row in drone {
-            let reason = row.reason.as_deref().unwrap_or("");
-            let sent = row.server.is_some() || !row.round_trip().is_zero();
+            let reason = row.reason().unwrap_or_default();
+            let sent = row.server.is_some() || !row.round_trip.is_zero();
             if reason.starts_with("throttled:") {
                 r.throttled += 1;
                 continue;
@@ -34,14 +34,14 @@ pub(super) fn summarize(rows: &[Vec<FrameRow>], expected: usize) -> LoadReport {
                 continue;
             }
             r.frames_sent += 1;
-            rtts.push(row.round_trip().as_secs_f64() * 1e3);
+            rtts.push(row.round_trip.as_secs_f64() * 1e3);
             if let Some(server) = row.server {
                 queue_ms.push(server.queue_us as f64 / 1e3);
                 edge_ms.push(server.total_us as f64 / 1e3);
             }
             if row.is_fix() {
                 r.fixes += 1;
-                if let Some(e) = row.row.error_m() {
+                if let Some(e) = row.error_m() {
                     errors.push(e);
                     if e <= WRONG_M {
                         localized += 1;
