@@ -6,15 +6,6 @@ use std::path::PathBuf;
 /// Everything that can stop the agent.
 #[derive(Debug, thiserror::Error)]
 pub enum AgentError {
-    /// Zenoh refused a setting or could not open the session.
-    #[error("zenoh: {what}: {source}")]
-    Zenoh {
-        /// What was being done.
-        what: &'static str,
-        /// Zenoh's error.
-        #[source]
-        source: zenoh::Error,
-    },
     /// A file or folder could not be read or written.
     #[error("{path}: {source}")]
     Io {

@@ -4,20 +4,20 @@
 //! [`source`]) are shrunk to the uplink's budget with their attitude ([`prepare`]), queued so
 //! capture never waits ([`replay`]), and sent to an edge server as Zenoh queries ([`link`]).
 //! Every frame ends as exactly one row of the engine's results CSV ([`rows`]), whether it got a
-//! fix, a no-fix, was dropped or never reached an edge. [`net`] builds the Zenoh session both
-//! ends use. [`autopilot`] forwards fixes to the flight controller over MAVLink, reads its
-//! telemetry for live frames and flies offboard missions behind a safety relay. [`stop`] ends
-//! a run cleanly on SIGINT/SIGTERM.
+//! fix, a no-fix, was dropped or never reached an edge; the Zenoh session comes from
+//! `wildfix-net`. With the `autopilot` feature (on by default), [`live`] flies with the flight
+//! controller's telemetry and forwards fixes to it through `wildfix-autopilot`, which also
+//! flies the binary's offboard missions. [`stop`] ends a run cleanly on SIGINT/SIGTERM.
 //!
 //! The agent reads datasets and writes reports with `wildfix-engine` but never loads ONNX
 //! Runtime or a model: localization happens on the edge.
 
 #![warn(missing_docs)]
 
-pub mod autopilot;
 mod error;
 pub mod link;
-pub mod net;
+#[cfg(feature = "autopilot")]
+pub mod live;
 pub mod prepare;
 pub mod replay;
 pub mod rows;

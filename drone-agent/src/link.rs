@@ -18,8 +18,8 @@ use zenoh::query::{ConsolidationMode, QueryTarget};
 use zenoh::sample::{Sample, SampleKind};
 use zenoh::{Session, Wait};
 
-use crate::net::ZenohOptions;
 use wildfix_geo::UnixMicros;
+use wildfix_net::ZenohOptions;
 
 /// What came back for one frame.
 #[derive(Debug, Clone, PartialEq)]

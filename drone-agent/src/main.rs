@@ -9,18 +9,18 @@ use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand};
 
-use wildfix_agent::autopilot::connection::{FcLink, MavAddress};
-use wildfix_agent::autopilot::forward::{ForwardConfig, Forwarder};
-use wildfix_agent::autopilot::gate::GateConfig;
-use wildfix_agent::autopilot::gps_input::GpsInputConfig;
-use wildfix_agent::autopilot::live::{self, LiveConfig};
-use wildfix_agent::autopilot::mission;
-use wildfix_agent::autopilot::modes::Autopilot;
-use wildfix_agent::autopilot::offboard::{self, OffboardConfig, OnFailure};
-use wildfix_agent::autopilot::safety::Profile;
+use wildfix_autopilot::connection::{FcLink, MavAddress};
+use wildfix_autopilot::forward::{ForwardConfig, Forwarder};
+use wildfix_autopilot::gate::GateConfig;
+use wildfix_autopilot::gps_input::GpsInputConfig;
+use wildfix_autopilot::mission;
+use wildfix_autopilot::modes::Autopilot;
+use wildfix_autopilot::offboard::{self, OffboardConfig, OnFailure};
+use wildfix_autopilot::safety::Profile;
+use wildfix_net::{Mode, TlsFiles, ZenohOptions};
 use wildfix_protocol::Metres;
 
-use wildfix_agent::net::{Mode, TlsFiles, ZenohOptions};
+use wildfix_agent::live::{self, LiveConfig};
 use wildfix_agent::prepare::DEFAULT_MAX_BYTES;
 use wildfix_agent::replay::{self, Pacing, ReplayConfig};
 use wildfix_agent::rows;
@@ -153,8 +153,8 @@ struct FlightArgs {
     /// Edge endpoint(s) to connect to, e.g. tcp/192.168.1.10:7447.
     #[arg(long, required = true)]
     connect: Vec<String>,
-    /// Zenoh role of the agent.
-    #[arg(long, value_enum, default_value_t)]
+    /// Zenoh role of the agent: peer, client or router.
+    #[arg(long, default_value_t)]
     mode: Mode,
     /// Folder with `ca.crt`, `<id>.crt` and `<id>.key`: mutual TLS to a secured site router
     /// (`tls/...` endpoints; see docs/SECURITY.md).
@@ -275,7 +275,7 @@ fn run(args: &FlightArgs, output: Output<'_>, stop: &Stop) -> Result<(), AgentEr
         ),
         (Output::Replay(forward), _) => {
             let rows = replay::replay(&captures, &config, |row| {
-                forward.on_row(row);
+                live::forward_fix(forward, row);
                 record(row);
             })?;
             (rows, Some(forward))
@@ -343,7 +343,7 @@ fn fly_offboard(args: &OffboardArgs, stop: &Stop) -> Result<(), Box<dyn Error>> 
         args.autopilot,
         args.mavlink
     );
-    let end = offboard::run(&fc, waypoints, &config, stop)?;
+    let end = offboard::run(&fc, waypoints, &config, |tick| stop.sleep_until(tick))?;
     println!("offboard: {end:?}");
     Ok(())
 }
@@ -374,7 +374,7 @@ fn dispatch(command: Command) -> Result<(), Box<dyn Error>> {
 }
 
 fn main() -> ExitCode {
-    wildfix_agent::net::init_logging();
+    wildfix_net::init_logging();
     match dispatch(Cli::parse().command) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -11,13 +11,13 @@ use wildfix_geo::LatLon;
 use wildfix_protocol::{DroneId, Frame};
 
 use crate::link::{EdgeLink, Routing};
-use crate::net::ZenohOptions;
 use crate::prepare::{build_frame, DEFAULT_MAX_BYTES};
 use crate::rows::FrameRow;
 use crate::source::Capture;
 use crate::stop::Stop;
 use crate::AgentError;
 use wildfix_geo::UnixMicros;
+use wildfix_net::ZenohOptions;
 
 /// When frames are captured.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -2,8 +2,10 @@
 //! [`Stop`] that the capture loops check, so no new frame is taken after it, the frames in
 //! flight are answered (or time out) and every row is written. A second signal exits at once.
 
-use std::sync::{Arc, Condvar, Mutex};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
+
+use parking_lot::{Condvar, Mutex};
 
 use crate::AgentError;
 
@@ -64,30 +66,21 @@ impl Stop {
     /// Asks the run to stop.
     pub fn stop(&self) {
         let (stopped, changed) = &*self.0;
-        *stopped.lock().unwrap_or_else(|e| e.into_inner()) = true;
+        *stopped.lock() = true;
         changed.notify_all();
     }
 
     /// Whether a stop was asked for.
     pub fn is_stopped(&self) -> bool {
-        *self.0 .0.lock().unwrap_or_else(|e| e.into_inner())
+        *self.0 .0.lock()
     }
 
     /// Sleeps until `deadline` or a stop, whichever comes first; whether it was a stop.
     pub fn sleep_until(&self, deadline: Instant) -> bool {
         let (stopped, changed) = &*self.0;
-        let mut guard = stopped.lock().unwrap_or_else(|e| e.into_inner());
-        while !*guard {
-            let left = deadline.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                return false;
-            }
-            guard = changed
-                .wait_timeout(guard, left)
-                .unwrap_or_else(|e| e.into_inner())
-                .0;
-        }
-        true
+        let mut stopped = stopped.lock();
+        while !*stopped && !changed.wait_until(&mut stopped, deadline).timed_out() {}
+        *stopped
     }
 
     /// [`Self::sleep_until`] for a duration.

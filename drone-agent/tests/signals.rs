@@ -10,8 +10,8 @@ use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use wildfix_agent::net::{free_loopback_endpoint, ZenohOptions};
 use wildfix_engine::report::results_csv_header;
+use wildfix_net::{free_loopback_endpoint, ZenohOptions};
 use wildfix_protocol::{
     decode_frame, encode, keys, Fix, FixStatus, LatencyBreakdown, NoFixCode, WorkerId,
 };

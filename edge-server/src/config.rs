@@ -5,7 +5,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
-use wildfix_agent::net::ZenohOptions;
+use wildfix_net::ZenohOptions;
 use wildfix_protocol::WorkerId;
 
 use crate::ServiceError;

@@ -5,7 +5,6 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
-use wildfix_agent::net::{free_loopback_endpoint, ZenohOptions};
 use wildfix_agent::replay::{self, Pacing, ReplayConfig};
 use wildfix_agent::rows::{self, FrameRow};
 use wildfix_agent::source;
@@ -14,6 +13,7 @@ use wildfix_engine::map::Map;
 use wildfix_engine::photo::PathPolicy;
 use wildfix_engine::simulate::{self, SimConfig, METADATA_FILE};
 use wildfix_engine::{onnx, report};
+use wildfix_net::{free_loopback_endpoint, ZenohOptions};
 use wildfix_protocol::DroneId;
 
 use crate::config::ServiceConfig;

@@ -15,7 +15,10 @@ pub enum ServiceError {
         #[source]
         source: zenoh::Error,
     },
-    /// Opening the session, or the demo's drone agent, failed.
+    /// The session could not be configured or opened.
+    #[error(transparent)]
+    Net(#[from] wildfix_net::NetError),
+    /// The demo's drone agent failed.
     #[error(transparent)]
     Agent(#[from] wildfix_agent::AgentError),
     /// The engine could not be built, or a dataset or report file failed.

@@ -18,7 +18,6 @@ use wildfix_engine::EngineError;
 use wildfix_geo::Prior;
 use wildfix_geo::{LatLon, Metres};
 
-use wildfix_agent::net::{Mode, ZenohOptions};
 use wildfix_agent::replay::Pacing;
 use wildfix_edge::config::ServiceConfig;
 use wildfix_edge::coordinator::{self, Coordinator, CoordinatorConfig};
@@ -26,6 +25,7 @@ use wildfix_edge::demo::{self, DemoOptions};
 use wildfix_edge::service::EdgeServer;
 use wildfix_edge::site::{self, Roster, SiteConfig};
 use wildfix_edge::ServiceError;
+use wildfix_net::{Mode, ZenohOptions};
 use wildfix_protocol::{DroneId, WorkerId};
 use zenoh::Wait;
 
@@ -123,8 +123,8 @@ struct ServeArgs {
     /// Endpoint(s) to connect to (a router, or other peers).
     #[arg(long)]
     connect: Vec<String>,
-    /// Zenoh role.
-    #[arg(long, value_enum)]
+    /// Zenoh role: peer, client or router.
+    #[arg(long)]
     mode: Option<Mode>,
     /// This worker's id.
     #[arg(long)]
@@ -152,8 +152,8 @@ struct SessionArgs {
     /// Endpoint(s) to listen on.
     #[arg(long)]
     listen: Vec<String>,
-    /// Zenoh role.
-    #[arg(long, value_enum)]
+    /// Zenoh role: peer, client or router.
+    #[arg(long)]
     mode: Option<Mode>,
 }
 
@@ -590,7 +590,7 @@ fn run(cli: Cli) -> Result<(), ServiceError> {
 }
 
 fn main() -> ExitCode {
-    wildfix_agent::net::init_logging();
+    wildfix_net::init_logging();
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

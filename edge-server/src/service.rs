@@ -141,8 +141,9 @@ impl EdgeServer {
     /// long run ([`crate::heap`]).
     ///
     /// # Errors
-    /// [`ServiceError::Config`] for a bad configuration, [`ServiceError::Zenoh`] when the
-    /// session cannot open (e.g. the listen port is taken) or a declaration fails.
+    /// [`ServiceError::Config`] for a bad configuration, [`ServiceError::Net`] when the
+    /// session cannot open (e.g. the listen port is taken), [`ServiceError::Zenoh`] when a
+    /// declaration fails.
     pub fn start(config: &ServiceConfig, localizer: Arc<Localizer>) -> Result<Self, ServiceError> {
         config.validate()?;
         crate::heap::bound_heap_growth();

@@ -10,7 +10,7 @@
 use std::collections::HashSet;
 use std::path::Path;
 
-use wildfix_agent::net::{Mode, TlsFiles, ZenohOptions, MAX_MESSAGE_BYTES};
+use wildfix_net::{Mode, TlsFiles, ZenohOptions, MAX_MESSAGE_BYTES};
 use wildfix_protocol::{keys, DroneId, ProtocolError, WorkerId};
 use zenoh::{Session, Wait};
 

@@ -8,7 +8,6 @@ pub mod load;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use wildfix_agent::net::ZenohOptions;
 use wildfix_agent::replay::{Pacing, ReplayConfig};
 use wildfix_agent::source::{self, Capture};
 use wildfix_edge::config::ServiceConfig;
@@ -18,6 +17,7 @@ use wildfix_engine::map::Map;
 use wildfix_engine::photo::PathPolicy;
 use wildfix_engine::simulate::{self, SimConfig, SimPhoto, METADATA_FILE};
 use wildfix_engine::EngineError;
+use wildfix_net::ZenohOptions;
 use wildfix_protocol::{DroneId, WorkerId};
 use zenoh::{Session, Wait};
 

@@ -6,7 +6,6 @@ use std::sync::{Arc, Mutex, MutexGuard, OnceLock};
 use std::time::{Duration, Instant};
 
 use tempfile::TempDir;
-use wildfix_agent::net::free_loopback_endpoint;
 use wildfix_agent::prepare::{build_frame, DEFAULT_MAX_BYTES};
 use wildfix_agent::replay::{replay, Pacing};
 use wildfix_agent::rows::FrameRow;
@@ -16,6 +15,7 @@ use wildfix_edge::service::EdgeServer;
 use wildfix_engine::localizer::Localizer;
 use wildfix_engine::report::LOCALIZED_THRESHOLD_M;
 use wildfix_engine::simulate::SimPhoto;
+use wildfix_net::free_loopback_endpoint;
 use wildfix_protocol::wire::MAGIC;
 use wildfix_protocol::{
     decode_fix, decode_status, encode, keys, Altitude, AltitudeSource, Assignment, Attitude,

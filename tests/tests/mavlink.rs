@@ -10,25 +10,25 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 use tempfile::TempDir;
-use wildfix_agent::autopilot::connection::{FcLink, MavAddress};
-use wildfix_agent::autopilot::dialect::GpsInputIgnoreFlags;
-use wildfix_agent::autopilot::forward::{ForwardConfig, ForwardStats, Forwarder};
-use wildfix_agent::autopilot::gate::GateConfig;
-use wildfix_agent::autopilot::gps_input::GpsInputConfig;
-use wildfix_agent::autopilot::live::{self, LiveConfig};
-use wildfix_agent::autopilot::modes::Autopilot;
-use wildfix_agent::autopilot::navigator::End;
-use wildfix_agent::autopilot::offboard::{self, OffboardConfig, OnFailure};
-use wildfix_agent::autopilot::safety::Profile;
-use wildfix_agent::autopilot::AutopilotError;
-use wildfix_agent::net::free_loopback_endpoint;
+use wildfix_agent::live::{self, LiveConfig};
 use wildfix_agent::replay::{replay, Pacing};
 use wildfix_agent::rows::FrameRow;
 use wildfix_agent::source::Capture;
 use wildfix_agent::stop::Stop;
+use wildfix_autopilot::connection::{FcLink, MavAddress};
+use wildfix_autopilot::dialect::GpsInputIgnoreFlags;
+use wildfix_autopilot::forward::{ForwardConfig, ForwardStats, Forwarder};
+use wildfix_autopilot::gate::GateConfig;
+use wildfix_autopilot::gps_input::GpsInputConfig;
+use wildfix_autopilot::modes::Autopilot;
+use wildfix_autopilot::navigator::End;
+use wildfix_autopilot::offboard::{self, OffboardConfig, OnFailure};
+use wildfix_autopilot::safety::Profile;
+use wildfix_autopilot::AutopilotError;
 use wildfix_edge::service::EdgeServer;
 use wildfix_engine::localizer::{Localizer, PhotoRequest};
 use wildfix_geo::Offset;
+use wildfix_net::free_loopback_endpoint;
 use wildfix_protocol::Metres;
 
 use tests::{agent_config, edge_config, repo_root, sample_flight, sample_localizer, with_exif};
@@ -222,7 +222,7 @@ fn replay_to(fc: Arc<FcLink>, rate_hz: f64) -> (Vec<FrameRow>, ForwardStats) {
         Duration::from_secs(30),
     );
     let rows = replay(&fx.captures, &config, |row| {
-        forwarder.on_row(row);
+        live::forward_fix(&forwarder, row);
         eprintln!("{}", row.describe());
     })
     .expect("replay");
@@ -495,6 +495,12 @@ fn mission() -> Vec<Offset> {
     vec![wp(1.0, 0.0, 1.0), wp(1.0, 1.0, 1.5)]
 }
 
+/// The offboard loop's wait between ticks for a flight nothing stops.
+fn sleep_unstopped(tick: Instant) -> bool {
+    std::thread::sleep(tick.saturating_duration_since(Instant::now()));
+    false
+}
+
 fn offboard_config(autopilot: Autopilot, on_failure: OnFailure) -> OffboardConfig {
     OffboardConfig {
         on_failure,
@@ -527,7 +533,7 @@ fn fly_mission(autopilot: Autopilot, name: &str) {
         &fc,
         mission(),
         &offboard_config(autopilot, OnFailure::Hold),
-        &Stop::default(),
+        sleep_unstopped,
     )
     .expect("mission flown");
     assert_eq!(end, End::Landed);
@@ -617,7 +623,7 @@ fn relay_stops(
         &fc,
         mission(),
         &offboard_config(autopilot, on_failure),
-        &Stop::default(),
+        sleep_unstopped,
     )
     .expect_err("the relay must stop the flight");
     assert!(
@@ -700,7 +706,7 @@ fn a_stop_mid_mission_holds_px4() {
                 &fc,
                 mission(),
                 &offboard_config(Autopilot::Px4, OnFailure::Land),
-                &stop,
+                |tick| stop.sleep_until(tick),
             )
         });
         // Stop once the vehicle follows setpoints (SIGINT/SIGTERM set this in the binary).

@@ -13,7 +13,6 @@ use std::sync::{Arc, Mutex, MutexGuard, OnceLock};
 use std::time::{Duration, Instant};
 
 use tempfile::TempDir;
-use wildfix_agent::net::{free_loopback_tls_endpoint, Mode, TlsFiles, ZenohOptions};
 use wildfix_agent::prepare::{build_frame, DEFAULT_MAX_BYTES};
 use wildfix_agent::replay::{replay, Pacing, ReplayConfig};
 use wildfix_agent::source::Capture;
@@ -21,6 +20,7 @@ use wildfix_edge::config::ServiceConfig;
 use wildfix_edge::service::EdgeServer;
 use wildfix_edge::site::{self, Roster, SiteConfig};
 use wildfix_engine::localizer::Localizer;
+use wildfix_net::{free_loopback_tls_endpoint, Mode, TlsFiles, ZenohOptions};
 use wildfix_protocol::{decode_fix, decode_status, encode, keys, DroneId, Frame, WorkerId};
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
@@ -721,7 +721,7 @@ fn a_100_mb_query_is_dropped_before_reassembly() {
     drop(site);
 
     // Straight to a worker listening on its own (edge-server serve's default topology).
-    let endpoint = wildfix_agent::net::free_loopback_endpoint().expect("port");
+    let endpoint = wildfix_net::free_loopback_endpoint().expect("port");
     let worker = EdgeServer::start(
         &tests::edge_config(&endpoint, WORKER),
         fixture().localizer.clone(),

@@ -14,7 +14,7 @@ use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use wildfix_agent::net::ZenohOptions;
+use wildfix_net::ZenohOptions;
 use wildfix_protocol::{
     decode_fix, decode_status, encode, keys, Assignment, DroneId, EdgeStatus, Fix, WorkerId,
 };
@@ -72,7 +72,7 @@ impl Coordinator {
     /// token, and starts planning.
     ///
     /// # Errors
-    /// [`ServiceError::Agent`] when the session cannot open, [`ServiceError::Zenoh`] when a
+    /// [`ServiceError::Net`] when the session cannot open, [`ServiceError::Zenoh`] when a
     /// declaration fails.
     pub fn start(config: &CoordinatorConfig) -> Result<Self, ServiceError> {
         let session = config.zenoh.open()?;

@@ -8,12 +8,12 @@
 
 use std::time::Duration;
 
-use wildfix_agent::net::free_loopback_endpoint;
 use wildfix_agent::replay::{replay, Pacing};
 use wildfix_agent::rows::FrameRow;
 use wildfix_agent::source::Capture;
 use wildfix_edge::service::EdgeServer;
 use wildfix_engine::localizer::PhotoRequest;
+use wildfix_net::free_loopback_endpoint;
 
 use tests::{agent_config, edge_config, percentile, sample_flight, sample_localizer};
 

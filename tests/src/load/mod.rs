@@ -18,7 +18,6 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
-use wildfix_agent::net::{free_loopback_endpoint, Mode, ZenohOptions};
 use wildfix_agent::replay::{replay, Pacing, ReplayConfig};
 use wildfix_agent::rows::FrameRow;
 use wildfix_agent::source::{self, Capture};
@@ -28,6 +27,7 @@ use wildfix_engine::map::Map;
 use wildfix_engine::map_index::IndexParams;
 use wildfix_engine::photo::PathPolicy;
 use wildfix_engine::simulate::{self, SimConfig, METADATA_FILE};
+use wildfix_net::{free_loopback_endpoint, Mode, ZenohOptions};
 use wildfix_protocol::{keys, DroneId};
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};

@@ -5,11 +5,11 @@ use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 
-use wildfix_agent::net::{Mode, ZenohOptions};
 use wildfix_edge::config::ServiceConfig;
 use wildfix_edge::coordinator::{Coordinator, CoordinatorConfig};
 use wildfix_edge::service::EdgeServer;
 use wildfix_engine::engine::{self, EngineConfig};
+use wildfix_net::{Mode, ZenohOptions};
 use wildfix_protocol::WorkerId;
 
 use super::BoxError;

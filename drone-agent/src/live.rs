@@ -7,6 +7,8 @@
 //! computer's clock) and was not sent before in this run; every other photo is a row with the
 //! reason. One frame at a time, at most at the capture rate: the newest fresh photo waits for
 //! its slot and replaces an older waiting one.
+//!
+//! [`forward_fix`] hands a frame's fix to the flight controller, live or replayed.
 
 use std::collections::hash_map::DefaultHasher;
 use std::collections::HashSet;
@@ -20,10 +22,12 @@ use crate::replay::{Pacing, ReplayConfig};
 use crate::rows::FrameRow;
 use crate::source::{dji_capture, exif_capture_time_us, Capture, FolderWatch};
 use crate::AgentError;
+use wildfix_autopilot::connection::FcLink;
+use wildfix_autopilot::forward::Forwarder;
+use wildfix_autopilot::gps_input::TimedFix;
+use wildfix_autopilot::telemetry::CameraPose;
+use wildfix_engine::localizer::PhotoRequest;
 use wildfix_geo::UnixMicros;
-
-use super::connection::FcLink;
-use super::forward::Forwarder;
 
 /// The folder is looked at this often at least, so a photo is not left to age.
 const MAX_POLL: Duration = Duration::from_millis(100);
@@ -200,7 +204,7 @@ fn send(
     if let Err(why) = freshness(c.taken_us, UnixMicros::now().0, max_age_us) {
         return FrameRow::not_sent(c.seq, &live.filename, live.truth, why);
     }
-    fc.telemetry().apply_to(&mut live.request);
+    apply_camera(fc.telemetry().camera(), &mut live.request);
     match build_frame(&live, &config.drone_id, c.seq, c.taken_us, config.max_bytes) {
         Ok(mut frame) => {
             sent.insert(c.hash);
@@ -208,7 +212,7 @@ fn send(
                 captured_at_us: Some(c.taken_us),
                 ..FrameRow::from_exchange(c.seq, &live.filename, live.truth, &link.send(&mut frame))
             };
-            forwarder.on_row(&row);
+            forward_fix(forwarder, &row);
             row
         }
         Err(why) => FrameRow::not_sent(
@@ -217,6 +221,25 @@ fn send(
             live.truth,
             format!("not sent: {why}"),
         ),
+    }
+}
+
+/// Overwrites what the autopilot knows of the camera; the rest stays as the photo said.
+fn apply_camera(camera: CameraPose, request: &mut PhotoRequest) {
+    request.altitude = camera.altitude.map(|a| a.0).or(request.altitude);
+    request.pitch_deg = camera.pitch.map(|d| d.0).or(request.pitch_deg);
+    request.roll_deg = camera.roll.map(|d| d.0).or(request.roll_deg);
+    request.yaw_deg = camera.yaw.map(|d| d.0).or(request.yaw_deg);
+}
+
+/// Offers the row's fix, if it has one, to the flight controller, stamped with the frame's
+/// capture time (its send time when the capture time is unknown).
+pub fn forward_fix(forwarder: &Forwarder, row: &FrameRow) {
+    if let Some(position) = row.position {
+        forwarder.offer(TimedFix {
+            time_us: row.captured_at_us.unwrap_or(row.sent_at_us),
+            position,
+        });
     }
 }
 

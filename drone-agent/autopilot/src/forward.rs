@@ -4,16 +4,17 @@
 
 use std::io::Write;
 use std::net::UdpSocket;
-use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Duration;
+
+use parking_lot::{Condvar, Mutex};
 
 use super::connection::{FcLink, MavAddress};
 use super::dialect::MavMessage;
 use super::gate::{Discard, GateConfig, OutputGate};
 use super::gps_input::{gps_input, GpsInputConfig, TimedFix};
 use super::{nmea, AutopilotError};
-use crate::rows::FrameRow;
 use wildfix_geo::UnixMicros;
 
 /// How fixes are forwarded.
@@ -132,7 +133,7 @@ impl Forwarder {
     /// Offers a fix: sent now when the rate allows, else when its slot comes (if still fresh
     /// and not replaced by a newer one).
     pub fn offer(&self, fix: TimedFix) {
-        let mut state = self.shared.lock();
+        let mut state = self.shared.state.lock();
         let offered = state.gate.offer(fix, UnixMicros::now().0);
         if let Some((_, why)) = offered.discarded {
             count_discard(&mut state.stats, why);
@@ -144,26 +145,15 @@ impl Forwarder {
         self.shared.wake.notify_one();
     }
 
-    /// The replay hook: forwards the row's fix, if it has one, stamped with the frame's capture
-    /// time (its send time when the capture time is unknown).
-    pub fn on_row(&self, row: &FrameRow) {
-        if let Some(position) = row.position {
-            self.offer(TimedFix {
-                time_us: row.captured_at_us.unwrap_or(row.sent_at_us),
-                position,
-            });
-        }
-    }
-
     /// What happened to the fixes so far.
     pub fn stats(&self) -> ForwardStats {
-        self.shared.lock().stats
+        self.shared.state.lock().stats
     }
 }
 
 impl Drop for Forwarder {
     fn drop(&mut self) {
-        self.shared.lock().stop = true;
+        self.shared.state.lock().stop = true;
         self.shared.wake.notify_all();
         if let Some(t) = self.timer.take() {
             let _ = t.join();
@@ -172,12 +162,8 @@ impl Drop for Forwarder {
 }
 
 impl Shared {
-    fn lock(&self) -> MutexGuard<'_, State> {
-        self.state.lock().unwrap_or_else(|e| e.into_inner())
-    }
-
     fn run_timer(&self) {
-        let mut state = self.lock();
+        let mut state = self.state.lock();
         while !state.stop {
             let now = UnixMicros::now().0;
             let (send, discarded) = state.gate.poll(now);
@@ -193,11 +179,7 @@ impl Shared {
                 .map_or(Duration::from_secs(1), |due| {
                     Duration::from_micros(due.saturating_sub(now))
                 });
-            state = self
-                .wake
-                .wait_timeout(state, wait)
-                .unwrap_or_else(|e| e.into_inner())
-                .0;
+            self.wake.wait_for(&mut state, wait);
         }
     }
 

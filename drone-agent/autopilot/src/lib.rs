@@ -1,22 +1,28 @@
-//! Flight-controller integration over MAVLink: vision fixes into PX4/ArduPilot as a GPS
-//! (`GPS_INPUT`, optionally NMEA), the autopilot's telemetry into live frames, and offboard
-//! waypoint control behind a safety relay. See `docs/MAVLINK.md`.
+//! # wildfix autopilot link
 //!
-//! Pure logic, unit-tested and free of I/O: [`ned`] (local positions), [`gps_input`] (fix ->
-//! `GPS_INPUT`), [`nmea`] (GGA/RMC), [`gate`] (output rate and fix age), [`telemetry`]
-//! (autopilot messages -> attitude/altitude/position), [`modes`] (per-autopilot flight modes
-//! and commands), [`safety`] (the relay's checks), [`mission`] (waypoint files) and
-//! [`navigator`] (the ARMED -> TAKE_OFF -> MISSION -> LAND state machine).
+//! Flight-controller integration over MAVLink: vision fixes (edge [`Position`]s with their
+//! capture time) into PX4/ArduPilot as a GPS (`GPS_INPUT`, optionally NMEA), the autopilot's
+//! telemetry (the camera attitude of live frames), and offboard waypoint control behind a
+//! safety relay. See `docs/MAVLINK.md`. Knows the protocol and geo types, not the agent: the
+//! drone agent turns its frames into fixes and its photos' attitude from [`telemetry`].
+//!
+//! Pure logic, unit-tested and free of I/O: [`gps_input`] (fix -> `GPS_INPUT`), [`nmea`]
+//! (GGA/RMC), [`gate`] (output rate and fix age), [`telemetry`] (autopilot messages ->
+//! attitude/altitude/position), [`modes`] (per-autopilot flight modes and commands),
+//! [`safety`] (the relay's checks), [`mission`] (waypoint files) and [`navigator`] (the
+//! ARMED -> TAKE_OFF -> MISSION -> LAND state machine).
 //!
 //! The thin I/O shell: [`connection`] (the MAVLink link and its receive thread), [`forward`]
-//! (fixes to the autopilot), [`offboard`] (the control loop) and [`live`] (frames with the
-//! autopilot's attitude).
+//! (fixes to the autopilot) and [`offboard`] (the control loop).
+//!
+//! [`Position`]: wildfix_protocol::Position
+
+#![warn(missing_docs)]
 
 pub mod connection;
 pub mod forward;
 pub mod gate;
 pub mod gps_input;
-pub mod live;
 pub mod mission;
 pub mod modes;
 pub mod navigator;
@@ -25,10 +31,10 @@ pub mod offboard;
 pub mod safety;
 pub mod telemetry;
 
-/// The MAVLink dialect the agent speaks (ardupilotmega includes common).
+/// The MAVLink dialect spoken to the flight controller (ardupilotmega includes common).
 pub use mavlink::dialects::ardupilotmega as dialect;
 
-/// Everything that can stop the autopilot side of the agent.
+/// Everything that can stop the link to the flight controller.
 #[derive(Debug, thiserror::Error)]
 pub enum AutopilotError {
     /// A MAVLink or NMEA address that cannot be parsed.

@@ -240,7 +240,7 @@ impl Navigator {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::autopilot::safety::{Profile, SafetyRelay};
+    use crate::safety::{Profile, SafetyRelay};
 
     const TICK: Duration = Duration::from_millis(200);
 

@@ -2,7 +2,6 @@
 //! armed, mode), `ATTITUDE`, `GLOBAL_POSITION_INT`/`ALTITUDE` (height above home),
 //! `LOCAL_POSITION_NED` and `GIMBAL_DEVICE_ATTITUDE_STATUS` when a gimbal reports.
 
-use wildfix_engine::localizer::PhotoRequest;
 use wildfix_protocol::{Degrees, Metres};
 
 use super::dialect::{GimbalDeviceFlags, MavAutopilot, MavMessage, MavModeFlag, HEARTBEAT_DATA};
@@ -37,6 +36,19 @@ pub struct Gimbal {
     pub attitude: Euler,
     /// Whether `yaw` is absolute (earth frame) rather than relative to the vehicle's nose.
     pub yaw_absolute: bool,
+}
+
+/// The camera's pose for a photo taken now, as far as the streams heard so far tell it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct CameraPose {
+    /// Height above home.
+    pub altitude: Option<Metres>,
+    /// Pitch of the optical axis: -90 = nadir.
+    pub pitch: Option<Degrees>,
+    /// Roll of the image.
+    pub roll: Option<Degrees>,
+    /// Heading of the image top, clockwise from north in [0, 360).
+    pub yaw: Option<Degrees>,
 }
 
 /// The latest value of each stream (`None` until first heard).
@@ -96,35 +108,35 @@ impl Telemetry {
         }
     }
 
-    /// Overwrites the attitude and altitude of `request` with the autopilot's, for a photo
-    /// taken now. With a gimbal: its pitch and roll, and its yaw (made absolute with the
-    /// vehicle's). Without: a body-fixed nadir camera with the image top to the nose, so
-    /// camera pitch = -90 + vehicle pitch, camera roll = -vehicle roll (a right-down roll
-    /// tilts the view left) and heading = vehicle yaw. Streams not heard yet leave the
-    /// request's values as they were.
-    pub fn apply_to(&self, request: &mut PhotoRequest) {
-        if let Some(alt) = self.relative_altitude {
-            request.altitude = Some(alt.0);
-        }
+    /// The camera's attitude and altitude for a photo taken now. With a gimbal: its pitch and
+    /// roll, and its yaw (made absolute with the vehicle's). Without: a body-fixed nadir
+    /// camera with the image top to the nose, so camera pitch = -90 + vehicle pitch, camera
+    /// roll = -vehicle roll (a right-down roll tilts the view left) and heading = vehicle yaw.
+    /// Streams not heard yet are `None`.
+    pub fn camera(&self) -> CameraPose {
+        let altitude = self.relative_altitude;
         match (self.gimbal, self.attitude) {
-            (Some(g), vehicle) => {
-                request.pitch_deg = Some(g.attitude.pitch.0);
-                request.roll_deg = Some(g.attitude.roll.0);
-                let yaw = match (g.yaw_absolute, vehicle) {
+            (Some(g), vehicle) => CameraPose {
+                altitude,
+                pitch: Some(g.attitude.pitch),
+                roll: Some(g.attitude.roll),
+                yaw: match (g.yaw_absolute, vehicle) {
                     (true, _) => Some(g.attitude.yaw.0),
                     (false, Some(v)) => Some(v.yaw.0 + g.attitude.yaw.0),
                     (false, None) => None,
-                };
-                if let Some(yaw) = yaw {
-                    request.yaw_deg = Some(yaw.rem_euclid(360.0));
                 }
-            }
-            (None, Some(v)) => {
-                request.pitch_deg = Some(-90.0 + v.pitch.0);
-                request.roll_deg = Some(-v.roll.0);
-                request.yaw_deg = Some(v.yaw.0);
-            }
-            (None, None) => {}
+                .map(|yaw| Degrees(yaw.rem_euclid(360.0))),
+            },
+            (None, Some(v)) => CameraPose {
+                altitude,
+                pitch: Some(Degrees(-90.0 + v.pitch.0)),
+                roll: Some(Degrees(-v.roll.0)),
+                yaw: Some(v.yaw),
+            },
+            (None, None) => CameraPose {
+                altitude,
+                ..CameraPose::default()
+            },
         }
     }
 }
@@ -154,7 +166,7 @@ fn euler_from_quaternion(q: [f32; 4]) -> Euler {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::autopilot::dialect::{
+    use crate::dialect::{
         MavState, MavType, ATTITUDE_DATA, GIMBAL_DEVICE_ATTITUDE_STATUS_DATA,
         GLOBAL_POSITION_INT_DATA,
     };
@@ -185,15 +197,11 @@ mod tests {
             ..GLOBAL_POSITION_INT_DATA::default()
         }));
         assert!(t.heartbeat.is_some_and(|h| h.armed && h.custom_mode == 4));
-        let mut r = PhotoRequest {
-            altitude: Some(1.0),
-            ..PhotoRequest::default()
-        };
-        t.apply_to(&mut r);
-        assert!(close(r.altitude, 120.5));
-        assert!(close(r.pitch_deg, -85.0));
-        assert!(close(r.roll_deg, -2.0));
-        assert!(close(r.yaw_deg, 330.0));
+        let c = t.camera();
+        assert!(close(c.altitude.map(|a| a.0), 120.5));
+        assert!(close(c.pitch.map(|p| p.0), -85.0));
+        assert!(close(c.roll.map(|r| r.0), -2.0));
+        assert!(close(c.yaw.map(|y| y.0), 330.0));
     }
 
     #[test]
@@ -211,10 +219,9 @@ mod tests {
                 ..GIMBAL_DEVICE_ATTITUDE_STATUS_DATA::default()
             },
         ));
-        let mut r = PhotoRequest::default();
-        t.apply_to(&mut r);
-        assert!(r.pitch_deg.is_some_and(|p| (p + 89.0).abs() < 1e-3));
-        assert!(r.yaw_deg.is_some());
+        let c = t.camera();
+        assert!(c.pitch.is_some_and(|p| (p.0 + 89.0).abs() < 1e-3));
+        assert!(c.yaw.is_some());
         // A GCS heartbeat is not the autopilot's.
         t.apply(&MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()));
         assert!(t.heartbeat.is_none());

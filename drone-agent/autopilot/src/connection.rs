@@ -5,12 +5,13 @@
 use std::fmt;
 use std::str::FromStr;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use mavlink::error::MessageReadError;
 use mavlink::{Connectable, MavConnection, MavHeader, SerialConfig, UdpConfig, UdpMode};
+use parking_lot::Mutex;
 
 use super::dialect::MavMessage;
 use super::modes::{companion_heartbeat, Target};
@@ -175,20 +176,17 @@ impl FcLink {
 
     /// The latest telemetry.
     pub fn telemetry(&self) -> Telemetry {
-        *self.telemetry.lock().unwrap_or_else(|e| e.into_inner())
+        *self.telemetry.lock()
     }
 
     /// How long ago the last `LOCAL_POSITION_NED` arrived, if one did.
     pub fn position_age(&self) -> Option<Duration> {
-        self.position_at
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .map(|t| t.elapsed())
+        self.position_at.lock().map(|t| t.elapsed())
     }
 
     /// Where commands go: the autopilot's system and component.
     pub fn target(&self) -> Target {
-        *self.target.lock().unwrap_or_else(|e| e.into_inner())
+        *self.target.lock()
     }
 
     /// Waits up to `patience` for the autopilot's first heartbeat.
@@ -234,23 +232,18 @@ fn receive(connection: &Connection, shared: &Received, stop: &AtomicBool) {
                         if let (true, Ok(system)) =
                             (from_autopilot(h), u8::try_from(header.system_id))
                         {
-                            *shared.target.lock().unwrap_or_else(|e| e.into_inner()) = Target {
+                            *shared.target.lock() = Target {
                                 system,
                                 component: header.component_id,
                             };
                         }
                     }
                     MavMessage::LOCAL_POSITION_NED(_) => {
-                        *shared.position_at.lock().unwrap_or_else(|e| e.into_inner()) =
-                            Some(Instant::now());
+                        *shared.position_at.lock() = Some(Instant::now());
                     }
                     _ => {}
                 }
-                shared
-                    .telemetry
-                    .lock()
-                    .unwrap_or_else(|e| e.into_inner())
-                    .apply(&msg);
+                shared.telemetry.lock().apply(&msg);
             }
             Err(MessageReadError::Io(e))
                 if matches!(

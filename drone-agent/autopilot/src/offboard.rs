@@ -14,7 +14,6 @@ use super::modes::{Autopilot, FlightMode, Target};
 use super::navigator::{Action, End, NavConfig, Navigator, Phase, Vehicle};
 use super::safety::{Profile, SafetyLimits, SafetyRelay};
 use super::AutopilotError;
-use crate::stop::Stop;
 use wildfix_geo::{Ned, Offset};
 
 /// PX4 leaves offboard when setpoints come slower than this.
@@ -109,9 +108,10 @@ impl OffboardConfig {
     }
 }
 
-/// Flies `mission` once the pilot arms; returns how it ended. On `stop` the vehicle is told
-/// to hold (whatever the phase: even a vehicle not yet armed by us may be flying) and
-/// [`End::Stopped`] is returned.
+/// Flies `mission` once the pilot arms; returns how it ended. Between ticks the loop waits in
+/// `sleep_until(next_tick)`, which returns `true` when the flight is to stop early (the
+/// agent's SIGINT/SIGTERM): then the vehicle is told to hold (whatever the phase: even a
+/// vehicle not yet armed by us may be flying) and [`End::Stopped`] is returned.
 ///
 /// # Errors
 /// [`AutopilotError::Safety`] when the relay stopped the flight (after commanding hold/land),
@@ -121,7 +121,7 @@ pub fn run(
     link: &FcLink,
     mission: Vec<Offset>,
     config: &OffboardConfig,
-    stop: &Stop,
+    mut sleep_until: impl FnMut(Instant) -> bool,
 ) -> Result<End, AutopilotError> {
     let mut nav = Navigator::new(config.nav_config()?, mission);
     let heartbeat = link.wait_for_heartbeat(config.heartbeat_patience)?;
@@ -172,7 +172,7 @@ pub fn run(
             }
         }
         next += config.tick();
-        if stop.sleep_until(next) {
+        if sleep_until(next) {
             tracing::warn!("offboard: stopped by a signal; commanding hold");
             command_mode(link, config, FlightMode::Hold);
             return Ok(End::Stopped);

@@ -1,13 +1,38 @@
-//! Zenoh session settings shared by the drone agent and the edge server, so both ends build
-//! their `zenoh::Config` the same way from a handful of options.
+//! # wildfix network settings
+//!
+//! Zenoh session settings shared by the drone agent, the edge server and the tests, so every
+//! end builds its `zenoh::Config` the same way from a handful of options ([`ZenohOptions`],
+//! with mutual TLS from [`TlsFiles`]), and the binaries' common logging ([`init_logging`]).
 
+#![warn(missing_docs)]
+
+use std::fmt;
 use std::path::{Path, PathBuf};
+use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 use wildfix_protocol::MAX_FRAME_BYTES;
 use zenoh::{Session, Wait};
 
-use crate::AgentError;
+/// A session that cannot be configured or opened.
+#[derive(Debug, thiserror::Error)]
+pub enum NetError {
+    /// Zenoh refused a setting or could not open the session.
+    #[error("zenoh: {what}: {source}")]
+    Zenoh {
+        /// What was being done.
+        what: &'static str,
+        /// Zenoh's error.
+        #[source]
+        source: zenoh::Error,
+    },
+    /// A TLS file that cannot be read, or a clear-text endpoint next to certificates.
+    #[error("invalid option: {0}")]
+    Invalid(String),
+    /// No loopback port could be bound.
+    #[error("127.0.0.1:0: {0}")]
+    Loopback(#[source] std::io::Error),
+}
 
 /// Largest message any session of the project reassembles from fragments
 /// (`transport/link/rx/max_message_size`; Zenoh's default is 1 GiB): the largest wire message,
@@ -19,7 +44,7 @@ use crate::AgentError;
 pub const MAX_MESSAGE_BYTES: usize = MAX_FRAME_BYTES + 64 * 1024;
 
 /// Zenoh role of a session.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Mode {
     /// Talks directly to the peers it connects to or that connect to it; retries its
@@ -33,12 +58,33 @@ pub enum Mode {
 }
 
 impl Mode {
-    fn as_str(self) -> &'static str {
+    const ALL: [Self; 3] = [Self::Peer, Self::Client, Self::Router];
+
+    /// The name Zenoh's configuration, the session files and the command lines use.
+    pub fn as_str(self) -> &'static str {
         match self {
             Self::Peer => "peer",
             Self::Client => "client",
             Self::Router => "router",
         }
+    }
+}
+
+impl fmt::Display for Mode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// Parses `peer`, `client` or `router` (a `--mode` argument).
+impl FromStr for Mode {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::ALL
+            .into_iter()
+            .find(|m| m.as_str() == s)
+            .ok_or_else(|| format!("unknown Zenoh mode {s:?}: peer, client or router"))
     }
 }
 
@@ -92,15 +138,15 @@ impl TlsFiles {
     /// as a failed handshake.
     ///
     /// # Errors
-    /// [`AgentError::Invalid`] naming the file, what it is for and why it cannot be read.
-    pub fn check_readable(&self) -> Result<(), AgentError> {
+    /// [`NetError::Invalid`] naming the file, what it is for and why it cannot be read.
+    pub fn check_readable(&self) -> Result<(), NetError> {
         for (what, path) in [
             ("CA certificate", &self.root_ca),
             ("certificate", &self.cert),
             ("private key", &self.key),
         ] {
             std::fs::File::open(path)
-                .map_err(|e| AgentError::Invalid(format!("TLS {what} {}: {e}", path.display())))?;
+                .map_err(|e| NetError::Invalid(format!("TLS {what} {}: {e}", path.display())))?;
         }
         Ok(())
     }
@@ -124,15 +170,15 @@ impl ZenohOptions {
     /// The Zenoh configuration these options describe.
     ///
     /// # Errors
-    /// [`AgentError::Zenoh`] when Zenoh refuses a value (e.g. a malformed endpoint);
-    /// [`AgentError::Invalid`] when a TLS file cannot be read or, with `tls`, an endpoint is
+    /// [`NetError::Zenoh`] when Zenoh refuses a value (e.g. a malformed endpoint);
+    /// [`NetError::Invalid`] when a TLS file cannot be read or, with `tls`, an endpoint is
     /// not `tls/`.
-    pub fn to_config(&self) -> Result<zenoh::Config, AgentError> {
+    pub fn to_config(&self) -> Result<zenoh::Config, NetError> {
         let mut config = zenoh::Config::default();
         let mut set = |key: &str, value: String| {
             config
                 .insert_json5(key, &value)
-                .map_err(|source| AgentError::Zenoh {
+                .map_err(|source| NetError::Zenoh {
                     what: "invalid session option",
                     source,
                 })
@@ -166,7 +212,7 @@ impl ZenohOptions {
                 .chain(&self.connect)
                 .find(|e| !e.starts_with("tls/"))
             {
-                return Err(AgentError::Invalid(format!(
+                return Err(NetError::Invalid(format!(
                     "endpoint {plain} is not tls/ although TLS certificates are set"
                 )));
             }
@@ -189,13 +235,14 @@ impl ZenohOptions {
     /// Opens a session with these options.
     ///
     /// # Errors
-    /// [`AgentError::Zenoh`] when the configuration is refused or the session cannot open
-    /// (a listen endpoint already in use; in client mode, nothing to connect to).
-    pub fn open(&self) -> Result<Session, AgentError> {
+    /// [`NetError::Zenoh`] when the configuration is refused or the session cannot open
+    /// (a listen endpoint already in use; in client mode, nothing to connect to);
+    /// [`NetError::Invalid`] as in [`Self::to_config`].
+    pub fn open(&self) -> Result<Session, NetError> {
         let config = self.to_config()?;
         zenoh::open(config)
             .wait()
-            .map_err(|source| AgentError::Zenoh {
+            .map_err(|source| NetError::Zenoh {
                 what: "cannot open session",
                 source,
             })
@@ -206,22 +253,19 @@ impl ZenohOptions {
 /// and tests (the OS picks the port; another process could take it before it is used).
 ///
 /// # Errors
-/// [`AgentError::Io`] when no loopback port can be bound.
-pub fn free_loopback_endpoint() -> Result<String, AgentError> {
+/// [`NetError::Loopback`] when no loopback port can be bound.
+pub fn free_loopback_endpoint() -> Result<String, NetError> {
     let listener = std::net::TcpListener::bind(("127.0.0.1", 0))
         .and_then(|l| l.local_addr())
-        .map_err(|source| AgentError::Io {
-            path: "127.0.0.1:0".into(),
-            source,
-        })?;
+        .map_err(NetError::Loopback)?;
     Ok(format!("tcp/127.0.0.1:{}", listener.port()))
 }
 
 /// [`free_loopback_endpoint`] as a `tls/` endpoint, for secured loopback tests.
 ///
 /// # Errors
-/// [`AgentError::Io`] when no loopback port can be bound.
-pub fn free_loopback_tls_endpoint() -> Result<String, AgentError> {
+/// [`NetError::Loopback`] when no loopback port can be bound.
+pub fn free_loopback_tls_endpoint() -> Result<String, NetError> {
     free_loopback_endpoint().map(|e| e.replacen("tcp/", "tls/", 1))
 }
 
@@ -249,6 +293,17 @@ pub fn init_logging() {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn modes_round_trip_their_names() {
+        for mode in Mode::ALL {
+            assert_eq!(mode.to_string().parse::<Mode>(), Ok(mode));
+        }
+        assert!("server"
+            .parse::<Mode>()
+            .unwrap_err()
+            .contains("peer, client or router"));
+    }
 
     #[test]
     fn builds_config_and_rejects_bad_endpoints() {
