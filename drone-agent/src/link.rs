@@ -5,8 +5,10 @@
 //! silent coordinator never leaves the drone without a route.
 
 use std::collections::HashSet;
-use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
+
+use parking_lot::Mutex;
 
 use wildfix_protocol::{
     decode_assignment, decode_fix, encode, keys, Assignment, DroneId, Fix, Frame, WorkerId,
@@ -51,24 +53,24 @@ pub struct Routing {
     live_workers: Mutex<HashSet<WorkerId>>,
 }
 
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(PoisonError::into_inner)
-}
-
 impl Routing {
     /// The frame rate the coordinator granted, if it has spoken.
     pub fn granted_rate_hz(&self) -> Option<f64> {
-        lock(&self.assignment)
+        self.assignment
+            .lock()
             .as_ref()
             .map(|a| f64::from(a.max_frame_rate_hz))
     }
 
     /// The worker frames go to now: the assigned one, while its liveliness token is up.
     pub fn worker(&self) -> Option<WorkerId> {
-        let assigned = lock(&self.assignment)
+        let assigned = self
+            .assignment
+            .lock()
             .as_ref()
             .and_then(|a| a.worker_id.clone())?;
-        lock(&self.live_workers)
+        self.live_workers
+            .lock()
             .contains(&assigned)
             .then_some(assigned)
     }
@@ -84,7 +86,7 @@ impl Routing {
     fn assigned(&self, sample: &Sample, drone: &DroneId) {
         match decode_assignment(&sample.payload().to_bytes()) {
             Ok(a) if &a.drone_id == drone => {
-                let mut current = lock(&self.assignment);
+                let mut current = self.assignment.lock();
                 if current.as_ref() != Some(&a) {
                     tracing::info!(
                         "{drone}: assigned to {} at {:.2} Hz",
@@ -101,7 +103,7 @@ impl Routing {
 
     fn worker_token(&self, sample: &Sample) {
         if let Ok((worker, _)) = keys::parse_edge_key(sample.key_expr().as_str()) {
-            let mut live = lock(&self.live_workers);
+            let mut live = self.live_workers.lock();
             if sample.kind() == SampleKind::Put {
                 live.insert(worker);
             } else {

@@ -5,8 +5,9 @@
 //! then finds its usage decayed and goes first.
 
 use std::collections::{HashMap, VecDeque};
-use std::sync::{Condvar, Mutex, MutexGuard, PoisonError};
 use std::time::{Duration, Instant};
+
+use parking_lot::{Condvar, Mutex};
 
 use wildfix_protocol::DroneId;
 
@@ -80,16 +81,12 @@ impl<T> FairQueue<T> {
         }
     }
 
-    fn lock(&self) -> MutexGuard<'_, State<T>> {
-        self.state.lock().unwrap_or_else(PoisonError::into_inner)
-    }
-
     /// Adds `item` of `drone`. At its own bound the drone's oldest item makes way; at the
     /// total bound the newcomer is not refused: the drone with the most queued (then the most
     /// recent usage) gives up its oldest.
     pub fn push(&self, drone: &DroneId, item: T) -> Admitted<T> {
         let now = Instant::now();
-        let mut state = self.lock();
+        let mut state = self.state.lock();
         let half_life = self.half_life;
         if !state.drones.contains_key(drone) {
             // Drones with nothing queued or running and no usage left are forgotten.
@@ -150,7 +147,7 @@ impl<T> FairQueue<T> {
     /// running (a drone's frames are localized one at a time, so a second engine thread would
     /// only wait for the first). Report its engine time with [`FairQueue::finished`].
     pub fn pop(&self) -> Option<T> {
-        let mut state = self.lock();
+        let mut state = self.state.lock();
         loop {
             if let Some(item) = self.take_next(&mut state) {
                 return Some(item);
@@ -158,10 +155,7 @@ impl<T> FairQueue<T> {
             if state.closed {
                 return None;
             }
-            state = self
-                .ready
-                .wait(state)
-                .unwrap_or_else(PoisonError::into_inner);
+            self.ready.wait(&mut state);
         }
     }
 
@@ -192,7 +186,7 @@ impl<T> FairQueue<T> {
     /// An engine thread is done with an item of `drone` it popped, after `engine_time`.
     pub fn finished(&self, drone: &DroneId, engine_time: Duration) {
         let now = Instant::now();
-        let mut state = self.lock();
+        let mut state = self.state.lock();
         if let Some(d) = state.drones.get_mut(drone) {
             d.running = d.running.saturating_sub(1);
             d.usage = Usage {
@@ -204,12 +198,12 @@ impl<T> FairQueue<T> {
 
     /// Items waiting now.
     pub fn len(&self) -> usize {
-        self.lock().len
+        self.state.lock().len
     }
 
     /// Wakes every waiting consumer; they get what is left, then `None`.
     pub fn close(&self) {
-        self.lock().closed = true;
+        self.state.lock().closed = true;
         self.ready.notify_all();
     }
 }

@@ -14,10 +14,13 @@ use std::collections::{HashMap, VecDeque};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
-use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
+use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+// A panicking engine call is caught; the locks it held do not poison and still guard
+// consistent data.
+use parking_lot::Mutex;
 use wildfix_engine::localizer::Localizer;
 use wildfix_engine::tracking::{Tracker, TrackerParams};
 use wildfix_protocol::{
@@ -118,11 +121,6 @@ struct Shared {
     token: Mutex<Option<LivelinessToken>>,
 }
 
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    // A panicking engine call is caught; its poisoned lock still guards consistent data.
-    m.lock().unwrap_or_else(PoisonError::into_inner)
-}
-
 /// A running edge server. Stop it with [`EdgeServer::shutdown`] (dropping it does the same).
 pub struct EdgeServer {
     shared: Arc<Shared>,
@@ -200,7 +198,9 @@ impl EdgeServer {
                 .callback(
                     move |s: Sample| match decode_assignment(&s.payload().to_bytes()) {
                         Ok(a) => {
-                            lock(&grants).grant(&a.drone_id, a.max_frame_rate_hz, Instant::now())
+                            grants
+                                .lock()
+                                .grant(&a.drone_id, a.max_frame_rate_hz, Instant::now())
                         }
                         Err(e) => tracing::warn!("ignored assignment on {}: {e}", s.key_expr()),
                     },
@@ -302,7 +302,7 @@ impl EdgeServer {
             return;
         }
         // The liveliness token goes first, so drones stop counting on this edge at once.
-        if let Some(token) = lock(&self.shared.token).take() {
+        if let Some(token) = self.shared.token.lock().take() {
             if let Err(e) = token.undeclare().wait() {
                 tracing::warn!("liveliness token not undeclared: {e}");
             }
@@ -338,7 +338,7 @@ struct StatusSource {
 impl StatusSource {
     fn status(&self) -> EdgeStatus {
         let (processed, latency_ms, engine_mean_ms) = {
-            let stats = lock(&self.shared.stats);
+            let stats = self.shared.stats.lock();
             let sorted = |w: &VecDeque<u64>| {
                 let mut v: Vec<u64> = w.iter().copied().collect();
                 v.sort_unstable();
@@ -357,7 +357,7 @@ impl StatusSource {
         };
         let now = Instant::now();
         let frames_per_s = {
-            let mut last = lock(&self.last);
+            let mut last = self.last.lock();
             let dt = now.duration_since(last.0).as_secs_f64();
             let rate = if dt > 0.0 {
                 (processed - last.1) as f64 / dt
@@ -375,15 +375,18 @@ impl StatusSource {
         } else {
             threads * UNMEASURED_FPS_PER_THREAD
         });
-        let mut drones: Vec<DroneId> = lock(&self.shared.tracks)
+        let mut drones: Vec<DroneId> = self
+            .shared
+            .tracks
+            .lock()
             .iter()
-            .filter(|(_, t)| now.duration_since(*lock(&t.last_seen)) < DRONE_ACTIVE)
+            .filter(|(_, t)| now.duration_since(*t.last_seen.lock()) < DRONE_ACTIVE)
             .map(|(id, _)| id.clone())
             .collect();
         drones.sort_unstable_by(|a, b| a.as_str().cmp(b.as_str()));
         drones.truncate(MAX_LISTED_DRONES);
         let clocks = {
-            let mut clocks = lock(&self.shared.clocks);
+            let mut clocks = self.shared.clocks.lock();
             clocks.forget_idle(now, DRONE_IDLE);
             drones
                 .iter()
@@ -476,7 +479,7 @@ fn admit(shared: &Shared, query: Query) {
         return;
     };
     let drone = frame.drone_id.clone();
-    lock(&shared.clocks).sample(
+    shared.clocks.lock().sample(
         &drone,
         frame
             .capture_time_us
@@ -488,7 +491,7 @@ fn admit(shared: &Shared, query: Query) {
     // once, at no engine cost.
     let refusal = if age(&frame, received) > shared.stale_after {
         Some(DropReason::Stale)
-    } else if lock(&shared.grants).over_grant(&drone, received).is_some() {
+    } else if shared.grants.lock().over_grant(&drone, received).is_some() {
         Some(DropReason::OverRate)
     } else {
         None
@@ -552,10 +555,10 @@ fn coverage(localizer: &Localizer) -> GeoBox {
 fn work(shared: &Shared, index: usize) {
     while let Some(job) = shared.queue.pop() {
         let start = Instant::now();
-        *lock(&shared.busy_since[index]) = Some(start);
+        *shared.busy_since[index].lock() = Some(start);
         let drone = job.frame.drone_id.clone();
         let fix = process(shared, job.frame, job.received);
-        *lock(&shared.busy_since[index]) = None;
+        *shared.busy_since[index].lock() = None;
         shared.queue.finished(&drone, start.elapsed());
         answer(shared, &job.query, &fix);
     }
@@ -570,8 +573,8 @@ fn watch(shared: &Shared, key: &str, limit: Duration, stop: &Receiver<()>) {
         let stuck = shared
             .busy_since
             .iter()
-            .any(|b| lock(b).is_some_and(|t| now.duration_since(t) > limit));
-        let mut token = lock(&shared.token);
+            .any(|b| b.lock().is_some_and(|t| now.duration_since(t) > limit));
+        let mut token = shared.token.lock();
         // Shutdown takes the token under this lock after raising the flag: never re-declared.
         if shared.stopping.load(Ordering::SeqCst) {
             return;
@@ -613,7 +616,7 @@ fn process(shared: &Shared, frame: Frame, received: Instant) -> Fix {
     let track = track_of(shared, &drone_id);
     let request = convert::photo_request(frame);
     let localized = catch_unwind(AssertUnwindSafe(|| {
-        let mut tracker = lock(&track.tracker);
+        let mut tracker = track.tracker.lock();
         let outcome = tracker.localize(&shared.localizer, &request, t);
         let velocity = outcome.result.is_ok().then(|| tracker.velocity()).flatten();
         let status = convert::sanitized(convert::fix_status(&outcome, velocity));
@@ -634,7 +637,7 @@ fn process(shared: &Shared, frame: Frame, received: Instant) -> Fix {
     };
     let total = received.elapsed();
     {
-        let mut stats = lock(&shared.stats);
+        let mut stats = shared.stats.lock();
         stats.processed += 1;
         record(&mut stats.latencies_us, total);
         record(&mut stats.engine_us, total.saturating_sub(queued));
@@ -650,8 +653,8 @@ fn process(shared: &Shared, frame: Frame, received: Instant) -> Fix {
 /// The drone's track, created on its first frame; tracks idle for long are forgotten.
 fn track_of(shared: &Shared, drone: &DroneId) -> Arc<Track> {
     let now = Instant::now();
-    let mut tracks = lock(&shared.tracks);
-    tracks.retain(|_, t| now.duration_since(*lock(&t.last_seen)) < DRONE_IDLE);
+    let mut tracks = shared.tracks.lock();
+    tracks.retain(|_, t| now.duration_since(*t.last_seen.lock()) < DRONE_IDLE);
     let track = tracks
         .entry(drone.clone())
         .or_insert_with(|| {
@@ -661,7 +664,7 @@ fn track_of(shared: &Shared, drone: &DroneId) -> Arc<Track> {
             })
         })
         .clone();
-    *lock(&track.last_seen) = now;
+    *track.last_seen.lock() = now;
     track
 }
 

@@ -21,6 +21,13 @@ use wildfix_net::ZenohOptions;
 use wildfix_protocol::{DroneId, WorkerId};
 use zenoh::{Session, Wait};
 
+/// One test of a test binary at a time: they time message rates and timeouts on a small
+/// machine. A failed test does not block the next (parking_lot locks do not poison).
+pub fn serial() -> parking_lot::MutexGuard<'static, ()> {
+    static LOCK: parking_lot::Mutex<()> = parking_lot::Mutex::new(());
+    LOCK.lock()
+}
+
 /// The repository root.
 pub fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")

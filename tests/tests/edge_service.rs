@@ -2,7 +2,7 @@
 //! the real drone agent; no mocks. They run one at a time (they share two CPU cores).
 
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard, OnceLock};
+use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
 use tempfile::TempDir;
@@ -27,7 +27,7 @@ use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
 use tests::{
-    agent_config, client_options, edge_config, sample_flight, sample_localizer, wait_tokens,
+    agent_config, client_options, edge_config, sample_flight, sample_localizer, serial, wait_tokens,
 };
 use wildfix_geo::UnixMicros;
 
@@ -56,12 +56,6 @@ fn fixture() -> &'static Fixture {
             localizer: Arc::new(localizer),
         }
     })
-}
-
-/// One test at a time: they measure timeouts on a small machine.
-fn serial() -> MutexGuard<'static, ()> {
-    static LOCK: Mutex<()> = Mutex::new(());
-    LOCK.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 fn start_edge(endpoint: &str, worker: &str) -> EdgeServer {

@@ -5,7 +5,7 @@
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::{mpsc, Arc, Mutex, MutexGuard, OnceLock};
+use std::sync::{mpsc, Arc, OnceLock};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
@@ -31,7 +31,9 @@ use wildfix_geo::Offset;
 use wildfix_net::free_loopback_endpoint;
 use wildfix_protocol::Metres;
 
-use tests::{agent_config, edge_config, repo_root, sample_flight, sample_localizer, with_exif};
+use tests::{
+    agent_config, edge_config, repo_root, sample_flight, sample_localizer, serial, with_exif,
+};
 use wildfix_geo::UnixMicros;
 
 /// Simulated frames, plus a blank one (edge no-fix) and a corrupt one (not sent).
@@ -55,12 +57,6 @@ fn free_udp_port() -> u16 {
         .and_then(|s| s.local_addr())
         .expect("free UDP port")
         .port()
-}
-
-/// One test at a time: they time message rates on a 2-core machine.
-fn serial() -> MutexGuard<'static, ()> {
-    static LOCK: Mutex<()> = Mutex::new(());
-    LOCK.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// A child process killed on drop (by its own handle).

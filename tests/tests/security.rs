@@ -9,7 +9,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::{Arc, Mutex, MutexGuard, OnceLock};
+use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
 use tempfile::TempDir;
@@ -27,7 +27,7 @@ use zenoh::pubsub::Subscriber;
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
-use tests::{repo_root, sample_flight, sample_localizer, wait_tokens};
+use tests::{repo_root, sample_flight, sample_localizer, serial, wait_tokens};
 
 const DRONES: [&str; 2] = ["d1", "d2"];
 const WORKER: &str = "w1";
@@ -74,11 +74,6 @@ fn fixture() -> &'static Fixture {
             localizer: Arc::new(localizer),
         }
     })
-}
-
-fn serial() -> MutexGuard<'static, ()> {
-    static LOCK: Mutex<()> = Mutex::new(());
-    LOCK.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 fn drone(name: &str) -> DroneId {

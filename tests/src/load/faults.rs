@@ -2,9 +2,10 @@
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use parking_lot::Mutex;
 use serde_json::{json, Value};
 use wildfix_agent::rows::FrameRow;
 use wildfix_agent::source::Capture;
@@ -15,7 +16,7 @@ use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
 use super::nodes::Site;
-use super::{lock, LoadConfig};
+use super::LoadConfig;
 use crate::{percentile, wait_tokens};
 use wildfix_geo::UnixMicros;
 
@@ -94,14 +95,14 @@ pub(super) struct AssignmentLog {
 impl AssignmentLog {
     pub(super) fn record(&self, s: &Sample) {
         if let Ok(a) = decode_assignment(&s.payload().to_bytes()) {
-            lock(&self.seen).push((Instant::now(), a));
+            self.seen.lock().push((Instant::now(), a));
         }
     }
 
     /// Each drone's latest worker before `t`.
     fn workers_at(&self, t: Instant) -> BTreeMap<DroneId, Option<WorkerId>> {
         let mut out = BTreeMap::new();
-        for (at, a) in lock(&self.seen).iter().filter(|(at, _)| *at <= t) {
+        for (at, a) in self.seen.lock().iter().filter(|(at, _)| *at <= t) {
             let _ = at;
             out.insert(a.drone_id.clone(), a.worker_id.clone());
         }
@@ -111,7 +112,7 @@ impl AssignmentLog {
     /// How often a drone was told a worker other than the one it had.
     pub(super) fn moves(&self) -> usize {
         let mut last: BTreeMap<&DroneId, &WorkerId> = BTreeMap::new();
-        let seen = lock(&self.seen);
+        let seen = self.seen.lock();
         let mut moves = 0;
         for (_, a) in seen.iter() {
             if let Some(w) = &a.worker_id {
@@ -125,7 +126,8 @@ impl AssignmentLog {
 
     /// When `drone` was first told a worker other than `from` (and not "any") after `t`.
     fn moved_after(&self, drone: &DroneId, from: &WorkerId, t: Instant) -> Option<Instant> {
-        lock(&self.seen)
+        self.seen
+            .lock()
             .iter()
             .find(|(at, a)| {
                 *at > t && &a.drone_id == drone && a.worker_id.as_ref().is_some_and(|w| w != from)
