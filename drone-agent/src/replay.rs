@@ -2,22 +2,22 @@
 //! queue that a sender drains towards the edge. Capture never waits for the network: when the
 //! queue is full the oldest frame makes way for the newest, and is reported as dropped.
 
+use parking_lot::{Condvar, Mutex};
 use std::collections::VecDeque;
 use std::sync::mpsc;
-use std::sync::{Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 use wildfix_geo::LatLon;
 use wildfix_protocol::{DroneId, Frame};
 
 use crate::link::{EdgeLink, Routing};
-use crate::net::ZenohOptions;
 use crate::prepare::{build_frame, DEFAULT_MAX_BYTES};
 use crate::rows::FrameRow;
 use crate::source::Capture;
 use crate::stop::Stop;
 use crate::AgentError;
 use wildfix_geo::UnixMicros;
+use wildfix_net::ZenohOptions;
 
 /// When frames are captured.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -113,7 +113,7 @@ struct Queue {
 impl Queue {
     /// Adds a frame, returning the one it pushed out when full.
     fn push(&self, pending: Pending, bound: usize) -> Option<Pending> {
-        let mut state = self.state.lock().unwrap_or_else(|e| e.into_inner());
+        let mut state = self.state.lock();
         let evicted = if state.0.len() >= bound {
             state.0.pop_front()
         } else {
@@ -125,13 +125,13 @@ impl Queue {
     }
 
     fn close(&self) {
-        self.state.lock().unwrap_or_else(|e| e.into_inner()).1 = true;
+        self.state.lock().1 = true;
         self.ready.notify_all();
     }
 
     /// The oldest frame, waiting for one; `None` once closed and empty.
     fn pop(&self) -> Option<Pending> {
-        let mut state = self.state.lock().unwrap_or_else(|e| e.into_inner());
+        let mut state = self.state.lock();
         loop {
             if let Some(p) = state.0.pop_front() {
                 return Some(p);
@@ -139,7 +139,7 @@ impl Queue {
             if state.1 {
                 return None;
             }
-            state = self.ready.wait(state).unwrap_or_else(|e| e.into_inner());
+            self.ready.wait(&mut state);
         }
     }
 }

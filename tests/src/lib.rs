@@ -8,7 +8,6 @@ pub mod load;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use wildfix_agent::net::ZenohOptions;
 use wildfix_agent::replay::{Pacing, ReplayConfig};
 use wildfix_agent::source::{self, Capture};
 use wildfix_dataset::PathPolicy;
@@ -18,8 +17,16 @@ use wildfix_engine::localizer::Localizer;
 use wildfix_engine::map::Map;
 use wildfix_engine::simulate::{self, SimConfig, SimPhoto, METADATA_FILE};
 use wildfix_engine::EngineError;
+use wildfix_net::ZenohOptions;
 use wildfix_protocol::{DroneId, WorkerId};
 use zenoh::{Session, Wait};
+
+/// One test of a test binary at a time: they time message rates and timeouts on a small
+/// machine. A failed test does not block the next (parking_lot locks do not poison).
+pub fn serial() -> parking_lot::MutexGuard<'static, ()> {
+    static LOCK: parking_lot::Mutex<()> = parking_lot::Mutex::new(());
+    LOCK.lock()
+}
 
 /// The repository root.
 pub fn repo_root() -> PathBuf {

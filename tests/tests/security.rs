@@ -9,11 +9,10 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::{Arc, Mutex, MutexGuard, OnceLock};
+use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
 use tempfile::TempDir;
-use wildfix_agent::net::{free_loopback_tls_endpoint, Mode, TlsFiles, ZenohOptions};
 use wildfix_agent::prepare::{build_frame, DEFAULT_MAX_BYTES};
 use wildfix_agent::replay::{replay, Pacing, ReplayConfig};
 use wildfix_agent::source::Capture;
@@ -21,13 +20,14 @@ use wildfix_edge::config::ServiceConfig;
 use wildfix_edge::service::EdgeServer;
 use wildfix_edge::site::{self, Roster, SiteConfig};
 use wildfix_engine::localizer::Localizer;
+use wildfix_net::{free_loopback_tls_endpoint, Mode, TlsFiles, ZenohOptions};
 use wildfix_protocol::{decode_fix, decode_status, encode, keys, DroneId, Frame, WorkerId};
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
-use tests::{repo_root, sample_flight, sample_localizer, wait_tokens};
+use tests::{repo_root, sample_flight, sample_localizer, serial, wait_tokens};
 
 const DRONES: [&str; 2] = ["d1", "d2"];
 const WORKER: &str = "w1";
@@ -74,11 +74,6 @@ fn fixture() -> &'static Fixture {
             localizer: Arc::new(localizer),
         }
     })
-}
-
-fn serial() -> MutexGuard<'static, ()> {
-    static LOCK: Mutex<()> = Mutex::new(());
-    LOCK.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 fn drone(name: &str) -> DroneId {
@@ -721,7 +716,7 @@ fn a_100_mb_query_is_dropped_before_reassembly() {
     drop(site);
 
     // Straight to a worker listening on its own (edge-server serve's default topology).
-    let endpoint = wildfix_agent::net::free_loopback_endpoint().expect("port");
+    let endpoint = wildfix_net::free_loopback_endpoint().expect("port");
     let worker = EdgeServer::start(
         &tests::edge_config(&endpoint, WORKER),
         fixture().localizer.clone(),

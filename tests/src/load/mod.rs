@@ -14,11 +14,10 @@ mod summary;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, PoisonError};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
-use wildfix_agent::net::{free_loopback_endpoint, Mode, ZenohOptions};
 use wildfix_agent::replay::{replay, Pacing, ReplayConfig};
 use wildfix_agent::rows::FrameRow;
 use wildfix_agent::source::{self, Capture};
@@ -28,6 +27,7 @@ use wildfix_engine::engine::{self, ExtractorKind};
 use wildfix_engine::map::Map;
 use wildfix_engine::map_index::IndexParams;
 use wildfix_engine::simulate::{self, SimConfig, METADATA_FILE};
+use wildfix_net::{free_loopback_endpoint, Mode, ZenohOptions};
 use wildfix_protocol::{keys, DroneId};
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
@@ -128,10 +128,6 @@ impl LoadReport {
     pub fn to_json(&self) -> String {
         serde_json::to_string(self).unwrap_or_else(|e| format!("{{\"error\":\"{e}\"}}"))
     }
-}
-
-pub(super) fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
 /// The map.csv of each worker: the sample map, or with `split`, its tile columns (tiles with
