@@ -12,9 +12,9 @@ use wildfix_agent::source;
 use wildfix_engine::engine::{self, EngineConfig};
 use wildfix_engine::map::Map;
 use wildfix_engine::photo::PathPolicy;
-use wildfix_engine::simulate::{self, SimConfig, METADATA_FILE};
 use wildfix_engine::{onnx, report};
 use wildfix_protocol::DroneId;
+use wildfix_sim::{simulate, SimConfig, METADATA_FILE};
 
 use crate::config::ServiceConfig;
 use crate::service::EdgeServer;
@@ -67,7 +67,7 @@ pub fn run(
         out_of_map_fraction: 0.0,
         ..SimConfig::default()
     };
-    simulate::simulate(&map, &sim, &flight, |_| {})?;
+    simulate(&map, &sim, &flight, |_| {})?;
     let mut captures =
         source::load_wildnav(&flight.join(METADATA_FILE), None, PathPolicy::Confined)?;
     if let Some(real) = &options.real {

@@ -13,10 +13,10 @@ use wildfix_engine::map::Map;
 use wildfix_engine::map_index::IndexParams;
 use wildfix_engine::photo::{read_photo_metadata, PathPolicy};
 use wildfix_engine::report::{self, Summary};
-use wildfix_engine::simulate::{self, SimConfig};
 use wildfix_engine::EngineError;
 use wildfix_geo::Prior;
 use wildfix_geo::{LatLon, Metres};
+use wildfix_sim::{simulate, SimConfig};
 
 use wildfix_agent::net::{Mode, ZenohOptions};
 use wildfix_agent::replay::Pacing;
@@ -577,7 +577,7 @@ fn run(cli: Cli) -> Result<(), ServiceError> {
             let map = Map::from_csv(&map)?;
             std::fs::create_dir_all(&out).map_err(|e| EngineError::io(&out, e))?;
             let pb = bar(count as u64, "rendering");
-            let photos = simulate::simulate(&map, &cfg, &out, |done| pb.set_position(done as u64))?;
+            let photos = simulate(&map, &cfg, &out, |done| pb.set_position(done as u64))?;
             pb.finish();
             println!(
                 "wrote {} photos and photo_metadata.csv to {}",

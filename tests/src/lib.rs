@@ -16,9 +16,9 @@ use wildfix_engine::engine::{self, EngineConfig};
 use wildfix_engine::localizer::Localizer;
 use wildfix_engine::map::Map;
 use wildfix_engine::photo::PathPolicy;
-use wildfix_engine::simulate::{self, SimConfig, SimPhoto, METADATA_FILE};
 use wildfix_engine::EngineError;
 use wildfix_protocol::{DroneId, WorkerId};
+use wildfix_sim::{simulate, SimConfig, SimPhoto, METADATA_FILE};
 use zenoh::{Session, Wait};
 
 /// The repository root.
@@ -46,7 +46,7 @@ pub fn sample_flight(
     seed: u64,
 ) -> Result<(Vec<SimPhoto>, Vec<Capture>), Box<dyn std::error::Error>> {
     let map = Map::from_csv(&sample_map())?;
-    let sims = simulate::simulate(
+    let sims = simulate(
         &map,
         &SimConfig {
             count,

@@ -15,13 +15,13 @@ use wildfix_edge::config::ServiceConfig;
 use wildfix_edge::service::EdgeServer;
 use wildfix_engine::localizer::Localizer;
 use wildfix_engine::report::LOCALIZED_THRESHOLD_M;
-use wildfix_engine::simulate::SimPhoto;
 use wildfix_protocol::wire::MAGIC;
 use wildfix_protocol::{
     decode_fix, decode_status, encode, keys, Altitude, AltitudeSource, Assignment, Attitude,
     Degrees, DroneId, DropReason, Fix, FixStatus, Frame, MessageKind, Metres, WorkerId,
     MAX_FRAME_BYTES,
 };
+use wildfix_sim::SimPhoto;
 use zenoh::query::ConsolidationMode;
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};

@@ -12,10 +12,10 @@ use wildfix_engine::localizer::{Localizer, PhotoRequest};
 use wildfix_engine::map::Map;
 use wildfix_engine::photo::{read_photo_metadata, PhotoMeta};
 use wildfix_engine::report::ResultRow;
-use wildfix_engine::simulate::{self, SimConfig, SimPhoto};
 use wildfix_engine::{EngineError, NoFixReason};
 use wildfix_geo::Prior;
 use wildfix_geo::{LatLon, Metres};
+use wildfix_sim::{simulate, SimConfig, SimPhoto, METADATA_FILE};
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -45,12 +45,12 @@ fn localizer() -> &'static Localizer {
 fn flight(name: &str, cfg: SimConfig) -> (PathBuf, Vec<SimPhoto>) {
     let dir = tmp(name);
     let map = Map::from_csv(&sample_map()).unwrap();
-    let photos = simulate::simulate(&map, &cfg, &dir, |_| {}).unwrap();
+    let photos = simulate(&map, &cfg, &dir, |_| {}).unwrap();
     (dir, photos)
 }
 
 fn run(dir: &Path, options: BatchOptions) -> (Vec<PhotoMeta>, Vec<ResultRow>) {
-    let metas = read_photo_metadata(&dir.join(simulate::METADATA_FILE)).unwrap();
+    let metas = read_photo_metadata(&dir.join(METADATA_FILE)).unwrap();
     let rows = batch::run(localizer(), &metas, dir, options, |_| {});
     (metas, rows)
 }
@@ -361,7 +361,7 @@ fn template_baseline_runs_through_the_same_pipeline() {
         ..SimConfig::default()
     };
     let (dir, photos) = flight("template", cfg);
-    let metas = read_photo_metadata(&dir.join(simulate::METADATA_FILE)).unwrap();
+    let metas = read_photo_metadata(&dir.join(METADATA_FILE)).unwrap();
     let rows = batch::run(&template, &metas, &dir, BatchOptions::default(), |_| {});
     assert_eq!(rows.len(), photos.len());
     // The baseline may miss photos, but every answer is a fix or a reasoned no-fix, and its

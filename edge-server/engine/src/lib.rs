@@ -11,7 +11,8 @@
 //! [`geometry`] (RANSAC homography, shape checks) -> [`localizer`] (checks, point below the
 //! drone through [`camera`], lat/lon through [`map`]'s georeference, error and confidence,
 //! ending in an [`outcome`]) -> [`tracking`] (previous fix as the next prior).
-//! [`simulate`] renders test flights with truth; [`report`] writes results and plots.
+//! [`report`] writes results and plots; the `wildfix-sim` crate renders test flights with
+//! truth from a [`map::Map`].
 
 pub mod batch;
 pub mod camera;
@@ -28,7 +29,6 @@ pub mod onnx;
 pub mod outcome;
 pub mod photo;
 pub mod report;
-pub mod simulate;
 pub mod template;
 pub mod tracking;
 

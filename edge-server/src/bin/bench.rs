@@ -16,10 +16,10 @@ use wildfix_engine::map_index::{IndexParams, MapIndex};
 use wildfix_engine::method::DeepFeatures;
 use wildfix_engine::photo::read_photo_metadata;
 use wildfix_engine::report::{ResultRow, Summary};
-use wildfix_engine::simulate::{self, SimConfig};
 use wildfix_engine::{EngineError, Outcome, StageTimes};
 use wildfix_geo::Prior;
 use wildfix_geo::{EastNorth, Metres};
+use wildfix_sim::{simulate, SimConfig, METADATA_FILE};
 
 #[derive(Parser)]
 struct Args {
@@ -171,8 +171,8 @@ fn main() -> Result<(), EngineError> {
         seed: args.seed,
         ..SimConfig::default()
     };
-    let sims = simulate::simulate(&map, &cfg, &dir, |_| {})?;
-    let metas = read_photo_metadata(&dir.join(simulate::METADATA_FILE))?;
+    let sims = simulate(&map, &cfg, &dir, |_| {})?;
+    let metas = read_photo_metadata(&dir.join(METADATA_FILE))?;
     let localizable = sims.iter().filter(|s| s.localizable).count();
     println!("simulated {} photos ({localizable} localizable) with heading bias {} deg, altitude error up to {:.0}%", sims.len(), cfg.heading_bias_deg, cfg.altitude_error_frac * 100.0);
 

@@ -27,8 +27,8 @@ use wildfix_engine::engine::{self, ExtractorKind};
 use wildfix_engine::map::Map;
 use wildfix_engine::map_index::IndexParams;
 use wildfix_engine::photo::PathPolicy;
-use wildfix_engine::simulate::{self, SimConfig, METADATA_FILE};
 use wildfix_protocol::{keys, DroneId};
+use wildfix_sim::{simulate, SimConfig, METADATA_FILE};
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
@@ -210,7 +210,7 @@ fn prepare(config: &LoadConfig) -> Result<(Vec<PathBuf>, Vec<Vec<Capture>>), Box
     for k in 0..FLIGHTS.min(config.drones.max(1)) {
         let out = dir.join(format!("flight{k}"));
         std::fs::create_dir_all(&out)?;
-        simulate::simulate(
+        simulate(
             &map,
             &SimConfig {
                 count: frames,

@@ -1,0 +1,60 @@
+//! Fixtures of the unit tests: a small synthetic map and a quick configuration.
+
+use std::path::PathBuf;
+
+use image::{Rgb, RgbImage};
+use wildfix_engine::map::Map;
+use wildfix_geo::Heading;
+
+use crate::SimConfig;
+
+pub(crate) fn tmpdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("wildfix-sim-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Two ~111 m square tiles side by side at 0.5 m/px: a colour gradient (west) and a
+/// texture (east).
+pub(crate) fn synthetic_map(name: &str) -> Map {
+    let d = tmpdir(name);
+    RgbImage::from_fn(222, 222, |x, y| Rgb([x as u8, y as u8, 90]))
+        .save(d.join("a.png"))
+        .unwrap();
+    RgbImage::from_fn(222, 222, |x, y| {
+        let (fx, fy) = (f64::from(x), f64::from(y));
+        Rgb([
+            (128.0 + 100.0 * (fx / 7.0).sin()) as u8,
+            (128.0 + 100.0 * (fy / 5.0 + fx / 11.0).sin()) as u8,
+            if (x / 16 + y / 16) % 2 == 0 { 40 } else { 210 },
+        ])
+    })
+    .save(d.join("b.png"))
+    .unwrap();
+    std::fs::write(
+        d.join("map.csv"),
+        "Filename,Top_left_lat,Top_left_lon,Bottom_right_lat,Bottom_right_long\n\
+         a.png,60.0010,22.0000,60.0000,22.0020\nb.png,60.0010,22.0020,60.0000,22.0040\n",
+    )
+    .unwrap();
+    Map::from_csv(&d.join("map.csv")).unwrap()
+}
+
+pub(crate) fn small_config() -> SimConfig {
+    SimConfig {
+        count: 8,
+        width: 48,
+        height: 36,
+        hfov_deg: 60.0,
+        altitude_m: 40.0,
+        altitude_jitter_m: 2.0,
+        render_gsd_m: 0.5,
+        out_of_map_fraction: 0.5,
+        ..SimConfig::default()
+    }
+}
+
+pub(crate) fn heading(deg: f64) -> Heading {
+    Heading::from_degrees(deg).unwrap()
+}
