@@ -4,6 +4,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
 
+use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -53,7 +54,7 @@ enum Command {
         #[command(flatten)]
         index: IndexArgs,
         /// Extractor the cache is for.
-        #[arg(long, value_enum, default_value_t)]
+        #[arg(long, value_parser = choice::<ExtractorKind>(), default_value_t)]
         extractor: ExtractorKind,
     },
     /// Localize every photo of a WildNav dataset and write results.csv.
@@ -270,16 +271,78 @@ struct LocalizeArgs {
     #[arg(long)]
     track: bool,
     /// Registration method.
-    #[arg(long, value_enum, default_value_t)]
+    #[arg(long, value_parser = choice::<MethodKind>(), default_value_t)]
     method: MethodKind,
     /// Keypoint extractor of the deep method.
-    #[arg(long, value_enum, default_value_t)]
+    #[arg(long, value_parser = choice::<ExtractorKind>(), default_value_t)]
     extractor: ExtractorKind,
     /// Descriptor matcher of the deep method.
-    #[arg(long, value_enum, default_value_t)]
+    #[arg(long, value_parser = choice::<MatcherKind>(), default_value_t)]
     matcher: MatcherKind,
     #[command(flatten)]
     index: IndexArgs,
+}
+
+/// An engine choice on the command line: the names are the engine's, the help is the CLI's.
+trait Choice: Copy + std::str::FromStr<Err = EngineError> + Send + Sync + 'static {
+    const ALL: &'static [Self];
+    fn name(self) -> &'static str;
+    fn help(self) -> &'static str;
+}
+
+impl Choice for ExtractorKind {
+    const ALL: &'static [Self] = Self::ALL;
+    fn name(self) -> &'static str {
+        self.name()
+    }
+    fn help(self) -> &'static str {
+        match self {
+            Self::Xfeat => "XFeat on ONNX Runtime (the CPU default)",
+            Self::Aliked => "ALIKED-n16 on ONNX Runtime (slower; a GPU path)",
+        }
+    }
+}
+
+impl Choice for MatcherKind {
+    const ALL: &'static [Self] = Self::ALL;
+    fn name(self) -> &'static str {
+        self.name()
+    }
+    fn help(self) -> &'static str {
+        match self {
+            Self::Mnn => "Mutual nearest neighbour (the cheap CPU path)",
+            Self::Lightglue => {
+                "MNN to search, then the learned LightGlue matcher of the chosen extractor \
+                 (LighterGlue for XFeat) on regions of at most a few thousand map keypoints"
+            }
+        }
+    }
+}
+
+impl Choice for MethodKind {
+    const ALL: &'static [Self] = Self::ALL;
+    fn name(self) -> &'static str {
+        self.name()
+    }
+    fn help(self) -> &'static str {
+        match self {
+            Self::Deep => "Deep local features (default)",
+            Self::Template => {
+                "Normalised cross-correlation of photo patches (the thesis' template-matching \
+                 baseline)"
+            }
+        }
+    }
+}
+
+/// Parses one of `T`'s names; help lists each with its description.
+fn choice<T: Choice>() -> impl TypedValueParser<Value = T> {
+    PossibleValuesParser::new(
+        T::ALL
+            .iter()
+            .map(|&k| PossibleValue::new(Choice::name(k)).help(k.help())),
+    )
+    .try_map(|s| s.parse::<T>())
 }
 
 fn bar(len: u64, what: &str) -> ProgressBar {

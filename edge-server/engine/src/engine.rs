@@ -1,7 +1,9 @@
 //! Assembling a ready [`Localizer`] from a map path and a choice of method: the one place the
 //! command line, the benchmark, the tests and the network service get their engine from.
 
+use std::fmt;
 use std::path::{Path, PathBuf};
+use std::str::FromStr;
 use std::sync::Arc;
 
 use crate::features::aliked::Aliked;
@@ -18,7 +20,7 @@ use crate::template::TemplateMatching;
 use crate::EngineError;
 
 /// Which keypoint extractor.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum ExtractorKind {
     /// XFeat on ONNX Runtime (the CPU default).
     #[default]
@@ -28,7 +30,7 @@ pub enum ExtractorKind {
 }
 
 /// Which descriptor matcher.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum MatcherKind {
     /// Mutual nearest neighbour (the cheap CPU path).
     #[default]
@@ -39,7 +41,7 @@ pub enum MatcherKind {
 }
 
 /// Which registration method.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum MethodKind {
     /// Deep local features (default).
     #[default]
@@ -47,6 +49,49 @@ pub enum MethodKind {
     /// Normalised cross-correlation of photo patches (the thesis' template-matching baseline).
     Template,
 }
+
+/// `ALL`, `name`, [`fmt::Display`] and [`FromStr`] of a choice, with the lowercase names the
+/// command line and configs spell it with.
+macro_rules! named_choice {
+    ($kind:ident, $what:literal, $($variant:ident => $name:literal),+ $(,)?) => {
+        impl $kind {
+            /// Every choice, in the order help lists them.
+            pub const ALL: &'static [Self] = &[$(Self::$variant),+];
+
+            /// The name it is spelt with.
+            pub fn name(self) -> &'static str {
+                match self {
+                    $(Self::$variant => $name),+
+                }
+            }
+        }
+
+        impl fmt::Display for $kind {
+            fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str(self.name())
+            }
+        }
+
+        impl FromStr for $kind {
+            type Err = EngineError;
+
+            fn from_str(s: &str) -> Result<Self, EngineError> {
+                Self::ALL.iter().copied().find(|k| k.name() == s).ok_or_else(|| {
+                    let names: Vec<&str> = Self::ALL.iter().map(|k| k.name()).collect();
+                    EngineError::Invalid(format!(
+                        concat!("unknown ", $what, " `{}`, expected one of: {}"),
+                        s,
+                        names.join(", ")
+                    ))
+                })
+            }
+        }
+    };
+}
+
+named_choice!(ExtractorKind, "extractor", Xfeat => "xfeat", Aliked => "aliked");
+named_choice!(MatcherKind, "matcher", Mnn => "mnn", Lightglue => "lightglue");
+named_choice!(MethodKind, "method", Deep => "deep", Template => "template");
 
 /// Everything needed to build an engine.
 #[derive(Debug, Clone, PartialEq)]
@@ -162,4 +207,24 @@ pub fn build(
         }
     };
     Ok(Localizer::new(index, method, params))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn choices_round_trip_through_their_names() {
+        for k in ExtractorKind::ALL {
+            assert_eq!(k.to_string().parse::<ExtractorKind>().unwrap(), *k);
+        }
+        for k in MatcherKind::ALL {
+            assert_eq!(k.to_string().parse::<MatcherKind>().unwrap(), *k);
+        }
+        for k in MethodKind::ALL {
+            assert_eq!(k.to_string().parse::<MethodKind>().unwrap(), *k);
+        }
+        let err = "LightGlue".parse::<MatcherKind>().unwrap_err();
+        assert!(err.to_string().contains("mnn, lightglue"), "{err}");
+    }
 }
