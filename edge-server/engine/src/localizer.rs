@@ -192,26 +192,11 @@ impl Localizer {
         Outcome { result, times }
     }
 
+    /// Decode, normalisation scale, search over headings and scales, distinctiveness, local
+    /// refinement, then the verdict.
     fn run(&self, req: &PhotoRequest, times: &mut StageTimes) -> Result<Fix, NoFixReason> {
         let t = Instant::now();
-        let gray = photo::decode_gray(&req.bytes, Path::new("photo")).map_err(|e| {
-            NoFixReason::UnreadableImage(
-                e.to_string()
-                    .trim_start_matches("image photo: ")
-                    .to_string(),
-            )
-        })?;
-        let given_hfov = req.hfov_deg.or_else(|| photo::exif_hfov_deg(&req.bytes));
-        let hfov = given_hfov.unwrap_or(self.params.default_hfov_deg);
-        let (geom, yaw_known) = PhotoGeometry::new(
-            gray.dimensions(),
-            hfov,
-            req.altitude,
-            req.yaw_deg,
-            req.pitch_deg,
-            req.roll_deg,
-        )
-        .map_err(NoFixReason::InvalidMetadata)?;
+        let (gray, geom, known, hfov) = self.read(req)?;
         times.decode += t.elapsed();
 
         let gsd = self.index.georef.gsd();
@@ -237,22 +222,10 @@ impl Localizer {
             Some(prior) => Some(self.prior_region(prior, reach_px)?),
         };
 
-        let headings: Vec<Heading> = if yaw_known {
-            self.params
-                .heading_offsets_deg
-                .iter()
-                .filter_map(|o| Heading::from_degrees(geom.attitude.yaw.degrees() + o))
-                .collect()
-        } else {
-            let step = self.params.unknown_heading_step_deg.max(5.0);
-            (0..(360.0 / step).ceil() as usize)
-                .filter_map(|i| Heading::from_degrees(i as f64 * step))
-                .collect()
-        };
-
         // Compass headings at the metadata's scale first; then, for a photo still weak, the
         // nearest headings at scales 20% off (barometric altitude over uneven ground, an
         // unknown lens).
+        let headings = self.headings(&geom, known.yaw);
         let nearest = headings.len().min(3);
         let candidates = headings.iter().map(|&h| (h, 1.0)).chain(
             self.params
@@ -261,25 +234,7 @@ impl Localizer {
                 .filter(|&&f| normalised_px(scale * f) <= self.params.max_normalised_pixels)
                 .flat_map(|&f| headings[..nearest].iter().map(move |&h| (h, f))),
         );
-        let mut attempts: Vec<Attempt> = Vec::new();
-        for (heading, factor) in candidates {
-            let attempt = self
-                .attempt(&gray, heading, scale * factor, scale, region, times)
-                .map_err(|e| match e {
-                    EngineError::Image { reason, .. } => NoFixReason::UnreadableImage(reason),
-                    other => NoFixReason::DegenerateGeometry(other.to_string()),
-                })?;
-            if attempt.corr.photo_points < self.params.min_inliers {
-                return Err(NoFixReason::NoFeatures {
-                    found: attempt.corr.photo_points,
-                });
-            }
-            let strong = attempt.inliers() >= self.params.strong_inliers;
-            attempts.push(attempt);
-            if strong {
-                break;
-            }
-        }
+        let attempts = self.search(&gray, candidates, scale, region, times)?;
         let best_i = (0..attempts.len())
             .max_by_key(|&i| attempts[i].inliers())
             .expect("at least one heading");
@@ -324,21 +279,90 @@ impl Localizer {
             _ => &attempts[best_i],
         };
         let t = Instant::now();
-        let verdict = self.judge(
-            &geom,
-            Known {
-                yaw: yaw_known,
-                hfov: given_hfov.is_some(),
-            },
-            chosen,
-            found,
-            second,
-        );
+        let verdict = self.judge(&geom, known, chosen, found, second);
         times.ransac += t.elapsed();
         verdict
     }
 
     /// Inliers of the best model among pairs away from `centre_map`, over every attempt.
+    /// The grey photo and its checked geometry; what was given rather than assumed; the
+    /// field of view used.
+    fn read(
+        &self,
+        req: &PhotoRequest,
+    ) -> Result<(image::GrayImage, PhotoGeometry, Known, f64), NoFixReason> {
+        let gray = photo::decode_gray(&req.bytes, Path::new("photo")).map_err(|e| {
+            NoFixReason::UnreadableImage(
+                e.to_string()
+                    .trim_start_matches("image photo: ")
+                    .to_string(),
+            )
+        })?;
+        let given_hfov = req.hfov_deg.or_else(|| photo::exif_hfov_deg(&req.bytes));
+        let hfov = given_hfov.unwrap_or(self.params.default_hfov_deg);
+        let (geom, yaw_known) = PhotoGeometry::new(
+            gray.dimensions(),
+            hfov,
+            req.altitude,
+            req.yaw_deg,
+            req.pitch_deg,
+            req.roll_deg,
+        )
+        .map_err(NoFixReason::InvalidMetadata)?;
+        let known = Known {
+            yaw: yaw_known,
+            hfov: given_hfov.is_some(),
+        };
+        Ok((gray, geom, known, hfov))
+    }
+
+    /// Headings to try: around the compass when one was given, else the whole circle.
+    fn headings(&self, geom: &PhotoGeometry, yaw_known: bool) -> Vec<Heading> {
+        if yaw_known {
+            self.params
+                .heading_offsets_deg
+                .iter()
+                .filter_map(|o| Heading::from_degrees(geom.attitude.yaw.degrees() + o))
+                .collect()
+        } else {
+            let step = self.params.unknown_heading_step_deg.max(5.0);
+            (0..(360.0 / step).ceil() as usize)
+                .filter_map(|i| Heading::from_degrees(i as f64 * step))
+                .collect()
+        }
+    }
+
+    /// One attempt per `(heading, scale factor)` candidate, in order, until one is strong.
+    fn search(
+        &self,
+        gray: &image::GrayImage,
+        candidates: impl Iterator<Item = (Heading, f64)>,
+        scale: f64,
+        region: Option<Region>,
+        times: &mut StageTimes,
+    ) -> Result<Vec<Attempt>, NoFixReason> {
+        let mut attempts: Vec<Attempt> = Vec::new();
+        for (heading, factor) in candidates {
+            let attempt = self
+                .attempt(gray, heading, scale * factor, scale, region, times)
+                .map_err(|e| match e {
+                    EngineError::Image { reason, .. } => NoFixReason::UnreadableImage(reason),
+                    other => NoFixReason::DegenerateGeometry(other.to_string()),
+                })?;
+            if attempt.corr.photo_points < self.params.min_inliers {
+                return Err(NoFixReason::NoFeatures {
+                    found: attempt.corr.photo_points,
+                });
+            }
+            let strong = attempt.inliers() >= self.params.strong_inliers;
+            attempts.push(attempt);
+            if strong {
+                break;
+            }
+        }
+        Ok(attempts)
+    }
+
     fn runner_up(&self, attempts: &[Attempt], centre_map: Point2<f64>, reach_px: f64) -> usize {
         attempts
             .iter()
