@@ -15,10 +15,10 @@ use wildfix_edge::config::ServiceConfig;
 use wildfix_engine::engine::{self, EngineConfig};
 use wildfix_engine::localizer::Localizer;
 use wildfix_engine::map::Map;
-use wildfix_engine::simulate::{self, SimConfig, SimPhoto, METADATA_FILE};
 use wildfix_engine::EngineError;
 use wildfix_net::ZenohOptions;
 use wildfix_protocol::{DroneId, WorkerId};
+use wildfix_sim::{simulate, SimConfig, SimPhoto, METADATA_FILE};
 use zenoh::{Session, Wait};
 
 /// One test of a test binary at a time: they time message rates and timeouts on a small
@@ -53,7 +53,7 @@ pub fn sample_flight(
     seed: u64,
 ) -> Result<(Vec<SimPhoto>, Vec<Capture>), Box<dyn std::error::Error>> {
     let map = Map::from_csv(&sample_map())?;
-    let sims = simulate::simulate(
+    let sims = simulate(
         &map,
         &SimConfig {
             count,

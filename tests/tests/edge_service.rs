@@ -14,7 +14,6 @@ use wildfix_dataset::LOCALIZED_THRESHOLD_M;
 use wildfix_edge::config::ServiceConfig;
 use wildfix_edge::service::EdgeServer;
 use wildfix_engine::localizer::Localizer;
-use wildfix_engine::simulate::SimPhoto;
 use wildfix_net::free_loopback_endpoint;
 use wildfix_protocol::wire::MAGIC;
 use wildfix_protocol::{
@@ -22,6 +21,7 @@ use wildfix_protocol::{
     Degrees, DroneId, DropReason, Fix, FixStatus, Frame, MessageKind, Metres, WorkerId,
     MAX_FRAME_BYTES,
 };
+use wildfix_sim::SimPhoto;
 use zenoh::query::ConsolidationMode;
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};

@@ -5,13 +5,15 @@
 //! are thin shells around [`localizer::Localizer`].
 //!
 //! The path of a photo, one module per step:
-//! [`photo`] (metadata, decode, rotate north-up and rescale to the map's resolution) ->
+//! [`photo`] (decode, rotate north-up and rescale to the map's resolution) ->
 //! [`method`] (photo-to-map point pairs: [`features`] on ONNX Runtime via [`onnx`], matched by
 //! [`matching`] against the [`map_index`] built once; or the [`template`] baseline) ->
 //! [`geometry`] (RANSAC homography, shape checks) -> [`localizer`] (checks, point below the
 //! drone through [`camera`], lat/lon through [`map`]'s georeference, error and confidence,
 //! ending in an [`outcome`]) -> [`tracking`] (previous fix as the next prior).
-//! [`simulate`] renders test flights with truth; [`report`] writes results and plots.
+//! [`batch`] runs a dataset through it. Photo metadata and the results schema are
+//! `wildfix-dataset`'s, plots `wildfix-eval`'s, and `wildfix-sim` renders test flights with
+//! truth from a [`map::Map`].
 
 pub mod batch;
 pub mod camera;
@@ -27,7 +29,6 @@ pub mod method;
 pub mod onnx;
 pub mod outcome;
 pub mod photo;
-pub mod simulate;
 pub mod template;
 pub mod tracking;
 
