@@ -35,6 +35,7 @@ pub fn no_fix_code(reason: &NoFixReason) -> NoFixCode {
             NoFixCode::LowConfidence
         }
         NoFixReason::DegenerateGeometry(_) => NoFixCode::Implausible,
+        NoFixReason::Internal(_) => NoFixCode::Internal,
     }
 }
 
@@ -163,6 +164,11 @@ mod tests {
                 ..
             }
         ));
+        // The engine failing is the edge's problem, never the photo's geometry.
+        assert_eq!(
+            no_fix_code(&NoFixReason::Internal("ONNX Runtime: out of memory".into())),
+            NoFixCode::Internal
+        );
         let long = "é".repeat(300);
         let cut = reason_text(&long);
         assert!(cut.len() <= MAX_REASON_BYTES && cut.chars().all(|c| c == 'é'));

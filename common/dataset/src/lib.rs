@@ -2,7 +2,8 @@
 //!
 //! What the project reads and writes as files, with no engine and no network, so the drone
 //! agent, the edge and the evaluation tools share one reader and one writer:
-//! - [`metadata`]: WildNav's `photo_metadata.csv` ([`PhotoMeta`], one row per photo);
+//! - [`metadata`]: WildNav's `photo_metadata.csv`, read and written ([`PhotoMeta`], one row
+//!   per photo);
 //! - [`exif`]: what a camera writes into a JPEG (field of view, capture time, DJI's XMP
 //!   attitude and altitude, the EXIF GPS truth);
 //! - [`paths`]: file names read from a CSV, kept inside its folder;
@@ -21,7 +22,9 @@ pub mod summary;
 pub mod testing;
 
 pub use error::DatasetError;
-pub use metadata::{read_photo_metadata, PhotoMeta};
+pub use metadata::{
+    read_photo_metadata, MetadataWriter, PhotoMeta, METADATA_COLUMNS, METADATA_FILE,
+};
 pub use paths::{listed_path, PathPolicy};
 pub use results::{write_results_csv, ResultRow, ResultsWriter, HEADER};
 pub use summary::{Summary, LOCALIZED_THRESHOLD_M};

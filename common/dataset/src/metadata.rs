@@ -2,7 +2,8 @@
 //! it, and the truth kept apart.
 
 use std::collections::HashMap;
-use std::path::Path;
+use std::fs::File;
+use std::path::{Path, PathBuf};
 
 use wildfix_geo::{LatLon, Metres, Prior};
 
@@ -30,6 +31,117 @@ pub struct PhotoMeta {
     pub prior: Option<Prior>,
     /// Capture time in seconds (`Timestamp_s` column), for tracking along a sequence.
     pub timestamp_s: Option<f64>,
+}
+
+/// The usual name of a dataset's metadata file, next to its photos.
+pub const METADATA_FILE: &str = "photo_metadata.csv";
+
+/// The columns [`MetadataWriter`] writes before its extra ones: WildNav's ten in its order,
+/// then what [`read_photo_metadata`] reads besides them.
+pub const METADATA_COLUMNS: [&str; 15] = [
+    "Filename",
+    "Latitude",
+    "Longitude",
+    "Altitude",
+    "Gimball_Roll",
+    "Gimball_Yaw",
+    "Gimball_Pitch",
+    "Flight_Roll",
+    "Flight_Yaw",
+    "Flight_Pitch",
+    "Hfov_Deg",
+    "Prior_Lat",
+    "Prior_Lon",
+    "Prior_Radius_m",
+    "Timestamp_s",
+];
+
+/// Writes a `photo_metadata.csv` that WildNav's tools and [`read_photo_metadata`] read: one
+/// row per [`PhotoMeta`], then the writer's extra columns (a simulator's truth, say). The
+/// camera is taken to be gimbal-stabilised: the flight yaw is written as the gimbal's, the
+/// flight roll and pitch as level. Values absent from a row are empty fields.
+pub struct MetadataWriter {
+    path: PathBuf,
+    writer: csv::Writer<File>,
+    extra: usize,
+}
+
+impl MetadataWriter {
+    /// Creates (or truncates) `path` with [`METADATA_COLUMNS`] and `extra_columns`.
+    ///
+    /// # Errors
+    /// [`DatasetError::Io`] when the file cannot be written.
+    pub fn create(path: &Path, extra_columns: &[&str]) -> Result<Self, DatasetError> {
+        let file = File::create(path).map_err(|e| DatasetError::io(path, e))?;
+        let mut writer = csv::Writer::from_writer(file);
+        writer
+            .write_record(METADATA_COLUMNS.iter().chain(extra_columns))
+            .map_err(|e| DatasetError::csv(path, e))?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            writer,
+            extra: extra_columns.len(),
+        })
+    }
+
+    /// Appends the row of `meta` with one value per extra column.
+    ///
+    /// # Errors
+    /// [`DatasetError::Invalid`] when `extra` does not match the extra columns,
+    /// [`DatasetError::Io`] when the file cannot be written.
+    pub fn write(&mut self, meta: &PhotoMeta, extra: &[String]) -> Result<(), DatasetError> {
+        if extra.len() != self.extra {
+            return Err(DatasetError::invalid(
+                &self.path,
+                format!(
+                    "{} extra values for {} extra columns",
+                    extra.len(),
+                    self.extra
+                ),
+            ));
+        }
+        let signed = |v: Option<f64>| v.map(|v| format!("{:+.2}", v));
+        let fixed = |v: Option<f64>, decimals: usize| v.map(|v| format!("{v:.decimals$}"));
+        // WildNav writes headings in (-180, 180].
+        let yaw =
+            meta.gimbal_yaw
+                .map(|y| y.rem_euclid(360.0))
+                .map(|y| if y > 180.0 { y - 360.0 } else { y });
+        let fields = [
+            Some(meta.filename.clone()),
+            fixed(meta.truth.map(|t| t.lat_deg()), 10),
+            fixed(meta.truth.map(|t| t.lon_deg()), 10),
+            signed(meta.altitude),
+            signed(meta.gimbal_roll),
+            signed(yaw),
+            signed(meta.gimbal_pitch),
+            signed(Some(0.0)),
+            signed(yaw),
+            signed(Some(0.0)),
+            meta.hfov_deg.map(|h| h.to_string()),
+            fixed(meta.prior.map(|p| p.centre.lat_deg()), 10),
+            fixed(meta.prior.map(|p| p.centre.lon_deg()), 10),
+            fixed(meta.prior.map(|p| p.radius.0), 2),
+            fixed(meta.timestamp_s, 3),
+        ];
+        let record = fields
+            .into_iter()
+            .map(Option::unwrap_or_default)
+            .chain(extra.iter().cloned());
+        self.writer
+            .write_record(record)
+            .map_err(|e| DatasetError::csv(&self.path, e))
+    }
+
+    /// Flushes the file: an error on the implicit flush at drop would be lost.
+    ///
+    /// # Errors
+    /// [`DatasetError::Io`] when the file cannot be written.
+    pub fn finish(mut self) -> Result<(), DatasetError> {
+        self.writer
+            .flush()
+            .map_err(|e| DatasetError::io(&self.path, e))
+    }
 }
 
 /// Reads WildNav's `photo_metadata.csv`
@@ -97,6 +209,50 @@ pub fn read_photo_metadata(path: &Path) -> Result<Vec<PhotoMeta>, DatasetError> 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn written_metadata_reads_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(METADATA_FILE);
+        let full = PhotoMeta {
+            filename: "a.jpg".into(),
+            truth: LatLon::new(60.4032416667, 22.4621333333).ok(),
+            altitude: Some(119.98),
+            gimbal_yaw: Some(355.3),
+            gimbal_pitch: Some(-90.3),
+            gimbal_roll: Some(0.0),
+            hfov_deg: Some(73.7),
+            prior: Some(Prior {
+                centre: LatLon::new(60.4, 22.46).unwrap(),
+                radius: Metres(250.0),
+            }),
+            timestamp_s: Some(12.5),
+        };
+        let bare = PhotoMeta {
+            filename: "b.jpg".into(),
+            ..PhotoMeta::default()
+        };
+        let mut writer = MetadataWriter::create(&path, &["True_Yaw"]).unwrap();
+        writer.write(&full, &["3.0".into()]).unwrap();
+        writer.write(&bare, &[String::new()]).unwrap();
+        assert!(
+            writer.write(&bare, &[]).is_err(),
+            "one value per extra column"
+        );
+        writer.finish().unwrap();
+        let back = read_photo_metadata(&path).unwrap();
+        assert_eq!(back[1], bare);
+        let a = &back[0];
+        assert_eq!(a.gimbal_yaw, Some(-4.7), "written signed, as WildNav does");
+        assert_eq!(
+            (a.altitude, a.hfov_deg, a.timestamp_s),
+            (Some(119.98), Some(73.7), Some(12.5))
+        );
+        assert_eq!(a.prior, full.prior);
+        assert!(a.truth.unwrap().haversine(full.truth.unwrap()).0 < 1e-3);
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.starts_with(&(METADATA_COLUMNS.join(",") + ",True_Yaw\n")));
+    }
 
     #[test]
     fn reads_wildnav_metadata_and_extra_columns() {

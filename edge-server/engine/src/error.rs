@@ -45,6 +45,9 @@ pub enum EngineError {
         #[source]
         source: std::io::Error,
     },
+    /// A dataset file (photo metadata, results) could not be read or written.
+    #[error(transparent)]
+    Dataset(#[from] wildfix_dataset::DatasetError),
     /// An argument or metadata value is out of range.
     #[error("invalid input: {0}")]
     Invalid(String),

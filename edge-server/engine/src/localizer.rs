@@ -349,7 +349,7 @@ impl Localizer {
                 .attempt(gray, heading, scale * factor, scale, region, times)
                 .map_err(|e| match e {
                     EngineError::Image { reason, .. } => NoFixReason::UnreadableImage(reason),
-                    other => NoFixReason::DegenerateGeometry(other.to_string()),
+                    other => NoFixReason::Internal(other.to_string()),
                 })?;
             if attempt.corr.photo_points < self.params.min_inliers {
                 return Err(NoFixReason::NoFeatures {

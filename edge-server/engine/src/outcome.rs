@@ -44,6 +44,8 @@ pub enum NoFixReason {
         /// The confidence reached.
         confidence: f64,
     },
+    /// The engine itself failed on this photo (ONNX Runtime, a model): not the photo's fault.
+    Internal(String),
 }
 
 impl fmt::Display for NoFixReason {
@@ -62,6 +64,7 @@ impl fmt::Display for NoFixReason {
             ),
             Self::DegenerateGeometry(why) => write!(f, "degenerate geometry: {why}"),
             Self::LowConfidence { confidence } => write!(f, "low confidence ({confidence:.2})"),
+            Self::Internal(why) => write!(f, "internal error: {why}"),
         }
     }
 }

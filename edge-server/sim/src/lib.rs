@@ -39,8 +39,9 @@ use wildfix_geo::{EastNorth, Heading, LatLon, Metres};
 use crate::appearance::Look;
 pub use crate::config::SimConfig;
 use crate::flight::Planner;
-pub use crate::metadata::{METADATA_COLUMNS, METADATA_FILE};
+pub use crate::metadata::TRUTH_COLUMNS;
 pub use crate::render::render_view;
+pub use wildfix_dataset::METADATA_FILE;
 
 /// One simulated photo: what its metadata reports and the truth.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -1,71 +1,53 @@
-//! The `photo_metadata.csv` the simulator writes: WildNav's columns, then the truth.
+//! The `photo_metadata.csv` the simulator writes (with `wildfix-dataset`'s writer):
+//! WildNav's columns, then the simulator's truth.
 
 use std::path::Path;
 
-use wildfix_engine::EngineError;
-use wildfix_geo::Heading;
+use wildfix_dataset::{DatasetError, MetadataWriter, PhotoMeta, METADATA_FILE};
 
 use crate::SimPhoto;
 
-/// Name of the metadata file [`simulate`](crate::simulate()) writes next to the photos.
-pub const METADATA_FILE: &str = "photo_metadata.csv";
-
-/// Columns of [`METADATA_FILE`]: WildNav's ten in its order, then the simulator's truth.
-pub const METADATA_COLUMNS: [&str; 15] = [
-    "Filename",
-    "Latitude",
-    "Longitude",
-    "Altitude",
-    "Gimball_Roll",
-    "Gimball_Yaw",
-    "Gimball_Pitch",
-    "Flight_Roll",
-    "Flight_Yaw",
-    "Flight_Pitch",
-    "Hfov_Deg",
-    "True_Yaw",
-    "True_Altitude",
-    "Localizable",
-    "Timestamp_s",
-];
+/// The truth columns after the dataset's: the true heading and height, and whether the
+/// photo can be localized at all.
+pub const TRUTH_COLUMNS: [&str; 3] = ["True_Yaw", "True_Altitude", "Localizable"];
 
 /// Writes `photos` as [`METADATA_FILE`] into `out_dir`.
-pub(crate) fn write_metadata(out_dir: &Path, photos: &[SimPhoto]) -> Result<(), EngineError> {
-    let mut csv = METADATA_COLUMNS.join(",");
-    csv.push('\n');
+pub(crate) fn write_metadata(out_dir: &Path, photos: &[SimPhoto]) -> Result<(), DatasetError> {
+    let mut writer = MetadataWriter::create(&out_dir.join(METADATA_FILE), &TRUTH_COLUMNS)?;
     for p in photos {
-        csv.push_str(&csv_row(p));
+        let truth = [
+            format!("{:+.2}", signed(p.true_yaw.degrees())),
+            format!("{:.2}", p.true_altitude.0),
+            p.localizable.to_string(),
+        ];
+        writer.write(&p.meta(), &truth)?;
     }
-    let path = out_dir.join(METADATA_FILE);
-    std::fs::write(&path, csv).map_err(|e| EngineError::io(&path, e))
-}
-
-fn csv_row(p: &SimPhoto) -> String {
-    format!(
-        "{},{:.10},{:.10},{:+.2},{:+.2},{:+.2},{:+.2},+0.00,{:+.2},+0.00,{},{:+.2},{:.2},{},{:.3}\n",
-        p.file,
-        p.position.lat_deg(),
-        p.position.lon_deg(),
-        p.reported_altitude.0,
-        p.gimbal_roll_deg,
-        signed(p.reported_yaw),
-        p.gimbal_pitch_deg,
-        signed(p.reported_yaw),
-        p.hfov_deg,
-        signed(p.true_yaw),
-        p.true_altitude.0,
-        p.localizable,
-        p.timestamp_s,
-    )
+    writer.finish()
 }
 
 /// A heading in WildNav's signed form, `(-180, 180]`.
-fn signed(h: Heading) -> f64 {
-    let d = h.degrees();
+fn signed(d: f64) -> f64 {
     if d > 180.0 {
         d - 360.0
     } else {
         d
+    }
+}
+
+impl SimPhoto {
+    /// What the drone reported for this photo, with its true position as the truth.
+    pub fn meta(&self) -> PhotoMeta {
+        PhotoMeta {
+            filename: self.file.clone(),
+            truth: Some(self.position),
+            altitude: Some(self.reported_altitude.0),
+            gimbal_yaw: Some(self.reported_yaw.degrees()),
+            gimbal_pitch: Some(self.gimbal_pitch_deg),
+            gimbal_roll: Some(self.gimbal_roll_deg),
+            hfov_deg: Some(self.hfov_deg),
+            prior: None,
+            timestamp_s: Some(self.timestamp_s),
+        }
     }
 }
 
@@ -74,6 +56,7 @@ mod tests {
     use super::*;
     use crate::simulate;
     use crate::test_support::{heading, small_config, synthetic_map, tmpdir};
+    use wildfix_dataset::METADATA_COLUMNS;
 
     #[test]
     fn metadata_csv_has_wildnav_columns_and_one_row_per_photo() {
@@ -84,34 +67,48 @@ mod tests {
         let photos = simulate(&map, &cfg, &dir, |n| done.push(n)).unwrap();
         assert_eq!(done, (1..=cfg.count).collect::<Vec<_>>());
         let mut reader = csv::Reader::from_path(dir.join(METADATA_FILE)).unwrap();
+        let header: Vec<String> = reader.headers().unwrap().iter().map(String::from).collect();
         assert_eq!(
-            reader.headers().unwrap().iter().collect::<Vec<_>>(),
+            header,
             METADATA_COLUMNS
+                .iter()
+                .chain(&TRUTH_COLUMNS)
+                .copied()
+                .collect::<Vec<_>>()
         );
         let rows: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
         assert_eq!(rows.len(), cfg.count);
+        let col = |name: &str| header.iter().position(|h| h == name).unwrap();
         for (row, p) in rows.iter().zip(&photos) {
-            let num = |c: usize| row[c].parse::<f64>().unwrap();
+            let num = |name: &str| row[col(name)].parse::<f64>().unwrap();
             assert_eq!(row[0], p.file);
             assert!(dir.join(&p.file).is_file());
             assert!(
-                (num(1) - p.position.lat_deg()).abs() < 1e-9
-                    && (num(2) - p.position.lon_deg()).abs() < 1e-9
+                (num("Latitude") - p.position.lat_deg()).abs() < 1e-9
+                    && (num("Longitude") - p.position.lon_deg()).abs() < 1e-9
             );
-            assert!((num(3) - p.reported_altitude.0).abs() < 1e-9);
+            assert!((num("Altitude") - p.reported_altitude.0).abs() < 1e-9);
             assert!(
-                (num(4) - p.gimbal_roll_deg).abs() < 1e-9
-                    && (num(6) - p.gimbal_pitch_deg).abs() < 1e-9
+                (num("Gimball_Roll") - p.gimbal_roll_deg).abs() < 1e-9
+                    && (num("Gimball_Pitch") - p.gimbal_pitch_deg).abs() < 1e-9
             );
-            assert!(heading(num(5)).difference(p.reported_yaw).abs() < 1e-6);
-            assert!(heading(num(11)).difference(p.true_yaw).abs() < 1e-6);
+            assert!(heading(num("Gimball_Yaw")).difference(p.reported_yaw).abs() < 1e-6);
+            assert!(heading(num("True_Yaw")).difference(p.true_yaw).abs() < 1e-6);
             // Reported heading carries the bias and at most the noise on top.
             assert!((p.reported_yaw.difference(p.true_yaw) - 15.0).abs() <= 5.0 + 0.01);
             assert!((p.reported_altitude.0 / p.true_altitude.0 - 1.0).abs() <= 0.15 + 1e-3);
-            assert!((num(10) - 60.0).abs() < 1e-12 && (num(12) - p.true_altitude.0).abs() < 1e-9);
-            assert_eq!(row[13].parse::<bool>().unwrap(), p.localizable);
-            assert!((num(14) - p.timestamp_s).abs() < 1e-9);
-            assert!(row[3].starts_with('+') && row[6].starts_with('-'));
+            assert!(
+                (num("Hfov_Deg") - 60.0).abs() < 1e-12
+                    && (num("True_Altitude") - p.true_altitude.0).abs() < 1e-9
+            );
+            assert_eq!(
+                row[col("Localizable")].parse::<bool>().unwrap(),
+                p.localizable
+            );
+            assert!((num("Timestamp_s") - p.timestamp_s).abs() < 1e-9);
+            assert!(
+                row[col("Altitude")].starts_with('+') && row[col("Gimball_Pitch")].starts_with('-')
+            );
         }
     }
 }
