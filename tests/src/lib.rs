@@ -128,12 +128,6 @@ pub fn wait_tokens(session: &Session, key: &str, want: usize, patience: Duration
     false
 }
 
-/// The `p` quantile of sorted values (nearest rank); `None` when there are none.
-pub fn percentile(sorted: &[f64], p: f64) -> Option<f64> {
-    let rank = ((sorted.len().saturating_sub(1)) as f64 * p).round() as usize;
-    sorted.get(rank).copied()
-}
-
 /// `jpeg` with an EXIF block as a camera writes it: taken at `unix_us` (UTC, to the
 /// microsecond: `DateTimeOriginal`, `SubSecTimeOriginal`, `OffsetTimeOriginal`) with a lens
 /// of about `hfov_deg` (`FocalLengthIn35mmFilm`).

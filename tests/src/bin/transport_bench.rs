@@ -14,7 +14,8 @@ use wildfix_agent::source::Capture;
 use wildfix_edge::service::EdgeServer;
 use wildfix_net::free_loopback_endpoint;
 
-use tests::{agent_config, edge_config, percentile, sample_flight, sample_localizer};
+use tests::{agent_config, edge_config, sample_flight, sample_localizer};
+use wildfix_dataset::summary::percentile;
 
 const OVERHEAD_FRAMES: usize = 200;
 const FLIGHT_FRAMES: usize = 30;
@@ -22,8 +23,8 @@ const FLIGHT_FRAMES: usize = 30;
 fn ms_stats(mut values: Vec<f64>) -> (f64, f64, usize) {
     values.sort_by(f64::total_cmp);
     (
-        percentile(&values, 0.5).unwrap_or(f64::NAN),
-        percentile(&values, 0.99).unwrap_or(f64::NAN),
+        percentile(&values, 50.0).unwrap_or(f64::NAN),
+        percentile(&values, 99.0).unwrap_or(f64::NAN),
         values.len(),
     )
 }

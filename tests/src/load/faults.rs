@@ -17,7 +17,8 @@ use zenoh::{Session, Wait};
 
 use super::nodes::Site;
 use super::LoadConfig;
-use crate::{percentile, wait_tokens};
+use crate::wait_tokens;
+use wildfix_dataset::summary::percentile;
 use wildfix_geo::UnixMicros;
 
 /// The flooding drone's rate and how long it floods.
@@ -380,7 +381,7 @@ pub(super) fn compare_during(fault: &mut Value, rows: &[Vec<FrameRow>]) {
             .map(|r| r.round_trip.as_secs_f64() * 1e3)
             .collect();
         v.sort_by(f64::total_cmp);
-        percentile(&v, 0.95).unwrap_or(0.0).round()
+        percentile(&v, 95.0).unwrap_or(0.0).round()
     };
     fault["others_p95_ms_before"] = json!(p95(&|t| t < from));
     fault["others_p95_ms_during"] = json!(p95(&|t| (from..=to).contains(&t)));

@@ -3,7 +3,7 @@
 use wildfix_agent::rows::FrameRow;
 
 use super::{LoadReport, WRONG_M};
-use crate::percentile;
+use wildfix_dataset::summary::percentile;
 
 /// The figures of the drones' rows (`expected` frames per drone).
 pub(super) fn summarize(rows: &[Vec<FrameRow>], expected: usize) -> LoadReport {
@@ -61,14 +61,14 @@ pub(super) fn summarize(rows: &[Vec<FrameRow>], expected: usize) -> LoadReport {
         }
     }
     rtts.sort_by(f64::total_cmp);
-    r.p50_ms = percentile(&rtts, 0.50).unwrap_or(0.0);
-    r.p95_ms = percentile(&rtts, 0.95).unwrap_or(0.0);
-    r.p99_ms = percentile(&rtts, 0.99).unwrap_or(0.0);
+    r.p50_ms = percentile(&rtts, 50.0).unwrap_or(0.0);
+    r.p95_ms = percentile(&rtts, 95.0).unwrap_or(0.0);
+    r.p99_ms = percentile(&rtts, 99.0).unwrap_or(0.0);
     for v in [&mut queue_ms, &mut edge_ms] {
         v.sort_by(f64::total_cmp);
     }
-    r.edge_queue_p50_ms = percentile(&queue_ms, 0.5).unwrap_or(0.0);
-    r.edge_total_p50_ms = percentile(&edge_ms, 0.5).unwrap_or(0.0);
+    r.edge_queue_p50_ms = percentile(&queue_ms, 50.0).unwrap_or(0.0);
+    r.edge_total_p50_ms = percentile(&edge_ms, 50.0).unwrap_or(0.0);
     r.mae_m = if errors.is_empty() {
         0.0
     } else {
