@@ -1,9 +1,10 @@
 //! The edge service's settings: a JSON5 file (every field optional), then command-line
-//! overrides on top.
+//! overrides on top; and the JSON5 session file of a coordinator or operator console.
 
 use std::path::Path;
 use std::time::Duration;
 
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use wildfix_net::ZenohOptions;
 use wildfix_protocol::WorkerId;
@@ -70,9 +71,7 @@ impl ServiceConfig {
     /// # Errors
     /// [`ServiceError::Config`] when the file cannot be read or parsed.
     pub fn load(path: &Path) -> Result<Self, ServiceError> {
-        let bad = |reason: String| ServiceError::Config(format!("{}: {reason}", path.display()));
-        let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
-        let config: Self = json5::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        let config: Self = read_json5(path)?;
         config.validate()?;
         Ok(config)
     }
@@ -125,6 +124,22 @@ impl ServiceConfig {
     pub fn watchdog(&self) -> Duration {
         Duration::from_millis(self.watchdog_ms)
     }
+}
+
+/// Reads the JSON5 session options (mode, listen and connect endpoints, TLS) of a
+/// coordinator or operator console; missing fields keep their defaults.
+///
+/// # Errors
+/// [`ServiceError::Config`] when the file cannot be read or parsed.
+pub fn load_session(path: &Path) -> Result<ZenohOptions, ServiceError> {
+    read_json5(path)
+}
+
+/// Reads and parses a JSON5 file, an error naming the file.
+fn read_json5<T: DeserializeOwned>(path: &Path) -> Result<T, ServiceError> {
+    let bad = |reason: String| ServiceError::Config(format!("{}: {reason}", path.display()));
+    let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+    json5::from_str(&text).map_err(|e| bad(e.to_string()))
 }
 
 #[cfg(test)]

@@ -1,0 +1,309 @@
+//! Map and evaluation tools: `build-map` (the map-feature cache), `localize` (a WildNav
+//! dataset to results.csv), `simulate` (photos with truth rendered from a map) and `demo` (an
+//! edge and a drone on loopback).
+
+use std::path::{Path, PathBuf};
+
+use clap::Args;
+
+use wildfix_agent::replay::Pacing;
+use wildfix_dataset::{read_photo_metadata, write_results_csv, PathPolicy, ResultRow, Summary};
+use wildfix_edge::demo::{self, DemoOptions};
+use wildfix_edge::ServiceError;
+use wildfix_engine::batch::{self, BatchOptions};
+use wildfix_engine::engine::{self, EngineConfig, ExtractorKind, MatcherKind, MethodKind};
+use wildfix_engine::map::Map;
+use wildfix_engine::map_index::IndexParams;
+use wildfix_engine::EngineError;
+use wildfix_geo::{LatLon, Metres, Prior};
+use wildfix_sim::{simulate, SimConfig};
+
+use super::choice::choice;
+use super::progress;
+
+/// How the map is indexed (`build-map`, `localize`).
+#[derive(Args)]
+pub struct IndexArgs {
+    /// Map resolution features are extracted at, metres per pixel.
+    #[arg(long, default_value_t = IndexParams::default().gsd.0)]
+    gsd: f64,
+}
+
+impl IndexArgs {
+    fn params(&self) -> IndexParams {
+        IndexParams {
+            gsd: Metres(self.gsd),
+            ..IndexParams::default()
+        }
+    }
+}
+
+/// `build-map`.
+#[derive(Args)]
+pub struct BuildMapArgs {
+    /// WildNav `map.csv`.
+    #[arg(long)]
+    map: PathBuf,
+    /// Cache file to write.
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    index: IndexArgs,
+    /// Extractor the cache is for.
+    #[arg(long, value_parser = choice::<ExtractorKind>(), default_value_t)]
+    extractor: ExtractorKind,
+}
+
+impl BuildMapArgs {
+    /// Extracts the map's features and writes the cache.
+    pub fn run(self) -> Result<(), ServiceError> {
+        let extractor = engine::extractor(self.extractor)?;
+        let pb = progress::map_features();
+        let index = engine::build_index(
+            &self.map,
+            extractor.as_ref(),
+            self.index.params(),
+            progress::follow(&pb),
+        )?;
+        pb.finish();
+        index.save(&self.out)?;
+        println!(
+            "wrote {} ({} keypoints, {} tiles)",
+            self.out.display(),
+            index.features.len(),
+            index.map.tiles.len()
+        );
+        Ok(())
+    }
+}
+
+/// `localize`.
+#[derive(Args)]
+pub struct LocalizeArgs {
+    /// WildNav `map.csv` or a cache from `build-map`.
+    #[arg(long)]
+    map: PathBuf,
+    /// WildNav `photo_metadata.csv`.
+    #[arg(long)]
+    photos: PathBuf,
+    /// Folder of the images (default: the folder of the metadata file).
+    #[arg(long)]
+    images: Option<PathBuf>,
+    /// results.csv to write.
+    #[arg(long)]
+    out: PathBuf,
+    /// Read the metadata's files even when they are absolute, have `..` or lead out of the
+    /// images folder (by default such rows are refused).
+    #[arg(long)]
+    allow_outside_paths: bool,
+    /// Write the thesis' plots (track, error per photo, error box plot) into this folder.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+    /// Camera horizontal field of view for every photo, overriding EXIF and metadata.
+    #[arg(long)]
+    hfov_deg: Option<f64>,
+    /// Prior latitude for every photo.
+    #[arg(long, requires_all = ["prior_lon", "prior_radius_m"])]
+    prior_lat: Option<f64>,
+    /// Prior longitude.
+    #[arg(long)]
+    prior_lon: Option<f64>,
+    /// Prior radius in metres.
+    #[arg(long)]
+    prior_radius_m: Option<f64>,
+    /// Use the previous fix as the prior of the next photo.
+    #[arg(long)]
+    track: bool,
+    /// Registration method.
+    #[arg(long, value_parser = choice::<MethodKind>(), default_value_t)]
+    method: MethodKind,
+    /// Keypoint extractor of the deep method.
+    #[arg(long, value_parser = choice::<ExtractorKind>(), default_value_t)]
+    extractor: ExtractorKind,
+    /// Descriptor matcher of the deep method.
+    #[arg(long, value_parser = choice::<MatcherKind>(), default_value_t)]
+    matcher: MatcherKind,
+    #[command(flatten)]
+    index: IndexArgs,
+}
+
+impl LocalizeArgs {
+    /// Localizes every photo, printing each answer, then writes results.csv, prints the
+    /// summary and writes the plots if asked.
+    pub fn run(self) -> Result<(), ServiceError> {
+        let prior = match (self.prior_lat, self.prior_lon, self.prior_radius_m) {
+            (Some(lat), Some(lon), Some(r)) => Some(Prior {
+                centre: LatLon::new(lat, lon).map_err(|e| EngineError::Invalid(e.to_string()))?,
+                radius: Metres(r),
+            }),
+            _ => None,
+        };
+        let config = EngineConfig {
+            method: self.method,
+            extractor: self.extractor,
+            matcher: self.matcher,
+            index: self.index.params(),
+            ..EngineConfig::new(&self.map)
+        };
+        let localizer = progress::localizer(&config)?;
+        let photos = read_photo_metadata(&self.photos)?;
+        let images = self.images.clone().unwrap_or_else(|| {
+            self.photos
+                .parent()
+                .map(Path::to_path_buf)
+                .unwrap_or_default()
+        });
+        let options = BatchOptions {
+            hfov_deg: self.hfov_deg,
+            prior,
+            track: self.track,
+            paths: if self.allow_outside_paths {
+                PathPolicy::Anywhere
+            } else {
+                PathPolicy::Confined
+            },
+        };
+        println!(
+            "method: {}, {} photos",
+            localizer.method_name(),
+            photos.len()
+        );
+        let rows = batch::run(&localizer, &photos, &images, options, print_answer);
+        let rows: Vec<ResultRow> = rows.iter().map(batch::Localized::to_row).collect();
+        write_results_csv(&self.out, &rows)?;
+        println!("{}", Summary::from_rows(&rows));
+        if let Some(dir) = &self.plot {
+            for p in wildfix_eval::write_plots(dir, &rows)? {
+                println!("wrote {}", p.display());
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One photo's line: its fix (and error, where the truth is known) or why there is none.
+fn print_answer(row: &batch::Localized) {
+    let what = match (&row.outcome.result, row.to_row().error_m()) {
+        (Ok(fix), Some(err)) => format!(
+            "fix {:.7},{:.7} error {err:.1} m (est. {:.1} m)",
+            fix.position.lat_deg(),
+            fix.position.lon_deg(),
+            fix.error_estimate.0
+        ),
+        (Ok(fix), None) => format!(
+            "fix {:.7},{:.7} (est. {:.1} m)",
+            fix.position.lat_deg(),
+            fix.position.lon_deg(),
+            fix.error_estimate.0
+        ),
+        (Err(reason), _) => format!("no fix: {reason}"),
+    };
+    println!(
+        "{:<24} {what} [{:.0} ms]",
+        row.filename,
+        row.outcome.times.total.as_secs_f64() * 1e3
+    );
+}
+
+/// `simulate`.
+#[derive(Args)]
+pub struct SimulateArgs {
+    /// WildNav `map.csv`.
+    #[arg(long)]
+    map: PathBuf,
+    /// Output folder (photos + photo_metadata.csv).
+    #[arg(long)]
+    out: PathBuf,
+    /// Number of photos.
+    #[arg(long, default_value_t = 50)]
+    count: usize,
+    /// Random seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// A continuous flight instead of independent positions.
+    #[arg(long)]
+    track: bool,
+    /// Share of photos placed over holes or outside the map.
+    #[arg(long)]
+    out_of_map_fraction: Option<f64>,
+    /// Systematic compass error written into the metadata, degrees.
+    #[arg(long)]
+    heading_bias_deg: Option<f64>,
+}
+
+impl SimulateArgs {
+    /// Renders the photos and their metadata into the output folder.
+    pub fn run(self) -> Result<(), ServiceError> {
+        let defaults = SimConfig::default();
+        let cfg = SimConfig {
+            count: self.count,
+            seed: self.seed,
+            track: self.track,
+            out_of_map_fraction: self
+                .out_of_map_fraction
+                .unwrap_or(defaults.out_of_map_fraction),
+            heading_bias_deg: self.heading_bias_deg.unwrap_or(defaults.heading_bias_deg),
+            ..defaults
+        };
+        let map = Map::from_csv(&self.map)?;
+        let out = &self.out;
+        std::fs::create_dir_all(out).map_err(|e| EngineError::io(out, e))?;
+        let pb = progress::bar(self.count as u64, "rendering");
+        let photos = simulate(&map, &cfg, out, |done| pb.set_position(done as u64))?;
+        pb.finish();
+        println!(
+            "wrote {} photos and photo_metadata.csv to {}",
+            photos.len(),
+            out.display()
+        );
+        Ok(())
+    }
+}
+
+/// `demo`.
+#[derive(Args)]
+pub struct DemoArgs {
+    /// WildNav `map.csv`.
+    #[arg(long, default_value = "data/sample/map/map.csv")]
+    map: PathBuf,
+    /// Dataset folder of real photos replayed after the simulated flight.
+    #[arg(long, default_value = "data/sample/real")]
+    real: PathBuf,
+    /// Output folder.
+    #[arg(long, default_value = "out/demo")]
+    out: PathBuf,
+    /// Frames of the simulated flight.
+    #[arg(long, default_value_t = 40)]
+    count: usize,
+    /// Capture rate in Hz; 0 sends each frame right after the previous answer.
+    #[arg(long, default_value_t = 0.0)]
+    rate: f64,
+}
+
+impl DemoArgs {
+    /// Runs [`demo::run`], printing each frame's answer, then the summary and the files.
+    pub fn run(self) -> Result<(), ServiceError> {
+        let options = DemoOptions {
+            map: self.map,
+            real: Some(self.real),
+            out: self.out,
+            count: self.count,
+            pacing: if self.rate == 0.0 {
+                Pacing::Lockstep
+            } else {
+                Pacing::Rate(self.rate)
+            },
+        };
+        println!(
+            "rendering a {}-frame flight, starting the edge and a drone on loopback...",
+            options.count
+        );
+        let report = demo::run(&options, |row| println!("{}", row.describe()))?;
+        println!("{}", wildfix_agent::rows::summary(&report.rows));
+        println!("wrote {}", report.csv.display());
+        for p in &report.plots {
+            println!("wrote {}", p.display());
+        }
+        Ok(())
+    }
+}
