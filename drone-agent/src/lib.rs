@@ -1,8 +1,9 @@
 //! # wildfix drone agent
 //!
 //! The drone side of edge offload: photos from the camera (here: a replayed dataset, see
-//! [`source`]) are shrunk to the uplink's budget with their attitude ([`prepare`]), queued so
-//! capture never waits ([`replay`]), and sent to an edge server as Zenoh queries ([`link`]).
+//! [`source`], each read when it is due) are shrunk to the uplink's budget with their attitude
+//! ([`prepare`]), queued so capture never waits ([`replay`]; the pacing loop that it shares
+//! with live flight is the private `pace` module), and sent to an edge server as Zenoh queries ([`link`]).
 //! Every frame ends as exactly one row of the engine's results CSV ([`rows`]), whether it got a
 //! fix, a no-fix, was dropped or never reached an edge; the Zenoh session comes from
 //! `wildfix-net`. With the `autopilot` feature (on by default), [`live`] flies with the flight
@@ -18,6 +19,7 @@ mod error;
 pub mod link;
 #[cfg(feature = "autopilot")]
 pub mod live;
+mod pace;
 pub mod prepare;
 pub mod replay;
 pub mod rows;

@@ -5,8 +5,10 @@
 //!
 //! A photo is sent only when it is fresh (taken within the maximum photo age of now, by this
 //! computer's clock) and was not sent before in this run; every other photo is a row with the
-//! reason. One frame at a time, at most at the capture rate: the newest fresh photo waits for
-//! its slot and replaces an older waiting one.
+//! reason. The flight runs through the agent's pacing loop ([`crate::pace`]), as a replay
+//! does: at each slot of the capture rate the newest fresh photo is taken (the others seen
+//! with it are skipped) and queued for the edge; the folder is looked at again shortly while
+//! there is none.
 //!
 //! [`forward_fix`] hands a frame's fix to the flight controller, live or replayed.
 
@@ -14,9 +16,12 @@ use std::collections::hash_map::DefaultHasher;
 use std::collections::HashSet;
 use std::hash::{Hash, Hasher};
 use std::path::PathBuf;
-use std::time::{Duration, Instant};
+use std::time::Duration;
+
+use parking_lot::Mutex;
 
 use crate::link::EdgeLink;
+use crate::pace::{self, Next, Pending, Steps};
 use crate::prepare::build_frame;
 use crate::replay::{Pacing, ReplayConfig};
 use crate::rows::FrameRow;
@@ -29,9 +34,6 @@ use wildfix_autopilot::telemetry::CameraPose;
 use wildfix_dataset::exif::exif_capture_time_us;
 use wildfix_dataset::PhotoMeta;
 use wildfix_geo::UnixMicros;
-
-/// The folder is looked at this often at least, so a photo is not left to age.
-const MAX_POLL: Duration = Duration::from_millis(100);
 
 /// Where live photos come from and which are fresh enough.
 #[derive(Debug, Clone, PartialEq)]
@@ -46,7 +48,6 @@ pub struct LiveConfig {
 
 /// A fresh photo waiting for its slot.
 struct Candidate {
-    seq: u64,
     capture: Capture,
     taken_us: u64,
     hash: u64,
@@ -55,53 +56,31 @@ struct Candidate {
 /// Flies live until stopped or `live.duration` has passed: one row per photo seen, in order.
 ///
 /// # Errors
-/// [`AgentError::Invalid`] for a rate that is not > 0 or a zero photo age; [`AgentError::Io`]
-/// when the folder cannot be listed. Link problems end up in the rows.
+/// [`AgentError::Invalid`] for a bad configuration, lockstep pacing or a zero photo age;
+/// [`AgentError::Io`] when the folder cannot be listed. Link problems end up in the rows.
 pub fn fly(
     live: &LiveConfig,
     config: &ReplayConfig,
     fc: &FcLink,
     forwarder: &Forwarder,
-    mut on_row: impl FnMut(&FrameRow),
+    on_row: impl FnMut(&FrameRow),
 ) -> Result<Vec<FrameRow>, AgentError> {
-    let period = match config.pacing {
-        Pacing::Rate(hz) if hz.is_finite() && hz > 0.0 => Duration::from_secs_f64(1.0 / hz),
-        Pacing::Rate(hz) => return Err(AgentError::Invalid(format!("rate must be > 0, got {hz}"))),
-        Pacing::Lockstep => {
-            return Err(AgentError::Invalid(
-                "fly watches its folder at the capture rate: give a rate > 0".into(),
-            ))
-        }
-    };
+    config.validate()?;
+    if config.pacing == Pacing::Lockstep {
+        return Err(AgentError::Invalid(
+            "fly watches its folder at the capture rate: give a rate > 0".into(),
+        ));
+    }
     if live.max_photo_age.is_zero() {
         return Err(AgentError::Invalid("maximum photo age must be > 0".into()));
     }
-    let mut watch = FolderWatch::new(&live.folder);
-    let mut link = EdgeLink::new(config.link.clone(), config.timeout);
-    link.announce(&config.drone_id);
-    if !link.wait_for_edge(config.wait_for_edge) {
-        tracing::warn!("no edge seen within {:?}", config.wait_for_edge);
-    }
     let max_age_us = live.max_photo_age.as_micros() as u64;
-    let end = live.duration.map(|d| Instant::now() + d);
-    let mut sent: HashSet<u64> = HashSet::new();
-    let mut rows = Vec::new();
-    let mut emit = |row: FrameRow| {
-        on_row(&row);
-        rows.push(row);
-    };
-    let skipped = |c: Candidate, why: &str| {
-        FrameRow::not_sent(
-            c.seq,
-            &c.capture.meta.filename,
-            c.capture.meta.truth,
-            why.into(),
-        )
-    };
+    let mut watch = FolderWatch::new(&live.folder);
+    // Filled by the sender, read by the capture loop.
+    let sent: Mutex<HashSet<u64>> = Mutex::default();
     let mut seq = 0u64;
-    let mut waiting: Option<Candidate> = None;
-    let mut next_send = Instant::now();
-    while !config.stop.is_stopped() && end.is_none_or(|end| Instant::now() < end) {
+    let capture = |rows: &mut dyn FnMut(FrameRow)| {
+        let mut newest: Option<Pending<Candidate>> = None;
         for path in watch.changed()? {
             let Some((filename, bytes)) = watch.read(&path) else {
                 continue;
@@ -115,7 +94,7 @@ pub fn fly(
             let capture = Capture::dji(filename, bytes);
             let this = seq;
             seq += 1;
-            let refused = if sent.contains(&hash) {
+            let refused = if sent.lock().contains(&hash) {
                 Err("not sent: this photo was already sent in this run".to_owned())
             } else {
                 taken_us
@@ -124,57 +103,52 @@ pub fn fly(
             .and_then(|taken_us| {
                 freshness(taken_us, UnixMicros::now().0, max_age_us).map(|()| taken_us)
             });
-            match refused {
-                Err(why) => emit(FrameRow::not_sent(
-                    this,
-                    &capture.meta.filename,
-                    capture.meta.truth,
-                    why,
-                )),
-                Ok(taken_us) => {
-                    let new = Candidate {
-                        seq: this,
-                        capture,
-                        taken_us,
-                        hash,
-                    };
-                    // Keep the newest photo; the other one becomes a row.
-                    let older = match waiting.take() {
-                        Some(old) if old.taken_us > new.taken_us => {
-                            waiting = Some(old);
-                            Some(new)
-                        }
-                        old => {
-                            waiting = Some(new);
-                            old
-                        }
-                    };
-                    if let Some(older) = older {
-                        emit(skipped(older, "skipped: a newer photo came first"));
+            let taken_us = match refused {
+                Ok(taken_us) => taken_us,
+                Err(why) => {
+                    let (name, truth) = (&capture.meta.filename, capture.meta.truth);
+                    rows(FrameRow::not_sent(this, name, truth, why));
+                    continue;
+                }
+            };
+            let new = Pending {
+                seq: this,
+                filename: capture.meta.filename.clone(),
+                truth: capture.meta.truth,
+                item: Candidate {
+                    capture,
+                    taken_us,
+                    hash,
+                },
+            };
+            // The newest photo is captured at this slot; the other one becomes a row.
+            let older = match newest.take() {
+                Some(old) if old.item.taken_us > new.item.taken_us => {
+                    newest = Some(old);
+                    new
+                }
+                old => {
+                    newest = Some(new);
+                    match old {
+                        Some(old) => old,
+                        None => continue,
                     }
                 }
-            }
+            };
+            rows(older.not_sent("skipped: a newer photo came first".into()));
         }
-        if Instant::now() >= next_send {
-            if let Some(c) = waiting.take() {
-                next_send = Instant::now() + period;
-                emit(send(
-                    &mut link, config, fc, forwarder, c, max_age_us, &mut sent,
-                ));
-            }
-        }
-        let wake = next_send.max(Instant::now() + MAX_POLL.min(period));
-        if config
-            .stop
-            .sleep_until(end.map_or(wake, |end| end.min(wake)))
-        {
-            break;
-        }
-    }
-    if let Some(c) = waiting {
-        emit(skipped(c, "interrupted: stopped before it was sent"));
-    }
-    Ok(rows)
+        Ok(newest.map_or(Next::NotYet, Next::Photo))
+    };
+    let send = |link: &mut EdgeLink, c: Pending<Candidate>| {
+        send(link, config, fc, forwarder, c, max_age_us, &sent)
+    };
+    let steps = Steps {
+        capture,
+        // Built when sent, with the attitude of that moment.
+        prepare: Ok,
+        send,
+    };
+    pace::fly(config, live.duration, steps, on_row)
 }
 
 /// `Ok` when a photo taken at `taken_us` may be sent at `now_us`; else the row's reason.
@@ -202,36 +176,30 @@ fn send(
     config: &ReplayConfig,
     fc: &FcLink,
     forwarder: &Forwarder,
-    c: Candidate,
+    p: Pending<Candidate>,
     max_age_us: u64,
-    sent: &mut HashSet<u64>,
+    sent: &Mutex<HashSet<u64>>,
 ) -> FrameRow {
-    let mut live = c.capture;
-    if let Err(why) = freshness(c.taken_us, UnixMicros::now().0, max_age_us) {
-        return FrameRow::not_sent(c.seq, &live.meta.filename, live.meta.truth, why);
+    let Candidate {
+        capture: mut live,
+        taken_us,
+        hash,
+    } = p.item;
+    if let Err(why) = freshness(taken_us, UnixMicros::now().0, max_age_us) {
+        return FrameRow::not_sent(p.seq, &p.filename, p.truth, why);
     }
     apply_camera(fc.telemetry().camera(), &mut live.meta);
-    match build_frame(&live, &config.drone_id, c.seq, c.taken_us, config.max_bytes) {
+    match build_frame(&live, &config.drone_id, p.seq, taken_us, config.max_bytes) {
         Ok(mut frame) => {
-            sent.insert(c.hash);
+            sent.lock().insert(hash);
             let row = FrameRow {
-                captured_at_us: Some(c.taken_us),
-                ..FrameRow::from_exchange(
-                    c.seq,
-                    &live.meta.filename,
-                    live.meta.truth,
-                    &link.send(&mut frame),
-                )
+                captured_at_us: Some(taken_us),
+                ..FrameRow::from_exchange(p.seq, &p.filename, p.truth, &link.send(&mut frame))
             };
             forward_fix(forwarder, &row);
             row
         }
-        Err(why) => FrameRow::not_sent(
-            c.seq,
-            &live.meta.filename,
-            live.meta.truth,
-            format!("not sent: {why}"),
-        ),
+        Err(why) => FrameRow::not_sent(p.seq, &p.filename, p.truth, format!("not sent: {why}")),
     }
 }
 

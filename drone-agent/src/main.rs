@@ -205,17 +205,17 @@ fn run(args: &FlightArgs, output: Output<'_>, stop: &Stop) -> Result<(), AgentEr
         }
         _ => None,
     };
-    let captures = match (&live, &args.photos, &args.dji_folder) {
-        (Some(_), _, _) => Vec::new(),
+    let photos = match (&live, &args.photos, &args.dji_folder) {
+        (Some(_), _, _) => None,
         (None, Some(csv), _) => {
             let paths = if args.allow_outside_paths {
                 PathPolicy::Anywhere
             } else {
                 PathPolicy::Confined
             };
-            source::load_wildnav(csv, args.images.as_deref(), paths)?
+            Some(source::open_wildnav(csv, args.images.as_deref(), paths)?)
         }
-        (None, None, Some(dir)) => source::load_dji_folder(dir)?,
+        (None, None, Some(dir)) => Some(source::open_dji_folder(dir)?),
         (None, None, None) => {
             return Err(AgentError::Invalid("give --photos or --dji-folder".into()))
         }
@@ -241,17 +241,17 @@ fn run(args: &FlightArgs, output: Output<'_>, stop: &Stop) -> Result<(), AgentEr
         stop: stop.clone(),
         ..ReplayConfig::new(args.id.clone(), link)
     };
-    match &live {
-        Some(live) => println!(
+    match (&live, &photos) {
+        (Some(live), _) => println!(
             "drone {}: watching {} to {}",
             args.id,
             live.folder.display(),
             args.connect.join(", ")
         ),
-        None => println!(
+        (None, photos) => println!(
             "drone {}: {} frames to {}",
             args.id,
-            captures.len(),
+            photos.as_ref().map_or(0, ExactSizeIterator::len),
             args.connect.join(", ")
         ),
     }
@@ -268,19 +268,22 @@ fn run(args: &FlightArgs, output: Output<'_>, stop: &Stop) -> Result<(), AgentEr
             }
         }
     };
-    let (rows, forward) = match (output, &live) {
-        (Output::Live(fc, forward, _), Some(live)) => (
+    let (rows, forward) = match (output, &live, photos) {
+        (Output::Live(fc, forward, _), Some(live), _) => (
             live::fly(live, &config, fc, forward, record)?,
             Some(forward),
         ),
-        (Output::Replay(forward), _) => {
-            let rows = replay::replay(&captures, &config, |row| {
+        (Output::Replay(forward), _, Some(photos)) => {
+            let rows = replay::replay(photos, &config, |row| {
                 live::forward_fix(forward, row);
                 record(row);
             })?;
             (rows, Some(forward))
         }
-        _ => (replay::replay(&captures, &config, record)?, None),
+        (_, _, photos) => (
+            replay::replay(photos.into_iter().flatten(), &config, record)?,
+            None,
+        ),
     };
     if let Some(e) = write_error {
         return Err(e);

@@ -1,5 +1,6 @@
-//! Where the agent's camera frames come from when replaying a flight: a WildNav dataset
-//! (`photo_metadata.csv` + images) or a folder of DJI JPEGs with their EXIF and XMP.
+//! Where the agent's camera frames come from: when replaying a flight, a WildNav dataset
+//! (`photo_metadata.csv` + images) or a folder of DJI JPEGs with their EXIF and XMP, as
+//! [`Photos`] read one at a time; when flying live, a [`FolderWatch`] on the camera's folder.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -7,6 +8,8 @@ use std::time::SystemTime;
 
 use wildfix_dataset::exif::{dji_metadata, exif_hfov_deg};
 use wildfix_dataset::{listed_path, read_photo_metadata, DatasetError, PathPolicy, PhotoMeta};
+
+use wildfix_geo::LatLon;
 
 use crate::AgentError;
 
@@ -34,21 +37,105 @@ impl Capture {
     }
 }
 
-/// Reads a WildNav dataset: the rows of `metadata` with their images from `images` (default:
+/// A photo the source names but could not read: it becomes that frame's not-sent row.
+#[derive(Debug, thiserror::Error)]
+#[error("{filename}: {error}")]
+pub struct Unread {
+    /// The photo's file name (the row name).
+    pub filename: String,
+    /// Its truth when the metadata gave one.
+    pub truth: Option<LatLon>,
+    /// Why it could not be read.
+    pub error: AgentError,
+}
+
+/// A photo a flight can replay: a capture already in memory, or one of [`Photos`].
+pub trait IntoCapture {
+    /// The capture, or why its photo could not be read.
+    ///
+    /// # Errors
+    /// [`Unread`] when the photo could not be read.
+    fn into_capture(self) -> Result<Capture, Unread>;
+}
+
+impl IntoCapture for Capture {
+    fn into_capture(self) -> Result<Capture, Unread> {
+        Ok(self)
+    }
+}
+
+impl IntoCapture for &Capture {
+    fn into_capture(self) -> Result<Capture, Unread> {
+        Ok(self.clone())
+    }
+}
+
+impl IntoCapture for Result<Capture, Unread> {
+    fn into_capture(self) -> Result<Capture, Unread> {
+        self
+    }
+}
+
+/// A recorded flight's photos in order, each read from disk only when the iterator reaches
+/// it, so a long flight never sits in memory at once. Its length is known from the start.
+#[derive(Debug)]
+pub struct Photos(std::vec::IntoIter<Listed>);
+
+/// A photo listed when its source was opened, not yet read.
+#[derive(Debug)]
+enum Listed {
+    /// A WildNav metadata row and its image.
+    Wildnav(PhotoMeta, PathBuf),
+    /// A DJI JPEG, whose metadata is inside it.
+    Dji(PathBuf),
+}
+
+impl Iterator for Photos {
+    type Item = Result<Capture, Unread>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        let (path, meta) = match self.0.next()? {
+            Listed::Wildnav(meta, path) => (path, Some(meta)),
+            Listed::Dji(path) => (path, None),
+        };
+        Some(match std::fs::read(&path) {
+            Ok(jpeg) => Ok(match meta {
+                Some(meta) => Capture::new(meta, jpeg),
+                None => Capture::dji(file_name(&path), jpeg),
+            }),
+            Err(e) => Err(Unread {
+                filename: meta
+                    .as_ref()
+                    .map_or_else(|| file_name(&path), |m| m.filename.clone()),
+                truth: meta.and_then(|m| m.truth),
+                error: io_error(&path, e),
+            }),
+        })
+    }
+
+    fn size_hint(&self) -> (usize, Option<usize>) {
+        self.0.size_hint()
+    }
+}
+
+impl ExactSizeIterator for Photos {}
+
+/// Opens a WildNav dataset: the rows of `metadata` with their images from `images` (default:
 /// the metadata's folder), which their file names must not leave unless `paths` allows it.
+/// The metadata is read and every path checked now; the images as they are replayed.
 ///
 /// # Errors
-/// [`AgentError::Dataset`] when the metadata or an image cannot be read, or a row names a
-/// file outside the images folder.
-pub fn load_wildnav(
+/// [`AgentError::Dataset`] when the metadata cannot be read, or a row names a file outside
+/// the images folder.
+pub fn open_wildnav(
     metadata: &Path,
     images: Option<&Path>,
     paths: PathPolicy,
-) -> Result<Vec<Capture>, AgentError> {
+) -> Result<Photos, AgentError> {
     let dir = images
         .map(Path::to_path_buf)
         .unwrap_or_else(|| metadata.parent().map(Path::to_path_buf).unwrap_or_default());
-    (1..)
+    let listed = (1..)
         .zip(read_photo_metadata(metadata)?)
         .map(|(row, meta)| {
             let path = listed_path(&dir, &meta.filename, paths).map_err(|why| {
@@ -57,25 +144,21 @@ pub fn load_wildnav(
                     format!("row {row}: refused: {why} (--allow-outside-paths reads it)"),
                 )
             })?;
-            let jpeg = std::fs::read(&path).map_err(|e| io_error(&path, e))?;
-            Ok(Capture::new(meta, jpeg))
+            Ok(Listed::Wildnav(meta, path))
         })
-        .collect()
+        .collect::<Result<Vec<_>, AgentError>>()?;
+    Ok(Photos(listed.into_iter()))
 }
 
-/// Reads every `*.jpg`/`*.jpeg` of `dir`, in file name order, with attitude and altitude from
-/// DJI's XMP (`drone-dji:` attributes) and truth from the EXIF GPS position.
+/// Opens a folder of DJI photos: every `*.jpg`/`*.jpeg` of `dir`, in file name order, with
+/// attitude and altitude from DJI's XMP (`drone-dji:` attributes) and truth from the EXIF GPS
+/// position, read as they are replayed.
 ///
 /// # Errors
-/// [`AgentError::Io`] when the folder or a file cannot be read.
-pub fn load_dji_folder(dir: &Path) -> Result<Vec<Capture>, AgentError> {
-    jpegs(dir)?
-        .iter()
-        .map(|path| {
-            let bytes = std::fs::read(path).map_err(|e| io_error(path, e))?;
-            Ok(Capture::dji(file_name(path), bytes))
-        })
-        .collect()
+/// [`AgentError::Io`] when the folder cannot be listed.
+pub fn open_dji_folder(dir: &Path) -> Result<Photos, AgentError> {
+    let listed: Vec<Listed> = jpegs(dir)?.into_iter().map(Listed::Dji).collect();
+    Ok(Photos(listed.into_iter()))
 }
 
 fn io_error(path: &Path, source: std::io::Error) -> AgentError {

@@ -68,15 +68,12 @@ pub fn run(
         ..SimConfig::default()
     };
     simulate(&map, &sim, &flight, |_| {})?;
-    let mut captures =
-        source::load_wildnav(&flight.join(METADATA_FILE), None, PathPolicy::Confined)?;
-    if let Some(real) = &options.real {
-        captures.extend(source::load_wildnav(
-            &real.join(METADATA_FILE),
-            None,
-            PathPolicy::Confined,
-        )?);
-    }
+    let simulated = source::open_wildnav(&flight.join(METADATA_FILE), None, PathPolicy::Confined)?;
+    let real = options
+        .real
+        .as_ref()
+        .map(|real| source::open_wildnav(&real.join(METADATA_FILE), None, PathPolicy::Confined))
+        .transpose()?;
     let localizer = Arc::new(engine::build(&EngineConfig::new(&options.map), |_, _| {})?);
 
     let endpoint = free_loopback_endpoint()?;
@@ -102,7 +99,7 @@ pub fn run(
             },
         )
     };
-    let replayed = replay::replay(&captures, &agent, on_row);
+    let replayed = replay::replay(simulated.chain(real.into_iter().flatten()), &agent, on_row);
     server.shutdown();
     let rows = replayed?;
 

@@ -64,7 +64,9 @@ pub fn sample_flight(
         dir,
         |_| {},
     )?;
-    let captures = source::load_wildnav(&dir.join(METADATA_FILE), None, PathPolicy::Confined)?;
+    // Held in memory: tests reshape the photos and replay them more than once.
+    let captures = source::open_wildnav(&dir.join(METADATA_FILE), None, PathPolicy::Confined)?
+        .collect::<Result<_, _>>()?;
     Ok((sims, captures))
 }
 

@@ -218,11 +218,11 @@ fn prepare(config: &LoadConfig) -> Result<(Vec<PathBuf>, Vec<Vec<Capture>>), Box
             &out,
             |_| {},
         )?;
-        flights.push(source::load_wildnav(
-            &out.join(METADATA_FILE),
-            None,
-            PathPolicy::Confined,
-        )?);
+        // Held in memory: the drones fly the same few flights.
+        flights.push(
+            source::open_wildnav(&out.join(METADATA_FILE), None, PathPolicy::Confined)?
+                .collect::<Result<_, _>>()?,
+        );
     }
     Ok((caches, flights))
 }
