@@ -122,20 +122,14 @@ pub fn fly(
                 },
             };
             // The newest photo is captured at this slot; the other one becomes a row.
-            let older = match newest.take() {
-                Some(old) if old.item.taken_us > new.item.taken_us => {
-                    newest = Some(old);
-                    new
-                }
-                old => {
-                    newest = Some(new);
-                    match old {
-                        Some(old) => old,
-                        None => continue,
-                    }
-                }
+            let (kept, older) = match newest.take() {
+                Some(old) if old.item.taken_us > new.item.taken_us => (old, Some(new)),
+                old => (new, old),
             };
-            rows(older.not_sent("skipped: a newer photo came first".into()));
+            newest = Some(kept);
+            if let Some(older) = older {
+                rows(older.not_sent("skipped: a newer photo came first".into()));
+            }
         }
         Ok(newest.map_or(Next::NotYet, Next::Photo))
     };

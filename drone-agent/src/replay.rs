@@ -26,7 +26,7 @@ pub enum Pacing {
     Lockstep,
 }
 
-/// How to replay a flight.
+/// How to fly, replayed or live.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReplayConfig {
     /// This drone's id.

@@ -242,3 +242,25 @@ fn stamp(path: &Path) -> Option<(u64, Option<SystemTime>)> {
     let meta = std::fs::metadata(path).ok()?;
     Some((meta.len(), meta.modified().ok()))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn photos_are_read_when_reached() {
+        let dir = tempfile::tempdir().expect("dir");
+        for name in ["a.jpg", "b.jpg", "notes.txt"] {
+            std::fs::write(dir.path().join(name), b"not a real jpeg").expect("write");
+        }
+        let mut photos = open_dji_folder(dir.path()).expect("open");
+        assert_eq!(photos.len(), 2, "JPEGs only");
+        // Gone after opening: its frame's row, not the end of the flight.
+        std::fs::remove_file(dir.path().join("a.jpg")).expect("remove");
+        let gone = photos.next().expect("a").expect_err("a is gone");
+        assert_eq!(gone.filename, "a.jpg");
+        let b = photos.next().expect("b").expect("b is read");
+        assert_eq!(b.meta.filename, "b.jpg");
+        assert!(photos.next().is_none());
+    }
+}
