@@ -2,13 +2,13 @@
 //!
 //! The drone side of edge offload: photos from the camera (here: a replayed dataset, see
 //! [`source`], each read when it is due) are shrunk to the uplink's budget with their attitude
-//! ([`prepare`]), queued so capture never waits ([`replay`]; the pacing loop that it shares
-//! with live flight is the private `pace` module), and sent to an edge server as Zenoh queries ([`link`]).
-//! Every frame ends as exactly one row of the engine's results CSV ([`rows`]), whether it got a
-//! fix, a no-fix, was dropped or never reached an edge; the Zenoh session comes from
-//! `wildfix-net`. With the `autopilot` feature (on by default), [`live`] flies with the flight
-//! controller's telemetry and forwards fixes to it through `wildfix-autopilot`, which also
-//! flies the binary's offboard missions. [`stop`] ends a run cleanly on SIGINT/SIGTERM.
+//! ([`prepare`]), queued so capture never waits ([`replay`], through the pacing loop it shares
+//! with live flight), and sent to an edge server as Zenoh queries ([`link`]). Every frame ends
+//! as exactly one row of the engine's results CSV ([`rows`]), whether it got a fix, a no-fix,
+//! was dropped or never reached an edge; the Zenoh session comes from `wildfix-net`. With the
+//! `autopilot` feature (on by default), [`live`] flies with the flight controller's telemetry
+//! and forwards fixes to it through `wildfix-autopilot`, which also flies the binary's
+//! offboard missions. [`stop`] ends a run cleanly on SIGINT/SIGTERM.
 //!
 //! The agent reads datasets and writes reports with `wildfix-engine` but never loads ONNX
 //! Runtime or a model: localization happens on the edge.
