@@ -76,7 +76,7 @@ cleanup() {
         local t
         t=$(ms_now)
         podman stop -t 10 "$name" >/dev/null 2>&1 || true
-        log "stopped the container in $(( $(ms_now) - t )) ms (SIGINT, frames in flight answered)"
+        log "stopped the container in $(( $(ms_now) - t )) ms (SIGTERM, frames in flight answered)"
         podman logs "$name" > "$out/container.log" 2>&1 || true
         podman rm -f "$name" >/dev/null 2>&1 || true
     fi

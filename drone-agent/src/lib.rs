@@ -4,14 +4,16 @@
 //! [`source`], each read when it is due) are shrunk to the uplink's budget with their attitude
 //! ([`prepare`]), queued so capture never waits ([`replay`], through the pacing loop it shares
 //! with live flight), and sent to an edge server as Zenoh queries ([`link`]). Every frame ends
-//! as exactly one row of the engine's results CSV ([`rows`]), whether it got a fix, a no-fix,
-//! was dropped or never reached an edge; the Zenoh session comes from `wildfix-net`. With the
+//! as exactly one row ([`rows`]: the protocol's answer, written in `wildfix-dataset`'s results
+//! CSV columns), whether it got a fix, a no-fix, was dropped or never reached an edge; the
+//! Zenoh session comes from `wildfix-net`. With the
 //! `autopilot` feature (on by default), [`live`] flies with the flight controller's telemetry
 //! and forwards fixes to it through `wildfix-autopilot`, which also flies the binary's
 //! offboard missions. [`stop`] ends a run cleanly on SIGINT/SIGTERM.
 //!
-//! The agent reads datasets and writes reports with `wildfix-engine` but never loads ONNX
-//! Runtime or a model: localization happens on the edge.
+//! The agent carries no matcher: it depends on the protocol, geo, dataset and net crates (and
+//! the autopilot's), never on `wildfix-engine`, ONNX Runtime or a model. Localization happens
+//! on the edge.
 
 #![warn(missing_docs)]
 
