@@ -33,7 +33,7 @@ use wildfix_autopilot::gps_input::TimedFix;
 use wildfix_autopilot::telemetry::CameraPose;
 use wildfix_dataset::exif::exif_capture_time_us;
 use wildfix_dataset::PhotoMeta;
-use wildfix_geo::UnixMicros;
+use wildfix_geo::{Heading, UnixMicros};
 
 /// Where live photos come from and which are fresh enough.
 #[derive(Debug, Clone, PartialEq)]
@@ -202,7 +202,7 @@ fn apply_camera(camera: CameraPose, meta: &mut PhotoMeta) {
     meta.altitude = camera.altitude.map(|a| a.0).or(meta.altitude);
     meta.gimbal_pitch = camera.pitch.map(|d| d.0).or(meta.gimbal_pitch);
     meta.gimbal_roll = camera.roll.map(|d| d.0).or(meta.gimbal_roll);
-    meta.gimbal_yaw = camera.yaw.map(|d| d.0).or(meta.gimbal_yaw);
+    meta.gimbal_yaw = camera.yaw.map(Heading::degrees).or(meta.gimbal_yaw);
 }
 
 /// Offers the row's fix, if it has one, to the flight controller, stamped with the frame's

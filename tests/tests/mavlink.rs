@@ -332,7 +332,9 @@ fn fixes_reach_the_autopilot_as_gps_input() {
 
     // The agent read the fake's telemetry on the same link.
     let t = fc.telemetry();
-    assert!(t.attitude.is_some_and(|a| (a.yaw.0 - 30.0).abs() < 0.1));
+    assert!(t
+        .attitude
+        .is_some_and(|a| (a.yaw.degrees() - 30.0).abs() < 0.1));
     assert!(t
         .relative_altitude
         .is_some_and(|a| (a.0 - 120.0).abs() < 0.01));

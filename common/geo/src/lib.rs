@@ -1,7 +1,7 @@
 //! # wildfix geo types
 //!
 //! One type per concept, shared by the protocol, the engine, the drone agent and the
-//! autopilot link: [`LatLon`] (validated WGS-84 degrees), a position [`Fix`], [`Metres`], [`Degrees`], [`Heading`],
+//! autopilot link: [`LatLon`] (validated WGS-84 degrees), a position [`Fix`], an [`Attitude`], [`Metres`], [`Degrees`], [`Heading`],
 //! [`Prior`] (where a drone is believed to be), offsets on the local tangent plane
 //! ([`EastNorth`]) and in the autopilot's north-east-down frame ([`Ned`]), and [`UnixMicros`],
 //! the one wall clock.
@@ -10,12 +10,14 @@
 #![deny(missing_docs)]
 #![forbid(unsafe_code)]
 
+mod attitude;
 mod fix;
 mod latlon;
 mod ned;
 mod time;
 mod units;
 
+pub use attitude::Attitude;
 pub use fix::Fix;
 pub use latlon::{EastNorth, InvalidLatLon, LatLon, Prior, EARTH_RADIUS_M};
 pub use ned::{Ned, Offset};

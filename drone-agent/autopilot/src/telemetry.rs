@@ -5,7 +5,7 @@
 use wildfix_protocol::{Degrees, Metres};
 
 use super::dialect::{GimbalDeviceFlags, MavAutopilot, MavMessage, MavModeFlag, HEARTBEAT_DATA};
-use wildfix_geo::Ned;
+use wildfix_geo::{Attitude, Heading, Ned};
 
 /// What the latest `HEARTBEAT` of the autopilot said.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -18,22 +18,11 @@ pub struct Heartbeat {
     pub custom_mode: u32,
 }
 
-/// Roll, pitch and yaw in degrees (yaw clockwise from north).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Euler {
-    /// Roll, right side down positive.
-    pub roll: Degrees,
-    /// Pitch, nose (or optical axis) up positive.
-    pub pitch: Degrees,
-    /// Yaw, clockwise from north.
-    pub yaw: Degrees,
-}
-
 /// A gimbal's attitude as it reports it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Gimbal {
     /// Euler angles of the camera's optical axis: pitch -90 = nadir.
-    pub attitude: Euler,
+    pub attitude: Attitude,
     /// Whether `yaw` is absolute (earth frame) rather than relative to the vehicle's nose.
     pub yaw_absolute: bool,
 }
@@ -47,8 +36,8 @@ pub struct CameraPose {
     pub pitch: Option<Degrees>,
     /// Roll of the image.
     pub roll: Option<Degrees>,
-    /// Heading of the image top, clockwise from north in [0, 360).
-    pub yaw: Option<Degrees>,
+    /// Heading of the image top.
+    pub yaw: Option<Heading>,
 }
 
 /// The latest value of each stream (`None` until first heard).
@@ -57,7 +46,7 @@ pub struct Telemetry {
     /// From `HEARTBEAT` of an autopilot component.
     pub heartbeat: Option<Heartbeat>,
     /// Vehicle attitude from `ATTITUDE`.
-    pub attitude: Option<Euler>,
+    pub attitude: Option<Attitude>,
     /// Height above home from `GLOBAL_POSITION_INT.relative_alt` or `ALTITUDE.altitude_relative`
     /// (whichever came last).
     pub relative_altitude: Option<Metres>,
@@ -81,11 +70,14 @@ impl Telemetry {
                 });
             }
             MavMessage::ATTITUDE(a) => {
-                self.attitude = Some(Euler {
-                    roll: Degrees(f64::from(a.roll).to_degrees()),
-                    pitch: Degrees(f64::from(a.pitch).to_degrees()),
-                    yaw: Degrees(f64::from(a.yaw).to_degrees().rem_euclid(360.0)),
-                });
+                // A message with a non-finite yaw is garbage: the last good attitude stays.
+                if let Some(yaw) = Heading::from_degrees(f64::from(a.yaw).to_degrees()) {
+                    self.attitude = Some(Attitude {
+                        roll: Degrees(f64::from(a.roll).to_degrees()),
+                        pitch: Degrees(f64::from(a.pitch).to_degrees()),
+                        yaw,
+                    });
+                }
             }
             MavMessage::GLOBAL_POSITION_INT(g) => {
                 self.relative_altitude = Some(Metres(f64::from(g.relative_alt) / 1000.0));
@@ -97,12 +89,14 @@ impl Telemetry {
                 self.local_position = Some(Ned::new(p.x.into(), p.y.into(), p.z.into()));
             }
             MavMessage::GIMBAL_DEVICE_ATTITUDE_STATUS(g) => {
-                self.gimbal = Some(Gimbal {
-                    attitude: euler_from_quaternion(g.q),
-                    yaw_absolute: g
-                        .flags
-                        .contains(GimbalDeviceFlags::GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME),
-                });
+                if let Some(attitude) = attitude_from_quaternion(g.q) {
+                    self.gimbal = Some(Gimbal {
+                        attitude,
+                        yaw_absolute: g
+                            .flags
+                            .contains(GimbalDeviceFlags::GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME),
+                    });
+                }
             }
             _ => {}
         }
@@ -121,11 +115,12 @@ impl Telemetry {
                 pitch: Some(g.attitude.pitch),
                 roll: Some(g.attitude.roll),
                 yaw: match (g.yaw_absolute, vehicle) {
-                    (true, _) => Some(g.attitude.yaw.0),
-                    (false, Some(v)) => Some(v.yaw.0 + g.attitude.yaw.0),
+                    (true, _) => Some(g.attitude.yaw),
+                    (false, Some(v)) => {
+                        Heading::from_degrees(v.yaw.degrees() + g.attitude.yaw.degrees())
+                    }
                     (false, None) => None,
-                }
-                .map(|yaw| Degrees(yaw.rem_euclid(360.0))),
+                },
             },
             (None, Some(v)) => CameraPose {
                 altitude,
@@ -150,17 +145,20 @@ pub fn from_autopilot(h: &HEARTBEAT_DATA) -> bool {
     )
 }
 
-/// Z-Y-X Euler angles of a MAVLink quaternion `[w, x, y, z]`, in degrees.
-fn euler_from_quaternion(q: [f32; 4]) -> Euler {
+/// The Z-Y-X Euler angles of a MAVLink quaternion `[w, x, y, z]`; `None` when not finite.
+fn attitude_from_quaternion(q: [f32; 4]) -> Option<Attitude> {
     let [w, x, y, z] = q.map(f64::from);
     let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
     let pitch = (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin();
     let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
-    Euler {
+    if !(roll.is_finite() && pitch.is_finite()) {
+        return None;
+    }
+    Some(Attitude {
         roll: Degrees(roll.to_degrees()),
         pitch: Degrees(pitch.to_degrees()),
-        yaw: Degrees(yaw.to_degrees()),
-    }
+        yaw: Heading::from_degrees(yaw.to_degrees())?,
+    })
 }
 
 #[cfg(test)]
@@ -201,7 +199,7 @@ mod tests {
         assert!(close(c.altitude.map(|a| a.0), 120.5));
         assert!(close(c.pitch.map(|p| p.0), -85.0));
         assert!(close(c.roll.map(|r| r.0), -2.0));
-        assert!(close(c.yaw.map(|y| y.0), 330.0));
+        assert!(close(c.yaw.map(Heading::degrees), 330.0));
     }
 
     #[test]

@@ -4,13 +4,13 @@
 //! Conventions. World: local east/north/up with the camera `altitude` metres above flat
 //! ground at the origin. Camera: x right and y down in the image, z along the optical axis.
 //! Attitude follows DJI gimbal semantics: `yaw` is the absolute heading of the image top,
-//! clockwise from north; `pitch_deg` is -90 at nadir and -90 + d tilts the view forward (towards
-//! the image top) by d; `roll_deg` positive tilts the view towards the image right.
+//! clockwise from north; `pitch` is -90 at nadir and -90 + d tilts the view forward (towards
+//! the image top) by d; `roll` positive tilts the view towards the image right.
 
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use wildfix_geo::{EastNorth, Heading, Metres};
+use wildfix_geo::{Attitude, EastNorth, Metres};
 
 /// A pixel position in a photo as captured (x right, y down, pixel centres at `i + 0.5`).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
@@ -32,39 +32,18 @@ pub struct Camera {
     pub hfov_deg: f64,
 }
 
-/// Camera orientation in the world.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Attitude {
-    /// Heading of the image top, clockwise from north.
-    pub yaw: Heading,
-    /// Gimbal pitch in degrees, -90 = straight down.
-    pub pitch_deg: f64,
-    /// Gimbal roll in degrees.
-    pub roll_deg: f64,
-}
-
-impl Attitude {
-    /// Straight down with the image top towards `yaw`.
-    pub fn nadir(yaw: Heading) -> Self {
-        Self {
-            yaw,
-            pitch_deg: -90.0,
-            roll_deg: 0.0,
-        }
-    }
-
-    /// Rotation taking camera-frame vectors to world (east, north, up) vectors.
-    pub fn camera_to_world(&self) -> Rotation3<f64> {
-        let yaw = Rotation3::from_axis_angle(&Vector3::z_axis(), -self.yaw.degrees().to_radians());
-        // Columns: camera x = east, y = south, z = down when looking straight down, top to north.
-        let base = Rotation3::from_matrix_unchecked(Matrix3::new(
-            1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0,
-        ));
-        let tilt =
-            Rotation3::from_axis_angle(&Vector3::x_axis(), (self.pitch_deg + 90.0).to_radians());
-        let roll = Rotation3::from_axis_angle(&Vector3::y_axis(), self.roll_deg.to_radians());
-        yaw * base * tilt * roll
-    }
+/// Rotation taking camera-frame vectors to world (east, north, up) vectors for a camera at
+/// `attitude`.
+pub fn camera_to_world(attitude: &Attitude) -> Rotation3<f64> {
+    let yaw = Rotation3::from_axis_angle(&Vector3::z_axis(), -attitude.yaw.degrees().to_radians());
+    // Columns: camera x = east, y = south, z = down when looking straight down, top to north.
+    let base = Rotation3::from_matrix_unchecked(Matrix3::new(
+        1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0,
+    ));
+    let tilt =
+        Rotation3::from_axis_angle(&Vector3::x_axis(), (attitude.pitch.0 + 90.0).to_radians());
+    let roll = Rotation3::from_axis_angle(&Vector3::y_axis(), attitude.roll.0.to_radians());
+    yaw * base * tilt * roll
 }
 
 impl Camera {
@@ -92,7 +71,7 @@ impl Camera {
             px.y - f64::from(self.height) / 2.0,
             f,
         );
-        let ray = attitude.camera_to_world() * ray_cam;
+        let ray = camera_to_world(attitude) * ray_cam;
         (ray.z < -1e-9).then(|| {
             let t = altitude.0 / -ray.z;
             EastNorth {
@@ -111,7 +90,7 @@ impl Camera {
         altitude: Metres,
     ) -> Option<PhotoPx> {
         let world = Vector3::new(ground.east.0, ground.north.0, -altitude.0);
-        let cam = attitude.camera_to_world().inverse() * world;
+        let cam = camera_to_world(attitude).inverse() * world;
         (cam.z > 1e-9).then(|| {
             let f = self.focal_px();
             PhotoPx {
@@ -130,6 +109,7 @@ impl Camera {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use wildfix_geo::{Degrees, Heading};
 
     const CAM: Camera = Camera {
         width: 800,
@@ -140,8 +120,8 @@ mod tests {
     fn att(yaw: f64, pitch: f64, roll: f64) -> Attitude {
         Attitude {
             yaw: Heading::from_degrees(yaw).unwrap(),
-            pitch_deg: pitch,
-            roll_deg: roll,
+            pitch: Degrees(pitch),
+            roll: Degrees(roll),
         }
     }
 

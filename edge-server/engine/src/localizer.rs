@@ -495,14 +495,36 @@ impl Localizer {
         found: usize,
         second: usize,
     ) -> Result<Fix, NoFixReason> {
-        let p = &self.params;
         let Some(fit) = &best.fit else {
             return Err(NoFixReason::TooFewInliers {
                 found: 0,
-                needed: p.min_inliers,
+                needed: self.params.min_inliers,
             });
         };
-        let n = fit.inliers.len();
+        self.check_shape(geom, best, fit)?;
+        let photo_to_map = photo_to_map(best);
+        let heading = self.checked_heading(geom, known, &photo_to_map)?;
+        let position = self.nadir_position(geom, known, heading, &photo_to_map)?;
+        let (error_estimate, confidence) = self.quality(geom, fit, found, second)?;
+        Ok(Fix {
+            position,
+            error_estimate,
+            confidence,
+            heading,
+            inliers: fit.inliers.len(),
+        })
+    }
+
+    /// Refuses a model whose shape at the photo centre no nadir-ish view of the map can have:
+    /// mirrored, at a scale that altitude and field of view do not predict, sheared, or with
+    /// more perspective than the attitude explains.
+    fn check_shape(
+        &self,
+        geom: &PhotoGeometry,
+        best: &Attempt,
+        fit: &HomographyFit,
+    ) -> Result<(), NoFixReason> {
+        let p = &self.params;
         let (w, h) = (f64::from(geom.camera.width), f64::from(geom.camera.height));
         let centre_norm = best.photo.to_normalised(PhotoPx {
             x: w / 2.0,
@@ -511,7 +533,7 @@ impl Localizer {
         let shape = shape_at(&fit.homography, centre_norm);
         tracing::debug!(
             ?shape,
-            inliers = n,
+            inliers = fit.inliers.len(),
             rms = fit.rms_residual_px,
             "chosen model"
         );
@@ -536,19 +558,43 @@ impl Localizer {
         if perspective > p.max_perspective {
             return degenerate(format!("perspective distortion {perspective:.2}"));
         }
+        Ok(())
+    }
 
-        let photo_to_map = photo_to_map(best);
-        let heading = recovered_heading(&photo_to_map, Point2::new(w / 2.0, h / 2.0))
+    /// The heading of the photo's top the match recovered, refused when a known compass
+    /// disagrees by more than the bar.
+    fn checked_heading(
+        &self,
+        geom: &PhotoGeometry,
+        known: Known,
+        photo_to_map: &Homography,
+    ) -> Result<Heading, NoFixReason> {
+        let centre = Point2::new(
+            f64::from(geom.camera.width) / 2.0,
+            f64::from(geom.camera.height) / 2.0,
+        );
+        let heading = recovered_heading(photo_to_map, centre)
             .ok_or_else(|| NoFixReason::DegenerateGeometry("heading undefined".into()))?;
-        if known.yaw && heading.difference(geom.attitude.yaw).abs() > p.max_heading_error_deg {
-            return degenerate(format!(
-                "recovered heading {:.0} deg is {:.0} deg from the compass",
-                heading.degrees(),
-                heading.difference(geom.attitude.yaw)
-            ));
+        let off = heading.difference(geom.attitude.yaw);
+        if known.yaw && off.abs() > self.params.max_heading_error_deg {
+            return Err(NoFixReason::DegenerateGeometry(format!(
+                "recovered heading {:.0} deg is {off:.0} deg from the compass",
+                heading.degrees()
+            )));
         }
-        // The camera looks where the homography says; the drone is at the nadir pixel.
-        let attitude = crate::camera::Attitude {
+        Ok(heading)
+    }
+
+    /// Where the drone is: the camera looks where the homography says, and the drone is
+    /// above the nadir pixel, taken through the photo-to-map model and the georeference.
+    fn nadir_position(
+        &self,
+        geom: &PhotoGeometry,
+        known: Known,
+        heading: Heading,
+        photo_to_map: &Homography,
+    ) -> Result<wildfix_geo::LatLon, NoFixReason> {
+        let attitude = wildfix_geo::Attitude {
             yaw: heading,
             ..geom.attitude
         };
@@ -557,7 +603,9 @@ impl Localizer {
         let camera = if known.hfov {
             geom.camera
         } else {
-            let map_px_per_photo_px = shape_at(&photo_to_map, Point2::new(w / 2.0, h / 2.0)).scale;
+            let w = f64::from(geom.camera.width);
+            let centre = Point2::new(w / 2.0, f64::from(geom.camera.height) / 2.0);
+            let map_px_per_photo_px = shape_at(photo_to_map, centre).scale;
             let focal_px = geom.altitude.0 / (self.index.georef.gsd().0 * map_px_per_photo_px);
             crate::camera::Camera {
                 hfov_deg: 2.0 * (w / 2.0 / focal_px).atan().to_degrees(),
@@ -570,16 +618,27 @@ impl Localizer {
         let nadir_map = photo_to_map
             .apply(Point2::new(nadir.x, nadir.y))
             .ok_or_else(|| NoFixReason::DegenerateGeometry("nadir maps to infinity".into()))?;
-        let position = self
-            .index
+        self.index
             .georef
             .to_latlon(crate::map::MapPx {
                 x: nadir_map.x,
                 y: nadir_map.y,
             })
-            .ok_or(NoFixReason::OutOfMap)?;
+            .ok_or(NoFixReason::OutOfMap)
+    }
 
+    /// The error estimate (match residuals, attitude, map georeference) and the confidence
+    /// (support and distinctiveness), refused below the confidence bar.
+    fn quality(
+        &self,
+        geom: &PhotoGeometry,
+        fit: &HomographyFit,
+        found: usize,
+        second: usize,
+    ) -> Result<(Metres, f64), NoFixReason> {
+        let p = &self.params;
         let gsd = self.index.georef.gsd().0;
+        let n = fit.inliers.len();
         let match_sigma = gsd * fit.rms_residual_px * (8.0 / n as f64).sqrt();
         let attitude_sigma = geom.altitude.0 * p.attitude_sigma_deg.to_radians().tan();
         let error = (match_sigma.powi(2) + attitude_sigma.powi(2) + p.map_sigma_m.powi(2)).sqrt();
@@ -589,13 +648,7 @@ impl Localizer {
         if confidence < p.min_confidence {
             return Err(NoFixReason::LowConfidence { confidence });
         }
-        Ok(Fix {
-            position,
-            error_estimate: Metres(error),
-            confidence,
-            heading,
-            inliers: n,
-        })
+        Ok((Metres(error), confidence))
     }
 }
 

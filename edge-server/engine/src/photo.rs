@@ -6,9 +6,9 @@ use std::path::Path;
 use image::{imageops, GrayImage, Luma};
 use nalgebra::{Matrix3, Point2};
 
-use crate::camera::{Attitude, Camera, PhotoPx};
+use crate::camera::{Camera, PhotoPx};
 use crate::EngineError;
-use wildfix_geo::{Heading, Metres};
+use wildfix_geo::{Attitude, Degrees, Heading, Metres};
 
 /// Horizontal field of view assumed when neither EXIF nor the user give one: a 24 mm-equivalent
 /// lens on a 4:3 sensor, the common wide camera of DJI drones (2 atan(18/24)).
@@ -73,8 +73,8 @@ impl PhotoGeometry {
             },
             attitude: Attitude {
                 yaw: known_yaw.unwrap_or_default(),
-                pitch_deg: pitch,
-                roll_deg: roll,
+                pitch: Degrees(pitch),
+                roll: Degrees(roll),
             },
             altitude: Metres(altitude),
         };

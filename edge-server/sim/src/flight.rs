@@ -4,10 +4,10 @@
 use rand::rngs::SmallRng;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
-use wildfix_engine::camera::{Attitude, Camera, PhotoPx};
+use wildfix_engine::camera::{Camera, PhotoPx};
 use wildfix_engine::map::Map;
 use wildfix_engine::EngineError;
-use wildfix_geo::{EastNorth, Heading, LatLon, Metres};
+use wildfix_geo::{Attitude, Degrees, EastNorth, Heading, LatLon, Metres};
 
 use crate::{round2, sym, SimConfig};
 
@@ -58,8 +58,8 @@ impl<'a> Planner<'a> {
         let camera = cfg.camera();
         let tilted = Attitude {
             yaw: Heading::default(),
-            pitch_deg: -90.0 + cfg.pitch_jitter_deg,
-            roll_deg: cfg.roll_jitter_deg,
+            pitch: Degrees(-90.0 + cfg.pitch_jitter_deg),
+            roll: Degrees(cfg.roll_jitter_deg),
         };
         let high = Metres(cfg.altitude_m + cfg.altitude_jitter_m);
         let (w, h) = (f64::from(camera.width), f64::from(camera.height));
@@ -163,8 +163,8 @@ impl<'a> Planner<'a> {
     fn attitude(rng: &mut SmallRng, cfg: &SimConfig, yaw_deg: f64) -> Attitude {
         Attitude {
             yaw: Heading::from_degrees(round2(yaw_deg)).unwrap_or_default(),
-            pitch_deg: round2(-90.0 + sym(rng, cfg.pitch_jitter_deg)),
-            roll_deg: round2(sym(rng, cfg.roll_jitter_deg)),
+            pitch: Degrees(round2(-90.0 + sym(rng, cfg.pitch_jitter_deg))),
+            roll: Degrees(round2(sym(rng, cfg.roll_jitter_deg))),
         }
     }
 

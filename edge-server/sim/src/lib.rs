@@ -31,10 +31,9 @@ use image::RgbImage;
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
-use wildfix_engine::camera::Attitude;
 use wildfix_engine::map::Map;
 use wildfix_engine::EngineError;
-use wildfix_geo::{EastNorth, Heading, LatLon, Metres};
+use wildfix_geo::{Attitude, Degrees, EastNorth, Heading, LatLon, Metres};
 
 use crate::appearance::Look;
 pub use crate::config::SimConfig;
@@ -75,8 +74,8 @@ impl SimPhoto {
     pub fn true_attitude(&self) -> Attitude {
         Attitude {
             yaw: self.true_yaw,
-            pitch_deg: self.gimbal_pitch_deg,
-            roll_deg: self.gimbal_roll_deg,
+            pitch: Degrees(self.gimbal_pitch_deg),
+            roll: Degrees(self.gimbal_roll_deg),
         }
     }
 }
@@ -125,9 +124,9 @@ pub fn simulate(
             file,
             position,
             reported_altitude,
-            gimbal_roll_deg: shot.attitude.roll_deg,
+            gimbal_roll_deg: shot.attitude.roll.0,
             reported_yaw,
-            gimbal_pitch_deg: shot.attitude.pitch_deg,
+            gimbal_pitch_deg: shot.attitude.pitch.0,
             hfov_deg: cfg.hfov_deg,
             true_yaw: shot.attitude.yaw,
             true_altitude: shot.altitude,

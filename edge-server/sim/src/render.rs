@@ -3,8 +3,9 @@
 use std::num::NonZeroUsize;
 
 use image::RgbImage;
-use wildfix_engine::camera::{Attitude, Camera, PhotoPx};
+use wildfix_engine::camera::{Camera, PhotoPx};
 use wildfix_engine::map::{MapPx, Mosaic};
+use wildfix_geo::Attitude;
 use wildfix_geo::{EastNorth, LatLon, Metres};
 
 /// Most sub-samples per photo pixel along each axis.
@@ -144,7 +145,8 @@ fn ground_colour(mosaic: &Mosaic, p: MapPx) -> [f32; 3] {
 #[cfg(test)]
 mod tests {
     use image::imageops;
-    use wildfix_engine::camera::{Attitude, Camera};
+    use wildfix_engine::camera::Camera;
+    use wildfix_geo::Attitude;
     use wildfix_geo::{EastNorth, LatLon, Metres};
 
     use super::render_view;
