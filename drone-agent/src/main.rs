@@ -10,8 +10,9 @@ use clap::Parser;
 mod cli;
 
 fn main() -> ExitCode {
-    wildfix_net::init_logging();
-    match cli::Cli::parse().command.run() {
+    let cli = cli::Cli::parse();
+    wildfix_net::init_logging(cli.log_format);
+    match cli.command.run() {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");

@@ -2,11 +2,13 @@
 //!
 //! Zenoh session settings shared by the drone agent, the edge server and the tests, so every
 //! end builds its `zenoh::Config` the same way from a handful of options ([`ZenohOptions`],
-//! with mutual TLS from [`TlsFiles`]), and the binaries' common logging ([`init_logging`]).
+//! with mutual TLS from [`TlsFiles`]), and the binaries' common logging ([`init_logging`],
+//! text or JSON as [`LogFormat`] says).
 
 #![warn(missing_docs)]
 
 use std::fmt;
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
@@ -278,16 +280,59 @@ fn list(items: &[String]) -> String {
     format!("[{}]", quoted.join(","))
 }
 
-/// Logs to stderr for both ends' binaries: `RUST_LOG` when set, else warnings only, with
-/// Zenoh's own reconnect chatter limited to errors.
-pub fn init_logging() {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "warn,zenoh=error".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+/// How the binaries write their logs to stderr.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum LogFormat {
+    /// One human-readable line per event; colours only when stderr is a terminal.
+    #[default]
+    Text,
+    /// One JSON object per line (tracing-subscriber's JSON), for journald, Loki and the like.
+    Json,
+}
+
+impl LogFormat {
+    /// Every format, in the order the command lines list them.
+    pub const ALL: [LogFormat; 2] = [Self::Text, Self::Json];
+
+    /// The format's name on the command line.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Text => "text",
+            Self::Json => "json",
+        }
+    }
+}
+
+impl fmt::Display for LogFormat {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for LogFormat {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::ALL
+            .into_iter()
+            .find(|f| f.as_str() == s)
+            .ok_or_else(|| format!("unknown log format {s:?}: text or json"))
+    }
+}
+
+/// Logs to stderr for every binary in `format`: `RUST_LOG` when set, else warnings only, with
+/// Zenoh's own reconnect chatter limited to errors. No colour codes unless stderr is a
+/// terminal, so files and journals get plain text.
+pub fn init_logging(format: LogFormat) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| "warn,zenoh=error".into());
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    match format {
+        LogFormat::Text => builder.with_ansi(std::io::stderr().is_terminal()).init(),
+        LogFormat::Json => builder.json().init(),
+    }
 }
 
 #[cfg(test)]

@@ -11,6 +11,7 @@
 use std::error::Error;
 
 use clap::{Parser, Subcommand};
+use wildfix_net::LogFormat;
 
 use wildfix_agent::stop::Stop;
 
@@ -28,6 +29,9 @@ mod replay;
     about = "Sends drone frames to a wildfix edge server and records the fixes"
 )]
 pub struct Cli {
+    /// Log lines as `text` (colour only on a terminal) or `json` (one object per line).
+    #[arg(long, global = true, default_value_t)]
+    pub log_format: LogFormat,
     /// The subcommand to run.
     #[command(subcommand)]
     pub command: Command,

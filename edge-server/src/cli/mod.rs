@@ -6,9 +6,10 @@
 //! - [`site`]: the secured site's router (`router`, `site-config`).
 //!
 //! Shared by several: [`choice`] (engine choices with their help), [`progress`] (terminal
-//! progress bars), [`signal`] (waiting for Ctrl-C or SIGTERM).
+//! progress bars), [`signal`] (readiness to systemd, waiting for Ctrl-C or SIGTERM).
 
 use clap::{Parser, Subcommand};
+use wildfix_net::LogFormat;
 
 use wildfix_edge::ServiceError;
 
@@ -28,6 +29,9 @@ mod worker;
     about = "GNSS-free position fixes from drone photos and a satellite map"
 )]
 pub struct Cli {
+    /// Log lines as `text` (colour only on a terminal) or `json` (one object per line).
+    #[arg(long, global = true, default_value_t)]
+    pub log_format: LogFormat,
     /// The subcommand to run.
     #[command(subcommand)]
     pub command: Command,

@@ -10,7 +10,7 @@ use wildfix_edge::site::{self, Roster, SiteConfig};
 use wildfix_edge::ServiceError;
 use wildfix_protocol::{DroneId, WorkerId};
 
-use super::signal::wait_for_ctrl_c;
+use super::signal::ready_until_stopped;
 
 /// `router`.
 #[derive(Args)]
@@ -29,7 +29,7 @@ impl RouterArgs {
             router.zid(),
             self.config.display()
         );
-        wait_for_ctrl_c()?;
+        ready_until_stopped()?;
         router.close().wait().map_err(|source| ServiceError::Zenoh {
             what: "cannot close the router",
             source,

@@ -12,7 +12,7 @@ use wildfix_edge::coordinator::{self, Coordinator, CoordinatorConfig};
 use wildfix_edge::ServiceError;
 use wildfix_net::{Mode, ZenohOptions};
 
-use super::signal::wait_for_ctrl_c;
+use super::signal::ready_until_stopped;
 
 /// How a coordinator or operator console joins the site.
 #[derive(Args)]
@@ -65,7 +65,7 @@ impl CoordinateArgs {
         };
         let coordinator = Coordinator::start(&config)?;
         println!("coordinator running; Ctrl-C to stop (drones keep their assignments)");
-        wait_for_ctrl_c()?;
+        ready_until_stopped()?;
         coordinator.shutdown();
         Ok(())
     }

@@ -13,7 +13,7 @@ use wildfix_net::Mode;
 use wildfix_protocol::WorkerId;
 
 use super::progress;
-use super::signal::wait_for_ctrl_c;
+use super::signal::ready_until_stopped;
 
 /// `serve`.
 #[derive(Args)]
@@ -79,7 +79,7 @@ impl ServeArgs {
             config.zenoh.listen.join(", "),
             config.worker_threads()
         );
-        wait_for_ctrl_c()?;
+        ready_until_stopped()?;
         println!("stopping: answering the frames in flight");
         server.shutdown();
         Ok(())

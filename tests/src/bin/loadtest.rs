@@ -85,7 +85,7 @@ enum Role {
 }
 
 fn main() -> ExitCode {
-    wildfix_net::init_logging();
+    wildfix_net::init_logging(wildfix_net::LogFormat::Text);
     let cli = Cli::parse();
     if let Some(NodeCommand::Node { role }) = cli.node {
         let node = match role {
