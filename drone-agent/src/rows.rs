@@ -155,6 +155,7 @@ impl FrameRow {
                 .ok_or_else(|| self.reason().unwrap_or_default()),
             latency: self.round_trip,
             truth: self.truth,
+            captured_at: self.captured_at_us.map(UnixMicros),
         }
     }
 

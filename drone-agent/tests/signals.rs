@@ -116,6 +116,7 @@ fn sigterm_mid_replay_leaves_one_row_per_frame() {
     let endpoint = free_loopback_endpoint().expect("port");
     let (_edge, received) = fake_edge(&endpoint, Duration::from_millis(400));
     let out = dir.path().join("fixes.csv");
+    let track = dir.path().join("track.geojson");
     let child = agent(&[
         "replay",
         "--id",
@@ -129,6 +130,8 @@ fn sigterm_mid_replay_leaves_one_row_per_frame() {
     .arg(&metadata)
     .arg("--out")
     .arg(&out)
+    .arg("--track-out")
+    .arg(&track)
     .spawn()
     .expect("start drone-agent");
     let mut agent = Agent(child);
@@ -199,6 +202,14 @@ fn sigterm_mid_replay_leaves_one_row_per_frame() {
             .all(|r| text_has(r, "dropped: queue full") || text_has(r, "interrupted")),
         "{others:?}"
     );
+    // The track has every row too: no fix, so no geometry, each with its reason.
+    let track: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&track).expect("track")).expect("GeoJSON");
+    let features = track["features"].as_array().expect("features");
+    assert_eq!(features.len(), rows.len());
+    assert!(features
+        .iter()
+        .all(|f| f["geometry"].is_null() && f["properties"]["reason"].is_string()));
 }
 
 fn text_has(record: &csv::StringRecord, what: &str) -> bool {

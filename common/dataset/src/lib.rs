@@ -8,7 +8,8 @@
 //!   attitude and altitude, the EXIF GPS truth);
 //! - [`paths`]: file names read from a CSV, kept inside its folder;
 //! - [`results`]: the results CSV, one [`ResultRow`] per photo whoever produced it;
-//! - [`summary`]: the thesis' results table of a run and the one [`summary::percentile`].
+//! - [`summary`]: the thesis' results table of a run and the one [`summary::percentile`];
+//! - [`track`]: the fixes as GeoJSON, KML or GPX tracks.
 #![deny(missing_docs)]
 #![forbid(unsafe_code)]
 
@@ -20,6 +21,7 @@ pub mod results;
 pub mod summary;
 #[cfg(any(test, feature = "testing"))]
 pub mod testing;
+pub mod track;
 
 pub use error::DatasetError;
 pub use metadata::{
@@ -28,3 +30,4 @@ pub use metadata::{
 pub use paths::{listed_path, PathPolicy};
 pub use results::{write_results_csv, ResultRow, ResultsWriter, HEADER};
 pub use summary::{Summary, LOCALIZED_THRESHOLD_M};
+pub use track::{write_track, write_track_file, TrackFormat};

@@ -6,7 +6,7 @@ use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use wildfix_geo::{Fix, LatLon};
+use wildfix_geo::{Fix, LatLon, UnixMicros};
 
 use crate::DatasetError;
 
@@ -21,6 +21,8 @@ pub struct ResultRow {
     pub latency: Duration,
     /// The true position of the point below the drone, when the dataset has one.
     pub truth: Option<LatLon>,
+    /// When the photo was taken, when known (the time of a track point; not a CSV column).
+    pub captured_at: Option<UnixMicros>,
 }
 
 impl ResultRow {

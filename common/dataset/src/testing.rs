@@ -41,6 +41,7 @@ pub fn fix_row(name: &str, fix_at: LatLon, truth: Option<LatLon>, ms: u64) -> Re
         }),
         latency: latency(ms),
         truth,
+        captured_at: None,
     }
 }
 
@@ -51,6 +52,7 @@ pub fn miss_row(name: &str, truth: Option<LatLon>, ms: u64) -> ResultRow {
         result: Err("too few inliers (3 < 12)".into()),
         latency: latency(ms),
         truth,
+        captured_at: None,
     }
 }
 

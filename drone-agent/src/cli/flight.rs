@@ -15,7 +15,7 @@ use wildfix_agent::source::{self, Photos};
 use wildfix_agent::stop::Stop;
 use wildfix_agent::AgentError;
 use wildfix_autopilot::forward::Forwarder;
-use wildfix_dataset::PathPolicy;
+use wildfix_dataset::{write_track_file, PathPolicy, Summary};
 use wildfix_net::{Mode, TlsFiles, ZenohOptions};
 use wildfix_protocol::DroneId;
 
@@ -68,6 +68,10 @@ pub struct FlightArgs {
     /// Results CSV to write, one row per frame, each flushed as the frame ends.
     #[arg(long)]
     out: PathBuf,
+    /// Also write the fixes as a track when the flight ends: GeoJSON (`.geojson`), KML
+    /// (`.kml`) or GPX (`.gpx`), by the file's extension; repeat for several.
+    #[arg(long)]
+    track_out: Vec<PathBuf>,
 }
 
 impl FlightArgs {
@@ -149,7 +153,12 @@ impl FlightArgs {
             println!("stopped by a signal after {} frames", rows.len());
         }
         println!("wrote {}", self.out.display());
-        println!("{}", rows::summary(&rows));
+        let results = rows::result_rows(&rows);
+        for path in &self.track_out {
+            write_track_file(path, self.id.as_str(), &results)?;
+            println!("wrote {}", path.display());
+        }
+        println!("{}", Summary::from_rows(&results));
         Ok(())
     }
 }

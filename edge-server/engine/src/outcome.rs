@@ -112,6 +112,7 @@ impl Outcome {
             result: self.result.clone().map_err(|reason| reason.to_string()),
             latency: self.times.total,
             truth,
+            captured_at: None,
         }
     }
 }

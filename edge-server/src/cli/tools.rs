@@ -7,7 +7,10 @@ use std::path::{Path, PathBuf};
 use clap::Args;
 
 use wildfix_agent::replay::Pacing;
-use wildfix_dataset::{read_photo_metadata, write_results_csv, PathPolicy, ResultRow, Summary};
+use wildfix_dataset::{
+    read_photo_metadata, write_results_csv, write_track, PathPolicy, ResultRow, Summary,
+    TrackFormat,
+};
 use wildfix_edge::demo::{self, DemoOptions};
 use wildfix_edge::ServiceError;
 use wildfix_engine::batch::{self, BatchOptions};
@@ -99,6 +102,16 @@ pub struct LocalizeArgs {
     /// Write the thesis' plots (track, error per photo, error box plot) into this folder.
     #[arg(long)]
     plot: Option<PathBuf>,
+    /// Also write every photo as a GeoJSON FeatureCollection (fixes as points, the track as
+    /// a line; for QGIS).
+    #[arg(long)]
+    geojson: Option<PathBuf>,
+    /// Also write the fixes as a KML track (for Google Earth).
+    #[arg(long)]
+    kml: Option<PathBuf>,
+    /// Also write the fixes as a GPX track.
+    #[arg(long)]
+    gpx: Option<PathBuf>,
     /// Camera horizontal field of view for every photo, overriding EXIF and metadata.
     #[arg(long)]
     hfov_deg: Option<f64>,
@@ -171,6 +184,17 @@ impl LocalizeArgs {
         let rows = batch::run(&localizer, &photos, &images, options, print_answer);
         let rows: Vec<ResultRow> = rows.iter().map(batch::Localized::to_row).collect();
         write_results_csv(&self.out, &rows)?;
+        let name = self.photos.display().to_string();
+        for (path, format) in [
+            (&self.geojson, TrackFormat::GeoJson),
+            (&self.kml, TrackFormat::Kml),
+            (&self.gpx, TrackFormat::Gpx),
+        ] {
+            if let Some(path) = path {
+                write_track(path, format, &name, &rows)?;
+                println!("wrote {}", path.display());
+            }
+        }
         println!("{}", Summary::from_rows(&rows));
         if let Some(dir) = &self.plot {
             for p in wildfix_eval::write_plots(dir, &rows)? {
