@@ -1,7 +1,7 @@
 //! Between the wire and the engine: a protocol [`Frame`] becomes a [`PhotoRequest`], an engine
 //! [`Outcome`] becomes the protocol [`Fix`] sent back.
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use wildfix_engine::localizer::PhotoRequest;
 use wildfix_engine::{NoFixReason, Outcome};
@@ -11,8 +11,9 @@ use wildfix_protocol::{
     MAX_REASON_BYTES,
 };
 
-/// The engine request for a decoded (hence validated) frame. The JPEG is moved, not copied.
-pub fn photo_request(frame: Frame) -> PhotoRequest {
+/// The engine request for a decoded (hence validated) frame, to be answered by `deadline`.
+/// The JPEG is moved, not copied.
+pub fn photo_request(frame: Frame, deadline: Instant) -> PhotoRequest {
     PhotoRequest {
         altitude: Some(frame.altitude.agl.0),
         yaw_deg: frame.attitude.yaw.map(|d| d.0),
@@ -20,6 +21,7 @@ pub fn photo_request(frame: Frame) -> PhotoRequest {
         roll_deg: Some(frame.attitude.roll.0),
         hfov_deg: frame.hfov.map(|d| d.0),
         prior: frame.prior,
+        deadline: Some(deadline),
         bytes: frame.jpeg,
     }
 }
@@ -36,6 +38,7 @@ pub fn no_fix_code(reason: &NoFixReason) -> NoFixCode {
         }
         NoFixReason::DegenerateGeometry(_) => NoFixCode::Implausible,
         NoFixReason::Internal(_) => NoFixCode::Internal,
+        NoFixReason::Deadline { .. } => NoFixCode::Deadline,
     }
 }
 

@@ -596,7 +596,8 @@ fn process(shared: &Shared, frame: Frame, received: Instant) -> Fix {
     if shared.stopping.load(Ordering::SeqCst) {
         return shutting_down(&frame, received);
     }
-    if age(&frame, received) > shared.stale_after {
+    let age = age(&frame, received);
+    if age > shared.stale_after {
         return convert::dropped(
             &frame,
             DropReason::Stale,
@@ -607,7 +608,8 @@ fn process(shared: &Shared, frame: Frame, received: Instant) -> Fix {
     // The drone's own time base: consistent per drone, which is all velocity needs.
     let t = frame.capture_time_us as f64 / 1e6;
     let track = track_of(shared, &drone_id);
-    let request = convert::photo_request(frame);
+    // The frame is worth answering until it would be stale: the search ends there.
+    let request = convert::photo_request(frame, Instant::now() + (shared.stale_after - age));
     let localized = catch_unwind(AssertUnwindSafe(|| {
         let mut tracker = track.tracker.lock();
         let outcome = tracker.localize(&shared.localizer, &request, t);

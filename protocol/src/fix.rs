@@ -88,6 +88,8 @@ pub enum NoFixCode {
     Implausible,
     /// A server-side error.
     Internal,
+    /// The frame's time budget ran out before a confident match was found.
+    Deadline,
 }
 
 /// Why a frame was not processed.

@@ -23,7 +23,8 @@ use crate::{Assignment, EdgeStatus, Fix, FleetReport, Frame, ProtocolError};
 /// Version of this wire format; bump on any incompatible change to a message.
 /// v3: `Frame::age_at_send_us`, `EdgeStatus::clocks`, `DropReason::OverRate`.
 /// v4: `Attitude::yaw` optional (no sigma sentinel); positions decode range-checked.
-pub const PROTOCOL_VERSION: u16 = 4;
+/// v5: `NoFixCode::Deadline`.
+pub const PROTOCOL_VERSION: u16 = 5;
 /// First two bytes of every message.
 pub const MAGIC: [u8; 2] = *b"WF";
 /// Length of the envelope before the postcard body.
@@ -290,7 +291,7 @@ mod tests {
     #[test]
     fn envelope_layout() {
         let bytes = encode(&sample_status()).unwrap();
-        assert_eq!(&bytes[..HEADER_LEN], &[b'W', b'F', 0, 4, 3]);
+        assert_eq!(&bytes[..HEADER_LEN], &[b'W', b'F', 0, 5, 3]);
         let frame = sample_frame();
         let bytes = encode(&frame).unwrap();
         assert_eq!(bytes[4], MessageKind::Frame as u8);
@@ -356,7 +357,7 @@ mod tests {
         );
         assert_eq!(
             err.to_string(),
-            "protocol version mismatch: got v1, this side speaks v4"
+            "protocol version mismatch: got v1, this side speaks v5"
         );
     }
 

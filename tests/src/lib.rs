@@ -78,9 +78,16 @@ pub fn edge_config(endpoint: &str, worker: &str) -> ServiceConfig {
             ..ZenohOptions::default()
         },
         worker_id: WorkerId::new(worker).unwrap_or_else(|e| panic!("test worker id {worker}: {e}")),
+        // A frame's search ends when it would be stale. Tests run debug builds on a shared
+        // 2-core machine, where a search can take seconds: their frames stay fresh for
+        // TEST_STALE_AFTER_MS (the product's default is 1.5 s) and they wait as long.
+        stale_after_ms: TEST_STALE_AFTER_MS,
         ..ServiceConfig::default()
     }
 }
+
+/// How long a test edge's frames stay fresh, milliseconds (see [`edge_config`]).
+pub const TEST_STALE_AFTER_MS: u64 = 10_000;
 
 /// A session connecting to `endpoint` only.
 pub fn client_options(endpoint: &str) -> ZenohOptions {

@@ -27,7 +27,8 @@ use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
 use tests::{
-    agent_config, client_options, edge_config, sample_flight, sample_localizer, serial, wait_tokens,
+    agent_config, client_options, edge_config, sample_flight, sample_localizer, serial,
+    wait_tokens, TEST_STALE_AFTER_MS,
 };
 use wildfix_geo::UnixMicros;
 
@@ -524,7 +525,7 @@ fn drone_clocks_far_off_are_served_and_their_offsets_reported() {
         );
     }
     // A frame already older than stale_after when it left the drone, whatever its clock.
-    let stale_after = ServiceConfig::default().stale_after();
+    let stale_after = Duration::from_millis(TEST_STALE_AFTER_MS);
     let frame = skewed_frame(
         &fx.captures[at],
         &DroneId::new("late").expect("id"),

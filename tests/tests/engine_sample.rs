@@ -156,6 +156,35 @@ fn real_wildnav_photos_within_ten_metres() {
 }
 
 #[test]
+fn the_deadline_ends_the_search_with_its_reason() {
+    let dir = repo().join("data/sample/real");
+    let metas = read_photo_metadata(&dir.join("photo_metadata.csv")).unwrap();
+    // No time at all: not one attempt is made, and the reason says so.
+    let none = BatchOptions {
+        deadline: Some(std::time::Duration::ZERO),
+        ..BatchOptions::default()
+    };
+    for row in batch::run(localizer(), &metas, &dir, none, |_| {}) {
+        assert_eq!(
+            row.outcome.result,
+            Err(NoFixReason::Deadline { attempts: 0 }),
+            "{}",
+            row.filename
+        );
+    }
+    // A budget the search does not need changes nothing.
+    let ample = BatchOptions {
+        deadline: Some(std::time::Duration::from_secs(600)),
+        ..BatchOptions::default()
+    };
+    let with = batch::run(localizer(), &metas, &dir, ample, |_| {});
+    let without = batch::run(localizer(), &metas, &dir, BatchOptions::default(), |_| {});
+    for (a, b) in with.iter().zip(&without) {
+        assert_eq!(a.outcome.result, b.outcome.result, "{}", a.filename);
+    }
+}
+
+#[test]
 fn ground_truth_never_influences_the_estimate() {
     let with = real_rows(false);
     let without = real_rows(true);
@@ -223,6 +252,7 @@ fn bad_photos_end_as_reasoned_no_fixes() {
         roll_deg: Some(0.0),
         hfov_deg: None,
         prior: None,
+        deadline: None,
     };
     let l = localizer();
     // Corrupt JPEG: a valid header cut short.

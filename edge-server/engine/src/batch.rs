@@ -2,6 +2,7 @@
 //! photo, optionally tracking along the sequence.
 
 use std::path::Path;
+use std::time::{Duration, Instant};
 
 use wildfix_dataset::{listed_path, PathPolicy, PhotoMeta, ResultRow};
 use wildfix_geo::{LatLon, Prior};
@@ -21,6 +22,8 @@ pub struct BatchOptions {
     pub track: bool,
     /// Where the metadata's file names may point (a refused one is a no-fix row).
     pub paths: PathPolicy,
+    /// Time budget of each photo from its start; `None`: no limit.
+    pub deadline: Option<Duration>,
 }
 
 /// One photo of a run: the engine's outcome (with its no-fix reason and stage times) and the
@@ -66,6 +69,7 @@ pub fn run(
                 let mut request = PhotoRequest::from_meta(meta, bytes);
                 request.hfov_deg = options.hfov_deg.or(request.hfov_deg);
                 request.prior = request.prior.or(options.prior);
+                request.deadline = options.deadline.map(|d| Instant::now() + d);
                 if options.track {
                     // Without capture times, assume the 1 Hz of a typical survey replay.
                     tracker.localize(localizer, &request, meta.timestamp_s.unwrap_or(i as f64))

@@ -43,6 +43,9 @@ pub struct PhotoRequest {
     pub hfov_deg: Option<f64>,
     /// Where the drone is believed to be, if anywhere.
     pub prior: Option<Prior>,
+    /// When an answer stops being useful (the frame's budget): the search ends there and
+    /// answers with what it found, or [`NoFixReason::Deadline`]. `None`: no limit.
+    pub deadline: Option<Instant>,
 }
 
 impl PhotoRequest {
@@ -56,6 +59,7 @@ impl PhotoRequest {
             roll_deg: meta.gimbal_roll,
             hfov_deg: meta.hfov_deg,
             prior: meta.prior,
+            deadline: None,
         }
     }
 }
@@ -236,17 +240,23 @@ impl Localizer {
                 .filter(|&&f| normalised_px(scale * f) <= self.params.max_normalised_pixels)
                 .flat_map(|&f| headings[..nearest].iter().map(move |&h| (h, f))),
         );
-        let attempts = self.search(&gray, candidates, scale, region, times)?;
-        let best_i = (0..attempts.len())
-            .max_by_key(|&i| attempts[i].inliers())
-            .expect("at least one heading");
-        let found = attempts[best_i].inliers();
+        let Search { attempts, cut } =
+            self.search(&gray, candidates, scale, region, req.deadline, times)?;
+        let best_i = (0..attempts.len()).max_by_key(|&i| attempts[i].inliers());
+        let found = best_i.map_or(0, |i| attempts[i].inliers());
         if found < self.params.min_inliers {
-            return Err(NoFixReason::TooFewInliers {
-                found,
-                needed: self.params.min_inliers,
+            return Err(if cut {
+                NoFixReason::Deadline {
+                    attempts: attempts.len(),
+                }
+            } else {
+                NoFixReason::TooFewInliers {
+                    found,
+                    needed: self.params.min_inliers,
+                }
             });
         }
+        let best_i = best_i.expect("an attempt with inliers");
 
         // Distinctiveness is judged on the global attempts, where every place had the same chance.
         let t = Instant::now();
@@ -266,16 +276,21 @@ impl Localizer {
         }
 
         // Refine: re-normalise with the heading and scale the match revealed and match only
-        // around the place found, so descriptors compare at their best.
-        let refined = self.refine(
-            &gray,
-            &attempts[best_i],
-            &global,
-            scale,
-            centre_map,
-            reach_px,
-            times,
-        )?;
+        // around the place found, so descriptors compare at their best. Past the deadline the
+        // match found is judged as it is.
+        let refined = if past(req.deadline) {
+            None
+        } else {
+            self.refine(
+                &gray,
+                &attempts[best_i],
+                &global,
+                scale,
+                centre_map,
+                reach_px,
+                times,
+            )?
+        };
         let chosen = match &refined {
             Some(r) if r.inliers() >= found => r,
             _ => &attempts[best_i],
@@ -286,7 +301,6 @@ impl Localizer {
         verdict
     }
 
-    /// Inliers of the best model among pairs away from `centre_map`, over every attempt.
     /// The grey photo and its checked geometry; what was given rather than assumed; the
     /// field of view used.
     fn read(
@@ -334,17 +348,25 @@ impl Localizer {
         }
     }
 
-    /// One attempt per `(heading, scale factor)` candidate, in order, until one is strong.
+    /// One attempt per `(heading, scale factor)` candidate, in order, until one is strong or
+    /// the photo's deadline has passed (then the search is cut, and says so).
     fn search(
         &self,
         gray: &image::GrayImage,
         candidates: impl Iterator<Item = (Heading, f64)>,
         scale: f64,
         region: Option<Region>,
+        deadline: Option<Instant>,
         times: &mut StageTimes,
-    ) -> Result<Vec<Attempt>, NoFixReason> {
+    ) -> Result<Search, NoFixReason> {
         let mut attempts: Vec<Attempt> = Vec::new();
         for (heading, factor) in candidates {
+            if past(deadline) {
+                return Ok(Search {
+                    attempts,
+                    cut: true,
+                });
+            }
             let attempt = self
                 .attempt(gray, heading, scale * factor, scale, region, times)
                 .map_err(|e| match e {
@@ -362,9 +384,13 @@ impl Localizer {
                 break;
             }
         }
-        Ok(attempts)
+        Ok(Search {
+            attempts,
+            cut: false,
+        })
     }
 
+    /// Inliers of the best model among pairs away from `centre_map`, over every attempt.
     fn runner_up(&self, attempts: &[Attempt], centre_map: Point2<f64>, reach_px: f64) -> usize {
         attempts
             .iter()
@@ -650,6 +676,17 @@ impl Localizer {
         }
         Ok((Metres(error), confidence))
     }
+}
+
+/// The attempts a search made, and whether the deadline cut it short.
+struct Search {
+    attempts: Vec<Attempt>,
+    cut: bool,
+}
+
+/// Whether `deadline` has passed.
+fn past(deadline: Option<Instant>) -> bool {
+    deadline.is_some_and(|d| Instant::now() >= d)
 }
 
 /// The full photo-pixel -> mosaic-pixel homography of an attempt (identity when it has no model).

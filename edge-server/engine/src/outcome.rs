@@ -46,6 +46,11 @@ pub enum NoFixReason {
     },
     /// The engine itself failed on this photo (ONNX Runtime, a model): not the photo's fault.
     Internal(String),
+    /// The photo's time budget ran out before a match strong enough was found.
+    Deadline {
+        /// Heading/scale attempts made before it.
+        attempts: usize,
+    },
 }
 
 impl fmt::Display for NoFixReason {
@@ -65,6 +70,9 @@ impl fmt::Display for NoFixReason {
             Self::DegenerateGeometry(why) => write!(f, "degenerate geometry: {why}"),
             Self::LowConfidence { confidence } => write!(f, "low confidence ({confidence:.2})"),
             Self::Internal(why) => write!(f, "internal error: {why}"),
+            Self::Deadline { attempts } => {
+                write!(f, "deadline reached after {attempts} search attempts")
+            }
         }
     }
 }

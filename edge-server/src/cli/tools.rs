@@ -3,6 +3,7 @@
 //! edge and a drone on loopback).
 
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use clap::Args;
 
@@ -112,6 +113,10 @@ pub struct LocalizeArgs {
     /// Also write the fixes as a GPX track.
     #[arg(long)]
     gpx: Option<PathBuf>,
+    /// Time budget per photo, milliseconds: the search ends there and answers with what it
+    /// found, or a "deadline" no-fix. Default: no limit.
+    #[arg(long)]
+    deadline_ms: Option<u64>,
     /// Camera horizontal field of view for every photo, overriding EXIF and metadata.
     #[arg(long)]
     hfov_deg: Option<f64>,
@@ -175,6 +180,7 @@ impl LocalizeArgs {
             } else {
                 PathPolicy::Confined
             },
+            deadline: self.deadline_ms.map(Duration::from_millis),
         };
         println!(
             "method: {}, {} photos",
