@@ -59,36 +59,53 @@ pub enum Mode {
     Router,
 }
 
-impl Mode {
-    const ALL: [Self; 3] = [Self::Peer, Self::Client, Self::Router];
+/// `ALL`, `as_str`, `Display` and `FromStr` for an option spelt as one of a few names on the
+/// command lines and in the session files; a wrong name is refused with the ones it may be.
+macro_rules! named_options {
+    ($kind:ident, $what:literal, $($variant:ident => $name:literal),+ $(,)?) => {
+        impl $kind {
+            /// Every value, in the order the command lines list them.
+            pub const ALL: &'static [Self] = &[$(Self::$variant),+];
 
-    /// The name Zenoh's configuration, the session files and the command lines use.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Peer => "peer",
-            Self::Client => "client",
-            Self::Router => "router",
+            /// The value's name.
+            pub fn as_str(self) -> &'static str {
+                match self {
+                    $(Self::$variant => $name),+
+                }
+            }
         }
+
+        impl fmt::Display for $kind {
+            fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str(self.as_str())
+            }
+        }
+
+        impl FromStr for $kind {
+            type Err = String;
+
+            fn from_str(s: &str) -> Result<Self, Self::Err> {
+                Self::ALL
+                    .iter()
+                    .copied()
+                    .find(|v| v.as_str() == s)
+                    .ok_or_else(|| format!(concat!("unknown ", $what, " {:?}: {}"), s, one_of(Self::ALL)))
+            }
+        }
+    };
+}
+
+/// `a, b or c`: the names a value may take.
+fn one_of<T: Copy + fmt::Display>(all: &[T]) -> String {
+    let names: Vec<String> = all.iter().map(T::to_string).collect();
+    match names.split_last() {
+        Some((last, [])) => last.clone(),
+        Some((last, rest)) => format!("{} or {last}", rest.join(", ")),
+        None => String::new(),
     }
 }
 
-impl fmt::Display for Mode {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
-
-/// Parses `peer`, `client` or `router` (a `--mode` argument).
-impl FromStr for Mode {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Self::ALL
-            .into_iter()
-            .find(|m| m.as_str() == s)
-            .ok_or_else(|| format!("unknown Zenoh mode {s:?}: peer, client or router"))
-    }
-}
+named_options!(Mode, "Zenoh mode", Peer => "peer", Client => "client", Router => "router");
 
 /// The options of a session; everything else keeps Zenoh's defaults.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -290,35 +307,7 @@ pub enum LogFormat {
     Json,
 }
 
-impl LogFormat {
-    /// Every format, in the order the command lines list them.
-    pub const ALL: [LogFormat; 2] = [Self::Text, Self::Json];
-
-    /// The format's name on the command line.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Text => "text",
-            Self::Json => "json",
-        }
-    }
-}
-
-impl fmt::Display for LogFormat {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
-
-impl FromStr for LogFormat {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Self::ALL
-            .into_iter()
-            .find(|f| f.as_str() == s)
-            .ok_or_else(|| format!("unknown log format {s:?}: text or json"))
-    }
-}
+named_options!(LogFormat, "log format", Text => "text", Json => "json");
 
 /// Logs to stderr for every binary in `format`: `RUST_LOG` when set, else warnings only, with
 /// Zenoh's own reconnect chatter limited to errors. No colour codes unless stderr is a
@@ -341,7 +330,7 @@ mod tests {
 
     #[test]
     fn modes_round_trip_their_names() {
-        for mode in Mode::ALL {
+        for &mode in Mode::ALL {
             assert_eq!(mode.to_string().parse::<Mode>(), Ok(mode));
         }
         assert!("server"

@@ -15,6 +15,8 @@
 //! `wildfix-dataset`'s, plots `wildfix-eval`'s, and `wildfix-sim` renders test flights with
 //! truth from a [`map::Map`].
 
+#![warn(missing_docs)]
+
 pub mod batch;
 pub mod camera;
 pub mod engine;

@@ -242,21 +242,23 @@ impl Localizer {
         );
         let Search { attempts, cut } =
             self.search(&gray, candidates, scale, region, req.deadline, times)?;
-        let best_i = (0..attempts.len()).max_by_key(|&i| attempts[i].inliers());
-        let found = best_i.map_or(0, |i| attempts[i].inliers());
-        if found < self.params.min_inliers {
-            return Err(if cut {
-                NoFixReason::Deadline {
+        let best = (0..attempts.len()).max_by_key(|&i| attempts[i].inliers());
+        let found = best.map_or(0, |i| attempts[i].inliers());
+        // No attempt at all (a deadline already past) is never a fix, whatever the bar.
+        let best_i = match best {
+            Some(i) if found >= self.params.min_inliers => i,
+            _ if cut => {
+                return Err(NoFixReason::Deadline {
                     attempts: attempts.len(),
-                }
-            } else {
-                NoFixReason::TooFewInliers {
+                })
+            }
+            _ => {
+                return Err(NoFixReason::TooFewInliers {
                     found,
                     needed: self.params.min_inliers,
-                }
-            });
-        }
-        let best_i = best_i.expect("an attempt with inliers");
+                })
+            }
+        };
 
         // Distinctiveness is judged on the global attempts, where every place had the same chance.
         let t = Instant::now();

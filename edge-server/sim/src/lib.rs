@@ -13,6 +13,8 @@
 //! `appearance` (the photometric changes), `metadata` (the [`METADATA_FILE`] rows); this file
 //! ties them together in [`simulate`].
 
+#![warn(missing_docs)]
+
 mod appearance;
 mod config;
 mod flight;
