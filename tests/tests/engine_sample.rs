@@ -356,7 +356,7 @@ fn map_cache_round_trip_and_stale_cache() {
     let path = dir.join("sample.wfx");
     index.save(&path).unwrap();
     let from_cache = engine::build(&EngineConfig::new(&path), |_, _| {}).unwrap();
-    assert_eq!(from_cache.index().features.len(), index.features.len());
+    assert_eq!(from_cache.index().keypoints(), index.keypoints());
     // Same answer from the cache as from a fresh build.
     let rows_cache = {
         let real = repo().join("data/sample/real");

@@ -170,8 +170,7 @@ pub fn build_index(
     progress: impl FnMut(usize, usize),
 ) -> Result<MapIndex, EngineError> {
     let map = Map::from_csv(map_csv)?;
-    let mosaic = map.mosaic(params.gsd, |_| {})?;
-    MapIndex::build(&map, &mosaic, extractor, params, progress)
+    MapIndex::build(&map, extractor, params, progress)
 }
 
 /// Builds the localizer described by `config`; `progress` reports index building when the
@@ -182,7 +181,12 @@ pub fn build(
 ) -> Result<Localizer, EngineError> {
     let extractor = extractor(config.extractor)?;
     let index = if is_csv(&config.map) {
-        build_index(&config.map, extractor.as_ref(), config.index, progress)?
+        build_index(
+            &config.map,
+            extractor.as_ref(),
+            config.index.clone(),
+            progress,
+        )?
     } else {
         MapIndex::load(&config.map, extractor.model_id())?
     };
@@ -201,7 +205,7 @@ pub fn build(
             (Box::new(deep), LocalizerParams::default())
         }
         MethodKind::Template => {
-            let template = TemplateMatching::new(&index.map, index.georef.gsd(), 4.0)?;
+            let template = TemplateMatching::new(&index.map, index.finest().gsd(), 4.0)?;
             let params = template.params();
             (Box::new(template), params)
         }

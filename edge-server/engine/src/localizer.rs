@@ -5,21 +5,19 @@
 //! point below the drone -> lat/lon, error estimate and confidence. When the compass heading
 //! gives a weak answer, nearby headings are tried: the thesis' compass was off by ~15 deg.
 
-use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
 use nalgebra::Point2;
 
-use crate::camera::PhotoPx;
 use crate::geometry::{
-    ransac_homography, refit_affine, shape_at, Homography, HomographyFit, PointPair, RansacParams,
-    PERSPECTIVE_REFERENCE_PX,
+    ransac_homography, refit_affine, shape_at, Homography, HomographyFit, HomographyShape,
+    PointPair, RansacParams, PERSPECTIVE_REFERENCE_PX,
 };
-use crate::map_index::MapIndex;
+use crate::map_index::{choose_level, Level, MapIndex};
 use crate::method::{Correspondences, Method, Region};
 use crate::outcome::{NoFixReason, Outcome, StageTimes};
-use crate::photo::{self, NormalisedPhoto, PhotoGeometry, DEFAULT_HFOV_DEG};
+use crate::photo::{self, NormalisedPhoto, PhotoGeometry, Warp, DEFAULT_HFOV_DEG};
 use crate::EngineError;
 use wildfix_dataset::exif::exif_hfov_deg;
 use wildfix_dataset::PhotoMeta;
@@ -101,12 +99,17 @@ pub struct LocalizerParams {
     /// Below this many inliers the model is affine: a full homography's perspective terms
     /// would be fitted to noise.
     pub homography_min_inliers: usize,
-    /// Largest photo, in map pixels, that is normalised and matched: altitude and field of
-    /// view decide the photo's footprint, so a frame claiming 1000 m and 100 deg would
-    /// otherwise become ~60 MP and take gigabytes. A photo beyond it at its metadata's scale
-    /// is an invalid-metadata no-fix at the cost of a decode; retries at larger scales that
-    /// would exceed it are skipped.
+    /// Largest normalised photo, in pixels of its pyramid level, that is matched: altitude
+    /// and field of view decide the footprint, so a frame claiming 1000 m and 100 deg would
+    /// otherwise become ~60 MP at the finest level and take gigabytes. Such a photo is
+    /// matched at a coarser level; beyond the coarsest it is an invalid-metadata no-fix at
+    /// the cost of reading its header. Retries that would exceed it are skipped.
     pub max_normalised_pixels: f64,
+    /// The refinement is skipped when the match's heading is within this many degrees of
+    /// the one assumed ...
+    pub settled_heading_deg: f64,
+    /// ... and its scale within this fraction of 1: re-extracting would see the same photo.
+    pub settled_scale: f64,
     /// RANSAC settings.
     pub ransac: RansacParams,
 }
@@ -130,13 +133,20 @@ impl Default for LocalizerParams {
             attitude_sigma_deg: 0.5,
             map_sigma_m: 3.0,
             homography_min_inliers: 100,
-            // A 250 m AGL, 80 deg photo over a 0.135 m/px map is ~7 MP; XFeat takes roughly
-            // 150-250 B per pixel.
-            max_normalised_pixels: 10.0e6,
+            // A photo is normalised near its own resolution (0.3 MP for a 640x480 one), so
+            // this is room for large sensors and tilt, and bounds XFeat's memory (roughly
+            // 150-250 B per pixel) to a few hundred MB.
+            max_normalised_pixels: 2.0e6,
+            settled_heading_deg: 4.0,
+            settled_scale: 0.05,
             ransac: RansacParams::default(),
         }
     }
 }
+
+/// Photos are decoded at this multiple of the size their normalisation needs: room for the
+/// scale retries and the refinement, which may enlarge it.
+const DECODE_MARGIN: f64 = 2.0;
 
 /// The localization engine for one map and one method.
 pub struct Localizer {
@@ -152,6 +162,22 @@ struct Known {
     yaw: bool,
     /// The field of view came from the request or EXIF, not the default.
     hfov: bool,
+}
+
+/// A photo as read: its pixels (decoded at the size its level needs), their checked
+/// geometry, what was given, and the pyramid level it is matched at.
+struct Photo {
+    gray: image::GrayImage,
+    geom: PhotoGeometry,
+    known: Known,
+    level: usize,
+}
+
+impl Photo {
+    fn centre(&self) -> Point2<f64> {
+        let (w, h) = self.gray.dimensions();
+        Point2::new(f64::from(w) / 2.0, f64::from(h) / 2.0)
+    }
 }
 
 /// One heading tried: the normalised photo, its correspondences and the best model.
@@ -198,50 +224,33 @@ impl Localizer {
         Outcome { result, times }
     }
 
-    /// Decode, normalisation scale, search over headings and scales, distinctiveness, local
+    /// Decode, pyramid level, search over headings and scales, distinctiveness, local
     /// refinement, then the verdict.
     fn run(&self, req: &PhotoRequest, times: &mut StageTimes) -> Result<Fix, NoFixReason> {
         let t = Instant::now();
-        let (gray, geom, known, hfov) = self.read(req)?;
+        let photo = self.read(req)?;
         times.decode += t.elapsed();
 
-        let gsd = self.index.georef.gsd();
-        let scale = geom.camera.nadir_gsd(geom.altitude).0 / gsd.0;
-        let (w, h) = gray.dimensions();
-        let normalised_px = |scale: f64| f64::from(w) * f64::from(h) * scale * scale;
-        if normalised_px(scale) > self.params.max_normalised_pixels {
-            return Err(NoFixReason::InvalidMetadata(format!(
-                "altitude {:.0} m with a {:.0} deg field of view: the photo spans {:.0} m, \
-                 {:.1} MP at the map's {:.2} m/px, beyond the {:.1} MP matched",
-                geom.altitude.0,
-                hfov,
-                f64::from(w) * geom.camera.nadir_gsd(geom.altitude).0,
-                normalised_px(scale) / 1e6,
-                gsd.0,
-                self.params.max_normalised_pixels / 1e6
-            )));
-        }
-        // Half the photo's diagonal on the ground, in map pixels: how far the photo reaches.
-        let reach_px = scale * f64::from(w).hypot(f64::from(h)) / 2.0;
+        // How far the photo reaches on the ground from its centre, in level pixels.
+        let reach_px = self.warp(&photo, photo.geom.attitude.yaw, 1.0).reach_px();
         let region = match req.prior {
             None => None,
-            Some(prior) => Some(self.prior_region(prior, reach_px)?),
+            Some(prior) => Some(self.prior_region(prior, reach_px, photo.level)?),
         };
 
         // Compass headings at the metadata's scale first; then, for a photo still weak, the
         // nearest headings at scales 20% off (barometric altitude over uneven ground, an
         // unknown lens).
-        let headings = self.headings(&geom, known.yaw);
+        let headings = self.headings(&photo.geom, photo.known.yaw);
         let nearest = headings.len().min(3);
         let candidates = headings.iter().map(|&h| (h, 1.0)).chain(
             self.params
                 .scale_factors
                 .iter()
-                .filter(|&&f| normalised_px(scale * f) <= self.params.max_normalised_pixels)
                 .flat_map(|&f| headings[..nearest].iter().map(move |&h| (h, f))),
         );
         let Search { attempts, cut } =
-            self.search(&gray, candidates, scale, region, req.deadline, times)?;
+            self.search(&photo, candidates, region, req.deadline, times)?;
         let best = (0..attempts.len()).max_by_key(|&i| attempts[i].inliers());
         let found = best.map_or(0, |i| attempts[i].inliers());
         // No attempt at all (a deadline already past) is never a fix, whatever the bar.
@@ -262,10 +271,8 @@ impl Localizer {
 
         // Distinctiveness is judged on the global attempts, where every place had the same chance.
         let t = Instant::now();
-        let (w, h) = (f64::from(geom.camera.width), f64::from(geom.camera.height));
-        let photo_centre = Point2::new(w / 2.0, h / 2.0);
         let global = photo_to_map(&attempts[best_i]);
-        let centre_map = global.apply(photo_centre).ok_or_else(|| {
+        let centre_map = global.apply(photo.centre()).ok_or_else(|| {
             NoFixReason::DegenerateGeometry("photo centre maps to infinity".into())
         })?;
         let second = self.runner_up(&attempts, centre_map, reach_px);
@@ -278,16 +285,15 @@ impl Localizer {
         }
 
         // Refine: re-normalise with the heading and scale the match revealed and match only
-        // around the place found, so descriptors compare at their best. Past the deadline the
-        // match found is judged as it is.
+        // around the place found, so descriptors compare at their best. Not needed when the
+        // match confirmed what was assumed; past the deadline the match is judged as it is.
         let refined = if past(req.deadline) {
             None
         } else {
             self.refine(
-                &gray,
+                &photo,
                 &attempts[best_i],
                 &global,
-                scale,
                 centre_map,
                 reach_px,
                 times,
@@ -298,40 +304,88 @@ impl Localizer {
             _ => &attempts[best_i],
         };
         let t = Instant::now();
-        let verdict = self.judge(&geom, known, chosen, found, second);
+        let verdict = self.judge(&photo, chosen, found, second);
         times.ransac += t.elapsed();
         verdict
     }
 
-    /// The grey photo and its checked geometry; what was given rather than assumed; the
-    /// field of view used.
-    fn read(
-        &self,
-        req: &PhotoRequest,
-    ) -> Result<(image::GrayImage, PhotoGeometry, Known, f64), NoFixReason> {
-        let gray = photo::decode_gray(&req.bytes, Path::new("photo")).map_err(|e| {
-            NoFixReason::UnreadableImage(
-                e.to_string()
-                    .trim_start_matches("image photo: ")
-                    .to_string(),
-            )
-        })?;
+    /// The photo's size from its header, its checked geometry, the pyramid level that suits
+    /// its ground resolution, then its pixels decoded at the size that level needs.
+    fn read(&self, req: &PhotoRequest) -> Result<Photo, NoFixReason> {
+        let size = photo::probe_size(&req.bytes).map_err(NoFixReason::UnreadableImage)?;
         let given_hfov = req.hfov_deg.or_else(|| exif_hfov_deg(&req.bytes));
         let hfov = given_hfov.unwrap_or(self.params.default_hfov_deg);
-        let (geom, yaw_known) = PhotoGeometry::new(
-            gray.dimensions(),
-            hfov,
-            req.altitude,
-            req.yaw_deg,
-            req.pitch_deg,
-            req.roll_deg,
-        )
-        .map_err(NoFixReason::InvalidMetadata)?;
+        let geometry = |size| {
+            PhotoGeometry::new(
+                size,
+                hfov,
+                req.altitude,
+                req.yaw_deg,
+                req.pitch_deg,
+                req.roll_deg,
+            )
+            .map_err(NoFixReason::InvalidMetadata)
+        };
+        let (geom, yaw) = geometry(size)?;
         let known = Known {
-            yaw: yaw_known,
+            yaw,
             hfov: given_hfov.is_some(),
         };
-        Ok((gray, geom, known, hfov))
+        let level = self.level_for(&geom, hfov)?;
+        // Normalised pixels per photo pixel at the centre; decoded with room for the scale
+        // retries and the refinement.
+        let scale = geom.camera.nadir_gsd(geom.altitude).0 / self.index.levels[level].gsd().0;
+        let gray = photo::decode_gray(&req.bytes, DECODE_MARGIN * scale)
+            .map_err(NoFixReason::UnreadableImage)?;
+        let (geom, _) = geometry(gray.dimensions())?;
+        Ok(Photo {
+            gray,
+            geom,
+            known,
+            level,
+        })
+    }
+
+    /// The pyramid level nearest to the photo's own ground resolution whose normalised photo
+    /// stays within [`LocalizerParams::max_normalised_pixels`], coarser when it does not.
+    fn level_for(&self, geom: &PhotoGeometry, hfov: f64) -> Result<usize, NoFixReason> {
+        let usable = &self.index.levels[..self.method.levels().min(self.index.levels.len())];
+        let gsds: Vec<Metres> = usable.iter().map(Level::gsd).collect();
+        let photo_gsd = geom.camera.nadir_gsd(geom.altitude);
+        let fits = |i: usize| {
+            let altitude_px = geom.altitude.0 / gsds[i].0;
+            Warp::new(&geom.camera, &geom.attitude, altitude_px).pixels()
+                <= self.params.max_normalised_pixels
+        };
+        choose_level(&gsds, photo_gsd, fits).ok_or_else(|| {
+            let coarsest = gsds.last().copied().unwrap_or_default();
+            let altitude_px = geom.altitude.0 / coarsest.0;
+            let canvas = Warp::new(&geom.camera, &geom.attitude, altitude_px).pixels();
+            NoFixReason::InvalidMetadata(format!(
+                "altitude {:.0} m with a {hfov:.0} deg field of view: the photo spans {:.0} m, \
+                 {:.1} MP even at the map's coarsest level ({:.2} m/px), beyond the {:.1} MP matched",
+                geom.altitude.0,
+                f64::from(geom.camera.width) * photo_gsd.0,
+                canvas / 1e6,
+                coarsest.0,
+                self.params.max_normalised_pixels / 1e6
+            ))
+        })
+    }
+
+    /// The normalisation of `photo` at `heading`, `factor` times the scale its altitude and
+    /// field of view predict, at its level.
+    fn warp(&self, photo: &Photo, heading: Heading, factor: f64) -> Warp {
+        let attitude = wildfix_geo::Attitude {
+            yaw: heading,
+            ..photo.geom.attitude
+        };
+        let gsd = self.index.levels[photo.level].gsd().0;
+        Warp::new(
+            &photo.geom.camera,
+            &attitude,
+            photo.geom.altitude.0 * factor / gsd,
+        )
     }
 
     /// Headings to try: around the compass when one was given, else the whole circle.
@@ -351,12 +405,12 @@ impl Localizer {
     }
 
     /// One attempt per `(heading, scale factor)` candidate, in order, until one is strong or
-    /// the photo's deadline has passed (then the search is cut, and says so).
+    /// the photo's deadline has passed (then the search is cut, and says so). Candidates
+    /// whose normalised photo would exceed the size matched are skipped.
     fn search(
         &self,
-        gray: &image::GrayImage,
+        photo: &Photo,
         candidates: impl Iterator<Item = (Heading, f64)>,
-        scale: f64,
         region: Option<Region>,
         deadline: Option<Instant>,
         times: &mut StageTimes,
@@ -369,12 +423,15 @@ impl Localizer {
                     cut: true,
                 });
             }
-            let attempt = self
-                .attempt(gray, heading, scale * factor, scale, region, times)
+            let Some(attempt) = self
+                .attempt(photo, heading, factor, region, times)
                 .map_err(|e| match e {
                     EngineError::Image { reason, .. } => NoFixReason::UnreadableImage(reason),
                     other => NoFixReason::Internal(other.to_string()),
-                })?;
+                })?
+            else {
+                continue;
+            };
             if attempt.corr.photo_points < self.params.min_inliers {
                 return Err(NoFixReason::NoFeatures {
                     found: attempt.corr.photo_points,
@@ -411,14 +468,14 @@ impl Localizer {
     }
 
     /// A second attempt at the heading and scale recovered by `best`, within the photo's
-    /// reach of where it was found.
-    #[allow(clippy::too_many_arguments)]
+    /// reach of where it was found; `None` when `best` already had them (within
+    /// [`LocalizerParams::settled_heading_deg`] and [`LocalizerParams::settled_scale`]): one
+    /// pass is enough for a photo whose metadata the match confirmed.
     fn refine(
         &self,
-        gray: &image::GrayImage,
+        photo: &Photo,
         best: &Attempt,
         global: &Homography,
-        scale: f64,
         centre_map: Point2<f64>,
         reach_px: f64,
         times: &mut StageTimes,
@@ -426,17 +483,20 @@ impl Localizer {
         let Some(fit) = &best.fit else {
             return Ok(None);
         };
-        let (w, h) = gray.dimensions();
-        let centre = Point2::new(f64::from(w) / 2.0, f64::from(h) / 2.0);
-        let Some(heading) = recovered_heading(global, centre) else {
+        let Some(heading) = recovered_heading(global, photo.centre()) else {
             return Ok(None);
         };
-        let norm_centre = best.photo.to_normalised(PhotoPx {
-            x: centre.x,
-            y: centre.y,
-        });
+        let Some(norm_centre) = best.photo.from_photo().apply(photo.centre()) else {
+            return Ok(None);
+        };
         let shape = shape_at(&fit.homography, norm_centre);
         if !shape.scale.is_finite() || !(0.5..2.0).contains(&shape.scale) {
+            return Ok(None);
+        }
+        let settled = heading.difference(best.photo.heading).abs()
+            <= self.params.settled_heading_deg
+            && (shape.scale - 1.0).abs() <= self.params.settled_scale;
+        if settled {
             return Ok(None);
         }
         let region = Region {
@@ -447,20 +507,24 @@ impl Localizer {
             radius_px: reach_px * 1.1,
         };
         self.attempt(
-            gray,
+            photo,
             heading,
-            scale * best.scale_factor * shape.scale,
-            scale,
+            best.scale_factor * shape.scale,
             Some(region),
             times,
         )
-        .map(Some)
         .map_err(|e| NoFixReason::DegenerateGeometry(e.to_string()))
     }
 
-    /// The search region for a prior: the prior circle widened by the photo's reach.
-    fn prior_region(&self, prior: Prior, reach_px: f64) -> Result<Region, NoFixReason> {
-        let georef = &self.index.georef;
+    /// The search region for a prior: the prior circle widened by the photo's reach, in the
+    /// pixels of `level`.
+    fn prior_region(
+        &self,
+        prior: Prior,
+        reach_px: f64,
+        level: usize,
+    ) -> Result<Region, NoFixReason> {
+        let georef = &self.index.levels[level].georef;
         let centre = georef.to_px(prior.centre);
         let radius_px = prior.radius.0 / georef.gsd().0 + reach_px;
         let (w, h) = (f64::from(georef.width), f64::from(georef.height));
@@ -472,21 +536,24 @@ impl Localizer {
         Ok(Region { centre, radius_px })
     }
 
-    #[allow(clippy::too_many_arguments)]
+    /// Normalises, corresponds and fits at one heading and scale factor; `None` when that
+    /// normalised photo would exceed the size matched.
     fn attempt(
         &self,
-        gray: &image::GrayImage,
+        photo: &Photo,
         heading: Heading,
-        scale: f64,
-        expected_scale: f64,
+        factor: f64,
         region: Option<Region>,
         times: &mut StageTimes,
-    ) -> Result<Attempt, EngineError> {
+    ) -> Result<Option<Attempt>, EngineError> {
+        let warp = self.warp(photo, heading, factor);
+        if warp.pixels() > self.params.max_normalised_pixels {
+            return Ok(None);
+        }
         let t = Instant::now();
-        let photo = NormalisedPhoto::new(gray, heading, scale);
+        let normalised = NormalisedPhoto::new(&photo.gray, warp);
         times.decode += t.elapsed();
-        let scale_factor = scale / expected_scale;
-        let corr = self.method.correspond(&photo, region)?;
+        let corr = self.method.correspond(&normalised, photo.level, region)?;
         times.extract += corr.extract;
         times.matching += corr.matching;
         let t = Instant::now();
@@ -500,25 +567,27 @@ impl Localizer {
         times.ransac += t.elapsed();
         tracing::debug!(
             heading = heading.degrees(),
+            factor,
+            level = photo.level,
+            rectified = normalised.rectified,
             photo_points = corr.photo_points,
             pairs = corr.pairs.len(),
             inliers = fit.as_ref().map_or(0, |f| f.inliers.len()),
             "attempt"
         );
-        Ok(Attempt {
-            photo,
-            scale_factor,
+        Ok(Some(Attempt {
+            photo: normalised,
+            scale_factor: factor,
             corr,
             fit,
-        })
+        }))
     }
 
     /// Sanity checks and the position below the drone. `found` and `second` are the global
     /// search's best and runner-up inlier counts.
     fn judge(
         &self,
-        geom: &PhotoGeometry,
-        known: Known,
+        photo: &Photo,
         best: &Attempt,
         found: usize,
         second: usize,
@@ -529,11 +598,20 @@ impl Localizer {
                 needed: self.params.min_inliers,
             });
         };
-        self.check_shape(geom, best, fit)?;
+        let centre_norm = best
+            .photo
+            .from_photo()
+            .apply(photo.centre())
+            .ok_or_else(|| NoFixReason::DegenerateGeometry("photo centre off the ground".into()))?;
+        // The model's local shape where the photo's centre is, in the normalised frame: a
+        // similarity of scale 1 when the metadata was right.
+        let shape = shape_at(&fit.homography, centre_norm);
+        self.check_shape(best, fit, &shape)?;
         let photo_to_map = photo_to_map(best);
-        let heading = self.checked_heading(geom, known, &photo_to_map)?;
-        let position = self.nadir_position(geom, known, heading, &photo_to_map)?;
-        let (error_estimate, confidence) = self.quality(geom, fit, found, second)?;
+        let heading = self.checked_heading(photo, &photo_to_map)?;
+        let scale = shape.scale * best.scale_factor;
+        let position = self.nadir_position(photo, scale, &photo_to_map)?;
+        let (error_estimate, confidence) = self.quality(photo, fit, found, second)?;
         Ok(Fix {
             position,
             error_estimate,
@@ -543,22 +621,17 @@ impl Localizer {
         })
     }
 
-    /// Refuses a model whose shape at the photo centre no nadir-ish view of the map can have:
-    /// mirrored, at a scale that altitude and field of view do not predict, sheared, or with
-    /// more perspective than the attitude explains.
+    /// Refuses a model whose shape at the photo centre no nadir view of the map can have
+    /// (the photo was rectified by its attitude): mirrored, at a scale that altitude and
+    /// field of view do not predict, sheared, or with more perspective than the attitude
+    /// explains.
     fn check_shape(
         &self,
-        geom: &PhotoGeometry,
         best: &Attempt,
         fit: &HomographyFit,
+        shape: &HomographyShape,
     ) -> Result<(), NoFixReason> {
         let p = &self.params;
-        let (w, h) = (f64::from(geom.camera.width), f64::from(geom.camera.height));
-        let centre_norm = best.photo.to_normalised(PhotoPx {
-            x: w / 2.0,
-            y: h / 2.0,
-        });
-        let shape = shape_at(&fit.homography, centre_norm);
         tracing::debug!(
             ?shape,
             inliers = fit.inliers.len(),
@@ -593,18 +666,13 @@ impl Localizer {
     /// disagrees by more than the bar.
     fn checked_heading(
         &self,
-        geom: &PhotoGeometry,
-        known: Known,
+        photo: &Photo,
         photo_to_map: &Homography,
     ) -> Result<Heading, NoFixReason> {
-        let centre = Point2::new(
-            f64::from(geom.camera.width) / 2.0,
-            f64::from(geom.camera.height) / 2.0,
-        );
-        let heading = recovered_heading(photo_to_map, centre)
+        let heading = recovered_heading(photo_to_map, photo.centre())
             .ok_or_else(|| NoFixReason::DegenerateGeometry("heading undefined".into()))?;
-        let off = heading.difference(geom.attitude.yaw);
-        if known.yaw && off.abs() > self.params.max_heading_error_deg {
+        let off = heading.difference(photo.geom.attitude.yaw);
+        if photo.known.yaw && off.abs() > self.params.max_heading_error_deg {
             return Err(NoFixReason::DegenerateGeometry(format!(
                 "recovered heading {:.0} deg is {off:.0} deg from the compass",
                 heading.degrees()
@@ -613,40 +681,35 @@ impl Localizer {
         Ok(heading)
     }
 
-    /// Where the drone is: the camera looks where the homography says, and the drone is
-    /// above the nadir pixel, taken through the photo-to-map model and the georeference.
+    /// Where the drone is: above the nadir pixel (from the gimbal pitch and roll), taken
+    /// through the photo-to-map model and the level's georeference. `scale` is the model's
+    /// scale against the one altitude and field of view predicted.
     fn nadir_position(
         &self,
-        geom: &PhotoGeometry,
-        known: Known,
-        heading: Heading,
+        photo: &Photo,
+        scale: f64,
         photo_to_map: &Homography,
     ) -> Result<wildfix_geo::LatLon, NoFixReason> {
-        let attitude = wildfix_geo::Attitude {
-            yaw: heading,
-            ..geom.attitude
-        };
-        // With a guessed field of view, the match's measured metres per pixel and the altitude
-        // give the focal length instead, so the guess does not shift the nadir.
-        let camera = if known.hfov {
+        let geom = &photo.geom;
+        // With a guessed field of view the measured scale gives the focal length instead
+        // (the ground per pixel is altitude / focal), so the guess does not shift the nadir.
+        let camera = if photo.known.hfov {
             geom.camera
         } else {
+            let focal_px = geom.camera.focal_px() / scale;
             let w = f64::from(geom.camera.width);
-            let centre = Point2::new(w / 2.0, f64::from(geom.camera.height) / 2.0);
-            let map_px_per_photo_px = shape_at(photo_to_map, centre).scale;
-            let focal_px = geom.altitude.0 / (self.index.georef.gsd().0 * map_px_per_photo_px);
             crate::camera::Camera {
                 hfov_deg: 2.0 * (w / 2.0 / focal_px).atan().to_degrees(),
                 ..geom.camera
             }
         };
         let nadir = camera
-            .nadir_pixel(&attitude, geom.altitude)
+            .nadir_pixel(&geom.attitude, geom.altitude)
             .ok_or_else(|| NoFixReason::DegenerateGeometry("no ground below the camera".into()))?;
         let nadir_map = photo_to_map
             .apply(Point2::new(nadir.x, nadir.y))
             .ok_or_else(|| NoFixReason::DegenerateGeometry("nadir maps to infinity".into()))?;
-        self.index
+        self.index.levels[photo.level]
             .georef
             .to_latlon(crate::map::MapPx {
                 x: nadir_map.x,
@@ -659,16 +722,16 @@ impl Localizer {
     /// (support and distinctiveness), refused below the confidence bar.
     fn quality(
         &self,
-        geom: &PhotoGeometry,
+        photo: &Photo,
         fit: &HomographyFit,
         found: usize,
         second: usize,
     ) -> Result<(Metres, f64), NoFixReason> {
         let p = &self.params;
-        let gsd = self.index.georef.gsd().0;
+        let gsd = self.index.levels[photo.level].gsd().0;
         let n = fit.inliers.len();
         let match_sigma = gsd * fit.rms_residual_px * (8.0 / n as f64).sqrt();
-        let attitude_sigma = geom.altitude.0 * p.attitude_sigma_deg.to_radians().tan();
+        let attitude_sigma = photo.geom.altitude.0 * p.attitude_sigma_deg.to_radians().tan();
         let error = (match_sigma.powi(2) + attitude_sigma.powi(2) + p.map_sigma_m.powi(2)).sqrt();
         let support = 1.0 / (1.0 + (-(found as f64 - p.half_confidence_inliers) / 6.0).exp());
         let distinct = 1.0 - second as f64 / found as f64;
@@ -697,7 +760,7 @@ fn photo_to_map(a: &Attempt) -> Homography {
         .fit
         .as_ref()
         .map_or_else(Homography::identity, |f| f.homography);
-    Homography::new(h.matrix() * a.photo.from_photo)
+    Homography::new(h.matrix() * a.photo.from_photo().matrix())
 }
 
 /// Heading of the photo's up direction in the map (north-up mosaic), clockwise from north.

@@ -2,6 +2,9 @@
 //!
 //! WildNav recomputed every tile's features for every photo; here `build-map` runs the
 //! extractor over the mosaic once, and each photo only queries the keypoints of its region.
+//! The map is kept as a pyramid: features at several ground resolutions ([`Level`]), so a
+//! photo from 50 m and one from 1000 m are both matched at about their own resolution
+//! ([`choose_level`]) instead of being up- or downscaled by an order of magnitude.
 //!
 //! Cache layout: `MAGIC`, format version (u32 LE), SHA-256 of the body, then the postcard body.
 //! A cache of another format version, with a bad checksum, built with other model weights or
@@ -15,11 +18,11 @@ use sha2::{Digest, Sha256};
 use crate::features::{Extractor, Features};
 use crate::map::{Georef, Map, MapPx, Mosaic};
 use crate::EngineError;
-use wildfix_geo::{LatLon, Metres};
+use wildfix_geo::Metres;
 
 const MAGIC: &[u8; 8] = b"WFIXMAP\0";
 /// Version of the cache layout; bump on any change to [`MapIndex`]'s serialised form.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 
 /// Side of the square windows the mosaic is cut into for extraction (the extractor sees
 /// images of bounded size), and their overlap, so no keypoint loses its context at a seam.
@@ -28,31 +31,106 @@ const OVERLAP: u32 = 64;
 /// Keypoints closer than this to uncovered pixels sit on the artificial edge of a hole.
 const HOLE_MARGIN_PX: f64 = 10.0;
 
+/// Most pyramid levels a map may have.
+pub const MAX_LEVELS: usize = 8;
+
 /// Extraction settings stored with the cache.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct IndexParams {
-    /// Ground sampling distance of the mosaic features are extracted from, m/px.
-    pub gsd: Metres,
-    /// Keypoints per million mosaic pixels.
+    /// Ground sampling distance of each pyramid level, finest first, m/px.
+    pub levels: Vec<Metres>,
+    /// Keypoints per million mosaic pixels (at every level).
     pub keypoints_per_mpx: usize,
 }
 
 impl Default for IndexParams {
     fn default() -> Self {
         Self {
-            gsd: Metres(0.35),
+            // 0.35 m/px suits 60-200 m AGL with a 640-px-wide 80 deg camera; each coarser
+            // level doubles the altitude (to ~800 m, and up to ~1.5 km with a 2x upscale).
+            levels: vec![Metres(0.35), Metres(0.7), Metres(1.4)],
             keypoints_per_mpx: 4000,
         }
     }
 }
 
-/// Map keypoints in mosaic pixel coordinates, with the georeference to turn them into lat/lon.
+impl IndexParams {
+    /// Checks the levels: 1..=[`MAX_LEVELS`] of them, finest first, each 0.02..=100 m/px and
+    /// at least 1.2x coarser than the one before.
+    pub fn validate(&self) -> Result<(), EngineError> {
+        let bad = |why: String| Err(EngineError::Invalid(format!("map levels: {why}")));
+        if self.levels.is_empty() || self.levels.len() > MAX_LEVELS {
+            return bad(format!(
+                "1 to {MAX_LEVELS} levels, got {}",
+                self.levels.len()
+            ));
+        }
+        for (i, g) in self.levels.iter().enumerate() {
+            if !(0.02..=100.0).contains(&g.0) {
+                return bad(format!("{} m/px outside 0.02..100", g.0));
+            }
+            if i > 0 && g.0 < 1.2 * self.levels[i - 1].0 {
+                return bad(format!(
+                    "{} m/px after {} m/px: list them finest first, each at least 1.2x coarser",
+                    g.0,
+                    self.levels[i - 1].0
+                ));
+            }
+        }
+        if !(16..=100_000).contains(&self.keypoints_per_mpx) {
+            return bad(format!(
+                "keypoints per MP must be in 16..=100000, got {}",
+                self.keypoints_per_mpx
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The level to match a photo of ground sampling distance `photo_gsd` at: the one nearest to
+/// it in ratio (so the photo is resized least), then the next coarser ones in turn until
+/// `fits` accepts one (the normalised photo must stay within the size matched). `None` when
+/// even the coarsest does not fit.
+pub fn choose_level(
+    levels: &[Metres],
+    photo_gsd: Metres,
+    fits: impl Fn(usize) -> bool,
+) -> Option<usize> {
+    let misfit = |g: &Metres| (g.0 / photo_gsd.0).ln().abs();
+    let nearest =
+        (0..levels.len()).min_by(|&a, &b| misfit(&levels[a]).total_cmp(&misfit(&levels[b])))?;
+    (nearest..levels.len()).find(|&i| fits(i))
+}
+
+/// One ground resolution of the map: its mosaic grid and the keypoints extracted there.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Level {
+    /// Mosaic grid of the keypoints.
+    pub georef: Georef,
+    /// Keypoints in this level's mosaic pixels.
+    pub features: Features,
+}
+
+impl Level {
+    /// Metres per pixel.
+    pub fn gsd(&self) -> Metres {
+        self.georef.gsd()
+    }
+
+    /// The keypoints within `radius_px` of `centre`, in order.
+    pub fn within(&self, centre: MapPx, radius_px: f64) -> Features {
+        let r2 = (radius_px * radius_px) as f32;
+        let (cx, cy) = (centre.x as f32, centre.y as f32);
+        self.features
+            .filter(|_, [x, y]| (x - cx).powi(2) + (y - cy).powi(2) <= r2)
+    }
+}
+
+/// Map keypoints of every pyramid level, with the georeference of each.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MapIndex {
     /// The map the index was built from.
     pub map: Map,
-    /// Mosaic grid of the keypoints.
-    pub georef: Georef,
     /// Settings used.
     pub params: IndexParams,
     /// Extractor name.
@@ -61,100 +139,52 @@ pub struct MapIndex {
     pub model_id: String,
     /// Byte length of each tile file at build time, to detect changed tiles.
     pub tile_sizes: Vec<u64>,
-    /// All keypoints of the map.
-    pub features: Features,
+    /// The pyramid, finest first (as `params.levels`).
+    pub levels: Vec<Level>,
 }
 
 impl MapIndex {
-    /// Extracts features over the whole mosaic. `progress(done, total)` is called per window.
+    /// Extracts features over the whole mosaic at every level of `params`.
+    /// `progress(done, total)` is called per extraction window.
     pub fn build(
         map: &Map,
-        mosaic: &Mosaic,
         extractor: &dyn Extractor,
         params: IndexParams,
         mut progress: impl FnMut(usize, usize),
     ) -> Result<Self, EngineError> {
-        let gray = mosaic.gray();
-        let (w, h) = gray.dimensions();
-        let step = WINDOW - OVERLAP;
-        let starts = |len: u32| {
-            (0..len.saturating_sub(OVERLAP).max(1))
-                .step_by(step as usize)
-                .collect::<Vec<_>>()
-        };
-        let windows: Vec<(u32, u32)> = starts(h)
-            .into_iter()
-            .flat_map(|y| starts(w).into_iter().map(move |x| (x, y)))
-            .collect();
-        let mut features = Features::empty(0);
-        for (i, &(x0, y0)) in windows.iter().enumerate() {
-            let (ww, wh) = (WINDOW.min(w - x0), WINDOW.min(h - y0));
-            let crop = image::imageops::crop_imm(&gray, x0, y0, ww, wh).to_image();
-            let k = (params.keypoints_per_mpx as u64 * u64::from(ww) * u64::from(wh) / 1_000_000)
-                .max(64);
-            let f = extractor.extract(&crop, k as usize)?;
-            if features.dim == 0 {
-                features = Features::empty(f.dim);
-            }
-            // Each window owns the keypoints of its core; overlaps only provide context.
-            let half = f64::from(OVERLAP) / 2.0;
-            let (lo_x, lo_y) = (
-                if x0 == 0 { 0.0 } else { half },
-                if y0 == 0 { 0.0 } else { half },
-            );
-            let hi_x = if x0 + ww >= w {
-                f64::from(ww)
-            } else {
-                f64::from(ww) - half
-            };
-            let hi_y = if y0 + wh >= h {
-                f64::from(wh)
-            } else {
-                f64::from(wh) - half
-            };
-            for j in 0..f.len() {
-                let [kx, ky] = f.keypoints[j];
-                let (kx, ky) = (f64::from(kx), f64::from(ky));
-                let px = MapPx {
-                    x: kx + f64::from(x0),
-                    y: ky + f64::from(y0),
-                };
-                if kx >= lo_x
-                    && kx < hi_x
-                    && ky >= lo_y
-                    && ky < hi_y
-                    && mosaic.covered_around(px, HOLE_MARGIN_PX)
-                {
-                    features.keypoints.push([px.x as f32, px.y as f32]);
-                    features.scores.push(f.scores[j]);
-                    features.descriptors.extend_from_slice(f.descriptor(j));
-                }
-            }
-            progress(i + 1, windows.len());
+        params.validate()?;
+        let grids: Vec<Georef> = params.levels.iter().map(|&g| map.georef(g)).collect();
+        let total: usize = grids.iter().map(|g| windows(g.width, g.height).len()).sum();
+        let mut done = 0;
+        let mut levels = Vec::with_capacity(grids.len());
+        for &gsd in &params.levels {
+            let mosaic = map.mosaic(gsd, |_| {})?;
+            levels.push(Level {
+                georef: mosaic.georef,
+                features: extract_level(&mosaic, extractor, params.keypoints_per_mpx, || {
+                    done += 1;
+                    progress(done, total);
+                })?,
+            });
         }
         Ok(Self {
             map: map.clone(),
-            georef: mosaic.georef,
             params,
             extractor: extractor.name().to_string(),
             model_id: extractor.model_id().to_string(),
             tile_sizes: tile_sizes(map),
-            features,
+            levels,
         })
     }
 
-    /// Indices of keypoints within `radius` of `centre`.
-    pub fn within(&self, centre: LatLon, radius: Metres) -> Vec<u32> {
-        let c = self.georef.to_px(centre);
-        let r = radius.0 / self.georef.gsd().0;
-        let r2 = (r * r) as f32;
-        let (cx, cy) = (c.x as f32, c.y as f32);
-        (0..self.features.len() as u32)
-            .filter(|&i| {
-                let [x, y] = self.features.keypoints[i as usize];
-                (x - cx).powi(2) + (y - cy).powi(2) <= r2
-            })
-            .collect()
+    /// Keypoints over all levels.
+    pub fn keypoints(&self) -> usize {
+        self.levels.iter().map(|l| l.features.len()).sum()
+    }
+
+    /// The finest level, whose grid reports positions most precisely.
+    pub fn finest(&self) -> &Level {
+        &self.levels[0]
     }
 
     /// Writes the cache file.
@@ -202,6 +232,13 @@ impl MapIndex {
                 ),
             ));
         }
+        if index.levels.is_empty() || index.levels.len() != index.params.levels.len() {
+            return Err(cache_err(
+                path,
+                "no pyramid levels: the file is corrupt; rebuild it with `edge-server build-map`"
+                    .into(),
+            ));
+        }
         // Tiles beside the cache that changed since the build make it stale.
         let now = tile_sizes(&index.map);
         let changed = index
@@ -221,6 +258,65 @@ impl MapIndex {
         }
         Ok(index)
     }
+}
+
+/// Window origins covering a `w` x `h` mosaic.
+fn windows(w: u32, h: u32) -> Vec<(u32, u32)> {
+    let step = WINDOW - OVERLAP;
+    let starts = |len: u32| {
+        (0..len.saturating_sub(OVERLAP).max(1))
+            .step_by(step as usize)
+            .collect::<Vec<_>>()
+    };
+    starts(h)
+        .into_iter()
+        .flat_map(|y| starts(w).into_iter().map(move |x| (x, y)))
+        .collect()
+}
+
+/// The features of one mosaic, window by window (`window_done` after each).
+fn extract_level(
+    mosaic: &Mosaic,
+    extractor: &dyn Extractor,
+    keypoints_per_mpx: usize,
+    mut window_done: impl FnMut(),
+) -> Result<Features, EngineError> {
+    let gray = mosaic.gray();
+    let (w, h) = gray.dimensions();
+    let mut features = Features::empty(0);
+    for (x0, y0) in windows(w, h) {
+        let (ww, wh) = (WINDOW.min(w - x0), WINDOW.min(h - y0));
+        let crop = image::imageops::crop_imm(&gray, x0, y0, ww, wh).to_image();
+        let k = (keypoints_per_mpx as u64 * u64::from(ww) * u64::from(wh) / 1_000_000).max(64);
+        let f = extractor.extract(&crop, k as usize)?;
+        if features.dim == 0 {
+            features = Features::empty(f.dim);
+        }
+        // Each window owns the keypoints of its core; overlaps only provide context.
+        let half = f64::from(OVERLAP) / 2.0;
+        let lo_x = if x0 == 0 { 0.0 } else { half };
+        let lo_y = if y0 == 0 { 0.0 } else { half };
+        let hi_x = f64::from(ww) - if x0 + ww >= w { 0.0 } else { half };
+        let hi_y = f64::from(wh) - if y0 + wh >= h { 0.0 } else { half };
+        for j in 0..f.len() {
+            let [kx, ky] = f.keypoints[j];
+            let (kx, ky) = (f64::from(kx), f64::from(ky));
+            let px = MapPx {
+                x: kx + f64::from(x0),
+                y: ky + f64::from(y0),
+            };
+            if (lo_x..hi_x).contains(&kx)
+                && (lo_y..hi_y).contains(&ky)
+                && mosaic.covered_around(px, HOLE_MARGIN_PX)
+            {
+                features.keypoints.push([px.x as f32, px.y as f32]);
+                features.scores.push(f.scores[j]);
+                features.descriptors.extend_from_slice(f.descriptor(j));
+            }
+        }
+        window_done();
+    }
+    Ok(features)
 }
 
 /// Size of each tile file, 0 where the file is absent (a cache may travel without its tiles).
@@ -246,6 +342,7 @@ fn cache_err(path: &Path, reason: String) -> EngineError {
 mod tests {
     use super::*;
     use crate::map::Tile;
+    use wildfix_geo::LatLon;
 
     fn sample_index() -> MapIndex {
         let tile = Tile {
@@ -269,12 +366,14 @@ mod tests {
         }
         MapIndex {
             map,
-            georef,
-            params: IndexParams::default(),
+            params: IndexParams {
+                levels: vec![Metres(0.5)],
+                ..IndexParams::default()
+            },
             extractor: "xfeat".into(),
             model_id: "abc".into(),
             tile_sizes: vec![0],
-            features,
+            levels: vec![Level { georef, features }],
         }
     }
 
@@ -315,10 +414,39 @@ mod tests {
 
     #[test]
     fn region_query() {
-        let index = sample_index();
-        let centre = index.georef.to_latlon(MapPx { x: 100.0, y: 50.0 }).unwrap();
-        assert_eq!(index.within(centre, Metres(5.0)), vec![1]);
-        assert_eq!(index.within(centre, Metres(60.0)).len(), 2);
-        assert_eq!(index.within(centre, Metres(80.0)).len(), 3);
+        let level = &sample_index().levels[0];
+        let centre = MapPx { x: 100.0, y: 50.0 };
+        assert_eq!(level.within(centre, 10.0).keypoints, vec![[100.0, 50.0]]);
+        assert_eq!(level.within(centre, 120.0).len(), 2);
+        assert_eq!(level.within(centre, 160.0).len(), 3);
+    }
+
+    #[test]
+    fn level_nearest_in_ratio_then_coarser_until_it_fits() {
+        let levels = [Metres(0.35), Metres(0.7), Metres(1.4)];
+        let any = |_| true;
+        // Finer than every level, between levels (nearest in ratio), coarser than all.
+        assert_eq!(choose_level(&levels, Metres(0.1), any), Some(0));
+        assert_eq!(choose_level(&levels, Metres(0.48), any), Some(0));
+        assert_eq!(choose_level(&levels, Metres(0.5), any), Some(1));
+        assert_eq!(choose_level(&levels, Metres(2.6), any), Some(2));
+        // A photo too large for its level goes coarser, never finer.
+        assert_eq!(choose_level(&levels, Metres(0.35), |i| i >= 1), Some(1));
+        assert_eq!(choose_level(&levels, Metres(0.7), |i| i == 0), None);
+        assert_eq!(choose_level(&[], Metres(0.7), any), None);
+    }
+
+    #[test]
+    fn level_lists_are_checked() {
+        let with = |levels: &[f64]| IndexParams {
+            levels: levels.iter().map(|&g| Metres(g)).collect(),
+            ..IndexParams::default()
+        };
+        assert!(IndexParams::default().validate().is_ok());
+        assert!(with(&[0.5]).validate().is_ok());
+        for bad in [&[][..], &[0.7, 0.35], &[0.35, 0.36], &[0.0], &[f64::NAN]] {
+            let err = with(bad).validate().unwrap_err().to_string();
+            assert!(err.contains("map levels"), "{err}");
+        }
     }
 }

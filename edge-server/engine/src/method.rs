@@ -21,7 +21,8 @@ use crate::EngineError;
 /// border of a normalised photo is an artificial edge.
 const PHOTO_EDGE_MARGIN_PX: f64 = 6.0;
 
-/// Part of the map to search, in mosaic pixels; `None` in [`Method::correspond`] means all of it.
+/// Part of the map to search, in the pixels of the pyramid level searched; `None` in
+/// [`Method::correspond`] means all of it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Region {
     /// Centre.
@@ -47,10 +48,14 @@ pub struct Correspondences {
 pub trait Method: Send + Sync {
     /// Name for reports, e.g. `"xfeat+mnn"`.
     fn name(&self) -> String;
-    /// Pairs between `photo` and the map within `region` (all of the map when `None`).
+    /// How many levels of the map's pyramid (finest first) the method can match at.
+    fn levels(&self) -> usize;
+    /// Pairs between `photo` and pyramid level `level` of the map within `region` (all of it
+    /// when `None`); map points are in that level's pixels.
     fn correspond(
         &self,
         photo: &NormalisedPhoto,
+        level: usize,
         region: Option<Region>,
     ) -> Result<Correspondences, EngineError>;
 }
@@ -110,11 +115,17 @@ impl Method for DeepFeatures {
         }
     }
 
+    fn levels(&self) -> usize {
+        self.index.levels.len()
+    }
+
     fn correspond(
         &self,
         photo: &NormalisedPhoto,
+        level: usize,
         region: Option<Region>,
     ) -> Result<Correspondences, EngineError> {
+        let level = &self.index.levels[level];
         let t = Instant::now();
         let raw = self.extractor.extract(&photo.image, self.max_keypoints)?;
         let query = raw.filter(|_, [x, y]| {
@@ -126,15 +137,10 @@ impl Method for DeepFeatures {
         let extract = t.elapsed();
 
         let t = Instant::now();
-        let map = &self.index.features;
         // The whole map is borrowed; only a region is copied out.
         let train = match region {
-            None => Cow::Borrowed(map),
-            Some(r) => {
-                let r2 = (r.radius_px * r.radius_px) as f32;
-                let (cx, cy) = (r.centre.x as f32, r.centre.y as f32);
-                Cow::Owned(map.filter(|_, [x, y]| (x - cx).powi(2) + (y - cy).powi(2) <= r2))
-            }
+            None => Cow::Borrowed(&level.features),
+            Some(r) => Cow::Owned(level.within(r.centre, r.radius_px)),
         };
         let size = photo.image.dimensions();
         let matches = match &self.learned {
@@ -159,7 +165,7 @@ impl Method for DeepFeatures {
                 learned.match_features(&query, size, &local, region_size)?
             }
             _ => {
-                let map_size = (self.index.georef.width, self.index.georef.height);
+                let map_size = (level.georef.width, level.georef.height);
                 self.matcher
                     .match_features(&query, size, &train, map_size)?
             }

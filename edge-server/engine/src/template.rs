@@ -145,9 +145,15 @@ impl Method for TemplateMatching {
         "template-ncc".into()
     }
 
+    fn levels(&self) -> usize {
+        // Its coarse mosaic is built from the finest level's resolution.
+        1
+    }
+
     fn correspond(
         &self,
         photo: &NormalisedPhoto,
+        _level: usize,
         region: Option<Region>,
     ) -> Result<Correspondences, EngineError> {
         let t = Instant::now();

@@ -108,12 +108,10 @@ fn exhaustive(
             tiles: vec![tile.clone()],
         };
         let extractor = engine::extractor(Default::default())?;
-        let mosaic = one.mosaic(params.gsd, |_| {})?;
         let index = std::sync::Arc::new(MapIndex::build(
             &one,
-            &mosaic,
             extractor.as_ref(),
-            params,
+            params.clone(),
             |_, _| {},
         )?);
         let method = DeepFeatures::new(
@@ -157,11 +155,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let load_ms = ms(t.elapsed());
     println!("# wildfix engine benchmark\n");
     println!(
-        "map {} : {} tiles, {} keypoints at {} m/px",
+        "map {} : {} tiles, {} keypoints ({})",
         args.map.display(),
         index.map.tiles.len(),
-        index.features.len(),
-        index.params.gsd.0
+        index.keypoints(),
+        index
+            .levels
+            .iter()
+            .map(|l| format!("{} at {} m/px", l.features.len(), l.gsd().0))
+            .collect::<Vec<_>>()
+            .join(", ")
     );
     println!("build-map {build_s:.2} s; cache {cache_mib:.1} MiB loads in {load_ms:.0} ms (ONNX session creation included)");
 
@@ -233,9 +236,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         for meta in metas.iter().take(args.exhaustive) {
             let bytes = std::fs::read(dir.join(&meta.filename))
                 .map_err(|e| EngineError::io(&meta.filename, e))?;
+            // WildNav matched each tile at one resolution: the finest level only.
             let outcome = exhaustive(
                 &map,
-                IndexParams::default(),
+                IndexParams {
+                    levels: IndexParams::default().levels[..1].to_vec(),
+                    ..IndexParams::default()
+                },
                 &PhotoRequest::from_meta(meta, bytes),
             )?;
             rows.push(Localized {

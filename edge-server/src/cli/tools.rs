@@ -28,17 +28,29 @@ use super::progress;
 /// How the map is indexed (`build-map`, `localize`).
 #[derive(Args)]
 pub struct IndexArgs {
-    /// Map resolution features are extracted at, metres per pixel.
-    #[arg(long, default_value_t = IndexParams::default().gsd.0)]
-    gsd: f64,
+    /// Ground resolutions of the map's pyramid levels, metres per pixel, finest first
+    /// (comma-separated, each at least 1.2x the one before); a photo is matched at the level
+    /// nearest its own resolution.
+    #[arg(long, value_delimiter = ',', default_values_t = IndexParams::default().levels.iter().map(|g| g.0).collect::<Vec<_>>(), conflicts_with = "gsd")]
+    levels: Vec<f64>,
+    /// Finest level's resolution, metres per pixel; the coarser levels follow at 2x and 4x
+    /// it (the short form of `--levels G,2G,4G`).
+    #[arg(long)]
+    gsd: Option<f64>,
 }
 
 impl IndexArgs {
-    fn params(&self) -> IndexParams {
-        IndexParams {
-            gsd: Metres(self.gsd),
+    fn params(&self) -> Result<IndexParams, EngineError> {
+        let levels = match self.gsd {
+            Some(g) => vec![Metres(g), Metres(2.0 * g), Metres(4.0 * g)],
+            None => self.levels.iter().map(|&g| Metres(g)).collect(),
+        };
+        let params = IndexParams {
+            levels,
             ..IndexParams::default()
-        }
+        };
+        params.validate()?;
+        Ok(params)
     }
 }
 
@@ -66,15 +78,21 @@ impl BuildMapArgs {
         let index = engine::build_index(
             &self.map,
             extractor.as_ref(),
-            self.index.params(),
+            self.index.params()?,
             progress::follow(&pb),
         )?;
         pb.finish();
         index.save(&self.out)?;
+        let levels: Vec<String> = index
+            .levels
+            .iter()
+            .map(|l| format!("{} at {} m/px", l.features.len(), l.gsd().0))
+            .collect();
         println!(
-            "wrote {} ({} keypoints, {} tiles)",
+            "wrote {} ({} keypoints: {}; {} tiles)",
             self.out.display(),
-            index.features.len(),
+            index.keypoints(),
+            levels.join(", "),
             index.map.tiles.len()
         );
         Ok(())
@@ -160,7 +178,7 @@ impl LocalizeArgs {
             method: self.method,
             extractor: self.extractor,
             matcher: self.matcher,
-            index: self.index.params(),
+            index: self.index.params()?,
             ..EngineConfig::new(&self.map)
         };
         let localizer = progress::localizer(&config)?;
