@@ -286,12 +286,11 @@ fn bad_photos_end_as_reasoned_no_fixes() {
             "{altitude:?}: {out:?}"
         );
     }
-    // A valid photo whose altitude and field of view make its footprint huge (1000 m,
-    // 100 deg: ~60 MP at the map's resolution) is refused before it is upscaled.
+    // Altitude and field of view beyond any level: a reasoned refusal from the header alone.
     let out = l
         .localize(&PhotoRequest {
-            altitude: Some(1000.0),
-            hfov_deg: Some(100.0),
+            altitude: Some(5000.0),
+            hfov_deg: Some(140.0),
             ..request(flat.clone())
         })
         .result;
@@ -316,6 +315,51 @@ fn bad_photos_end_as_reasoned_no_fixes() {
     }
     let noise = image::DynamicImage::ImageLuma8(noise).to_rgb8();
     assert!(l.localize(&request(jpeg(&noise))).result.is_err());
+}
+
+/// A simulated photo of the sample map and its request (truth dropped).
+fn one_photo(name: &str, cfg: SimConfig) -> (SimPhoto, PhotoRequest) {
+    let (dir, photos) = flight(name, cfg);
+    let metas = read_photo_metadata(&dir.join(METADATA_FILE)).unwrap();
+    let bytes = std::fs::read(dir.join(&metas[0].filename)).unwrap();
+    (photos[0].clone(), PhotoRequest::from_meta(&metas[0], bytes))
+}
+
+#[test]
+fn a_1000_m_claim_and_a_48_mp_jpeg_are_answered() {
+    let cfg = SimConfig {
+        count: 1,
+        seed: 21,
+        out_of_map_fraction: 0.0,
+        ..SimConfig::default()
+    };
+    let (photo, request) = one_photo("huge", cfg);
+    let l = localizer();
+    // The same view as an 8000x6000 JPEG: decoded at 1/8 in the DCT, and still fixed.
+    let small = image::load_from_memory(&request.bytes).unwrap().to_rgb8();
+    let big = image::imageops::resize(&small, 8000, 6000, image::imageops::FilterType::Triangle);
+    let fix = l
+        .localize(&PhotoRequest {
+            bytes: jpeg(&big),
+            ..request.clone()
+        })
+        .result
+        .expect("the 48 MP photo is fixed");
+    let error = fix.position.offset_to(photo.position);
+    assert!(error.east.0.hypot(error.north.0) < 5.0, "{error:?}");
+    // 1000 m and 100 deg: matched at the coarsest level (2.8 m/px, where the sample map is a
+    // few hundred pixels), so a fix or a reasoned no-fix, never a refusal for size.
+    let out = l
+        .localize(&PhotoRequest {
+            altitude: Some(1000.0),
+            hfov_deg: Some(100.0),
+            ..request
+        })
+        .result;
+    assert!(
+        !matches!(&out, Err(NoFixReason::InvalidMetadata(_))),
+        "{out:?}"
+    );
 }
 
 #[test]

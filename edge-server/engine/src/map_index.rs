@@ -46,9 +46,9 @@ pub struct IndexParams {
 impl Default for IndexParams {
     fn default() -> Self {
         Self {
-            // 0.35 m/px suits 60-200 m AGL with a 640-px-wide 80 deg camera; each coarser
-            // level doubles the altitude (to ~800 m, and up to ~1.5 km with a 2x upscale).
-            levels: vec![Metres(0.35), Metres(0.7), Metres(1.4)],
+            // 0.35 m/px suits 60-170 m AGL with a 640-px-wide 80 deg camera; each coarser
+            // level doubles the altitude, to ~1.5 km at 2.8 m/px.
+            levels: vec![Metres(0.35), Metres(0.7), Metres(1.4), Metres(2.8)],
             keypoints_per_mpx: 4000,
         }
     }

@@ -1,12 +1,15 @@
 //! Tracking along a flight: the previous fix and the velocity between fixes predict where the
 //! next photo was taken, so it is matched against a small region (faster, and a far-away
-//! look-alike cannot win). When the prior fails, the whole map is searched again.
+//! look-alike cannot win). When the prior fails, the whole map is searched again. The
+//! headings the fixes recover also calibrate the compass: its bias (often 15-30 deg, steady
+//! over a flight) is taken out of the next photo's heading, so the first attempt is usually
+//! the right one and no refinement is needed.
 
 use crate::localizer::{Localizer, PhotoRequest};
 use crate::outcome::Outcome;
 use wildfix_geo::Fix;
 use wildfix_geo::Prior;
-use wildfix_geo::{EastNorth, LatLon, Metres};
+use wildfix_geo::{EastNorth, Heading, LatLon, Metres};
 
 /// How the prior grows with time.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -45,6 +48,8 @@ pub struct Tracker {
     params: TrackerParams,
     last: Option<TrackPoint>,
     velocity: Option<EastNorth>,
+    /// Recovered minus reported heading, smoothed over the fixes, degrees.
+    compass_bias_deg: Option<f64>,
 }
 
 impl Tracker {
@@ -54,7 +59,30 @@ impl Tracker {
             params,
             last: None,
             velocity: None,
+            compass_bias_deg: None,
         }
+    }
+
+    /// The compass bias learnt so far (recovered minus reported heading), degrees.
+    pub fn compass_bias_deg(&self) -> Option<f64> {
+        self.compass_bias_deg
+    }
+
+    /// Takes in a fix's recovered heading against the photo's reported one.
+    fn learn_compass(&mut self, reported_deg: f64, fix: &Fix) {
+        let Some(reported) = Heading::from_degrees(reported_deg) else {
+            return;
+        };
+        let observed = fix.heading.difference(reported);
+        // Half-way steps: steady within a couple of fixes, not flung by one bad heading.
+        let bias = self.compass_bias_deg.unwrap_or(observed);
+        let step = match (Heading::from_degrees(observed), Heading::from_degrees(bias)) {
+            (Some(o), Some(b)) => o.difference(b),
+            _ => 0.0,
+        };
+        // Kept in (-180, 180].
+        self.compass_bias_deg =
+            Heading::from_degrees(bias + 0.5 * step).map(|h| h.difference(Heading::default()));
     }
 
     /// Velocity over ground (metres per second east/north), once two fixes are known.
@@ -121,6 +149,13 @@ impl Tracker {
     /// own), falling back to the whole map when the prior gives no fix.
     pub fn localize(&mut self, localizer: &Localizer, request: &PhotoRequest, t: f64) -> Outcome {
         let prior = request.prior.or_else(|| self.prior(t));
+        let reported_yaw = request.yaw_deg;
+        let request = &PhotoRequest {
+            yaw_deg: request
+                .yaw_deg
+                .map(|yaw| yaw + self.compass_bias_deg.unwrap_or(0.0)),
+            ..request.clone()
+        };
         let mut outcome = match prior {
             Some(prior) => localizer.localize(&PhotoRequest {
                 prior: Some(prior),
@@ -139,6 +174,9 @@ impl Tracker {
         }
         if let Ok(fix) = &outcome.result {
             self.update(t, fix);
+            if let Some(yaw) = reported_yaw {
+                self.learn_compass(yaw, fix);
+            }
         }
         outcome
     }
@@ -147,7 +185,6 @@ impl Tracker {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use wildfix_geo::Heading;
 
     fn fix(p: LatLon) -> Fix {
         Fix {
@@ -184,5 +221,31 @@ mod tests {
             "too old a fix gives no prior"
         );
         assert!(tr.prior(0.5).is_none(), "no prior backwards in time");
+    }
+
+    #[test]
+    fn compass_bias_is_learnt_across_north() {
+        let mut tr = Tracker::new(TrackerParams::default());
+        let a = LatLon::new(60.40, 22.46).unwrap();
+        // Reported 350, recovered 10: the compass reads 20 deg low.
+        for _ in 0..6 {
+            tr.learn_compass(
+                350.0,
+                &Fix {
+                    heading: Heading::from_degrees(10.0).unwrap(),
+                    ..fix(a)
+                },
+            );
+        }
+        assert!((tr.compass_bias_deg().unwrap() - 20.0).abs() < 1e-9);
+        // One wild heading moves it half-way at most.
+        tr.learn_compass(
+            0.0,
+            &Fix {
+                heading: Heading::from_degrees(200.0).unwrap(),
+                ..fix(a)
+            },
+        );
+        assert!((tr.compass_bias_deg().unwrap() - 20.0).abs() <= 90.0 + 1e-9);
     }
 }
