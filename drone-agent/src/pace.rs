@@ -42,6 +42,7 @@ pub(crate) enum Next<R> {
     /// A photo to capture.
     Photo(Pending<R>),
     /// Nothing yet (a live camera): asked again shortly.
+    #[cfg_attr(not(feature = "autopilot"), allow(dead_code))]
     NotYet,
     /// The source has ended.
     Done,

@@ -105,6 +105,9 @@ pub struct LocalizerParams {
     /// matched at a coarser level; beyond the coarsest it is an invalid-metadata no-fix at
     /// the cost of reading its header. Retries that would exceed it are skipped.
     pub max_normalised_pixels: f64,
+    /// Normalised pixels one photo's search may extract over all its attempts: the retries
+    /// stop there, so a photo's time is bounded whatever its metadata claims.
+    pub max_search_pixels: f64,
     /// The refinement is skipped when the match's heading is within this many degrees of
     /// the one assumed ...
     pub settled_heading_deg: f64,
@@ -133,10 +136,11 @@ impl Default for LocalizerParams {
             attitude_sigma_deg: 0.5,
             map_sigma_m: 3.0,
             homography_min_inliers: 100,
-            // A photo is normalised near its own resolution (0.3 MP for a 640x480 one), so
-            // this is room for large sensors and tilt, and bounds XFeat's memory (roughly
-            // 150-250 B per pixel) to a few hundred MB.
-            max_normalised_pixels: 2.0e6,
+            // A photo is normalised near its own resolution (a 640x480 one to 0.3-0.6 MP
+            // depending on its heading), so this bounds XFeat's memory (roughly 150-250 B per
+            // pixel) to ~250 MB and a search's extraction to about 20 such attempts.
+            max_normalised_pixels: 1.2e6,
+            max_search_pixels: 6.0e6,
             settled_heading_deg: 4.0,
             settled_scale: 0.05,
             ransac: RansacParams::default(),
@@ -405,8 +409,9 @@ impl Localizer {
     }
 
     /// One attempt per `(heading, scale factor)` candidate, in order, until one is strong or
-    /// the photo's deadline has passed (then the search is cut, and says so). Candidates
-    /// whose normalised photo would exceed the size matched are skipped.
+    /// the photo's deadline has passed (then the search is cut, and says so) or its work
+    /// budget is spent. Candidates whose normalised photo would exceed the size matched are
+    /// skipped.
     fn search(
         &self,
         photo: &Photo,
@@ -416,7 +421,11 @@ impl Localizer {
         times: &mut StageTimes,
     ) -> Result<Search, NoFixReason> {
         let mut attempts: Vec<Attempt> = Vec::new();
+        let mut work = 0.0;
         for (heading, factor) in candidates {
+            if work >= self.params.max_search_pixels {
+                break;
+            }
             if past(deadline) {
                 return Ok(Search {
                     attempts,
@@ -438,6 +447,8 @@ impl Localizer {
                 });
             }
             let strong = attempt.inliers() >= self.params.strong_inliers;
+            let (w, h) = attempt.photo.image.dimensions();
+            work += f64::from(w) * f64::from(h);
             attempts.push(attempt);
             if strong {
                 break;

@@ -57,17 +57,91 @@ fn result_rows(rows: &[Localized]) -> Vec<ResultRow> {
     rows.iter().map(Localized::to_row).collect()
 }
 
-/// Peak resident memory of this process (Linux `VmHWM`), MiB.
-fn peak_rss_mib() -> Option<f64> {
+/// A memory figure of this process from `/proc/self/status` (`VmHWM` peak, `VmRSS` now), MiB.
+fn status_mib(field: &str) -> Option<f64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
     let kb: f64 = status
         .lines()
-        .find(|l| l.starts_with("VmHWM:"))?
+        .find(|l| l.starts_with(field))?
         .split_whitespace()
         .nth(1)?
         .parse()
         .ok()?;
     Some(kb / 1024.0)
+}
+
+/// Peak resident memory of this process (Linux `VmHWM`), MiB.
+fn peak_rss_mib() -> Option<f64> {
+    status_mib("VmHWM:")
+}
+
+/// Time and peak memory above the resident baseline of one localization: freed heap is
+/// returned to the system and the peak reset first (Linux `clear_refs` 5), so the peak is
+/// this photo's own working set.
+fn measured(localizer: &Localizer, request: &PhotoRequest) -> (Outcome, f64, f64) {
+    // SAFETY: malloc_trim only releases free heap pages; it touches no live allocation.
+    unsafe {
+        libc::malloc_trim(0);
+    }
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+    let before = status_mib("VmRSS:").unwrap_or(f64::NAN);
+    let outcome = localizer.localize(request);
+    let peak = peak_rss_mib().unwrap_or(f64::NAN);
+    (outcome, peak, peak - before)
+}
+
+/// Bounded work: a normal photo against the same one claiming 1000 m with a 100 deg lens,
+/// and re-encoded as an 8000x6000 JPEG. Each is run three times; the median time and the
+/// largest memory peak are printed.
+fn bounded_work(localizer: &Localizer, request: &PhotoRequest) -> Result<(), EngineError> {
+    let photo = image::load_from_memory(&request.bytes)
+        .map_err(|e| EngineError::Invalid(e.to_string()))?
+        .to_rgb8();
+    // The 144 MB raster is dropped before measuring: only the JPEG is the photo's.
+    let jpeg = {
+        let big =
+            image::imageops::resize(&photo, 8000, 6000, image::imageops::FilterType::Triangle);
+        let mut jpeg = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 90)
+            .encode_image(&big)
+            .map_err(|e| EngineError::Invalid(e.to_string()))?;
+        jpeg
+    };
+    let cases = [
+        ("normal photo", request.clone()),
+        (
+            "claims 1000 m, 100 deg",
+            PhotoRequest {
+                altitude: Some(1000.0),
+                hfov_deg: Some(100.0),
+                ..request.clone()
+            },
+        ),
+        (
+            "8000x6000 JPEG",
+            PhotoRequest {
+                bytes: jpeg,
+                ..request.clone()
+            },
+        ),
+    ];
+    println!("\n## Bounded work per photo (3 runs each)");
+    println!("| photo | bytes | time ms (median) | process peak MiB | of which above resident | answer |\n| --- | ---: | ---: | ---: | ---: | --- |");
+    for (name, req) in cases {
+        let runs: Vec<_> = (0..3).map(|_| measured(localizer, &req)).collect();
+        let time = p_ms(runs.iter().map(|(o, _, _)| ms(o.times.total)), 50.0);
+        let peak = runs.iter().map(|r| r.1).fold(f64::MIN, f64::max);
+        let above = runs.iter().map(|r| r.2).fold(f64::MIN, f64::max);
+        let answer = match &runs[0].0.result {
+            Ok(fix) => format!("fix, {} inliers", fix.inliers),
+            Err(why) => format!("no-fix: {why}"),
+        };
+        println!(
+            "| {name} | {} | {time:.0} | {peak:.0} | {above:.0} | {answer} |",
+            req.bytes.len()
+        );
+    }
+    Ok(())
 }
 
 fn stage_table(title: &str, rows: &[Localized]) {
@@ -261,6 +335,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         );
         println!("\n## WildNav exhaustive per-tile mode ({} photos)\np50 {p50:.0} ms per photo vs {ours:.0} ms with the prebuilt index: {:.1}x", rows.len(), p50 / ours);
         println!("\n{}", Summary::from_rows(&result_rows(&rows)));
+    }
+    if let Some((meta, _)) = metas.iter().zip(&sims).find(|(_, s)| s.localizable) {
+        let bytes = std::fs::read(dir.join(&meta.filename))
+            .map_err(|e| EngineError::io(&meta.filename, e))?;
+        bounded_work(&localizer, &PhotoRequest::from_meta(meta, bytes))?;
     }
     if let Some(mib) = peak_rss_mib() {
         println!("\npeak resident memory {mib:.0} MiB");
