@@ -11,14 +11,18 @@ use wildfix_geo::{Attitude, Degrees, EastNorth, Heading, LatLon, Metres};
 
 use crate::{round2, sym, SimConfig};
 
-/// A localizable photo has its nadir on imagery and at least this share of its footprint covered.
-const MIN_COVERED_LOCALIZABLE: f64 = 0.7;
+/// An on-map photo is placed with its nadir on imagery and at least this share of its
+/// footprint covered, where its altitude allows.
+const MIN_COVERED_ON_MAP: f64 = 0.7;
 /// An out-of-map photo has its nadir off imagery and at most this share of its footprint covered.
 const MAX_COVERED_OFF_MAP: f64 = 0.2;
 /// Photo pixels probed (columns, rows) to estimate how much of a footprint is covered.
 const COVERAGE_GRID: (u32, u32) = (9, 7);
 /// Random positions tried before giving up on placing one photo.
 const MAX_PLACEMENT_ATTEMPTS: usize = 50_000;
+/// Positions tried for a photo at a drawn altitude before taking the best one found: a high
+/// photo's footprint may not fit on the imagery anywhere.
+const BEST_EFFORT_ATTEMPTS: usize = 3_000;
 
 /// One planned photo: true pose and whether it counts as localizable.
 pub(crate) struct Shot {
@@ -26,6 +30,8 @@ pub(crate) struct Shot {
     pub(crate) pos: EastNorth,
     pub(crate) attitude: Attitude,
     pub(crate) altitude: Metres,
+    /// True horizontal field of view, degrees.
+    pub(crate) hfov_deg: f64,
     pub(crate) localizable: bool,
 }
 
@@ -39,7 +45,9 @@ enum Want {
 /// Chooses drone positions on the local plane around the map centre.
 pub(crate) struct Planner<'a> {
     map: &'a Map,
+    /// The camera at `hfov_deg`; each shot's has its own field of view.
     camera: Camera,
+    min_localizable_share: f64,
     origin: LatLon,
     /// South-west and north-east corners of the map's bounding box.
     south_west: EastNorth,
@@ -61,16 +69,22 @@ impl<'a> Planner<'a> {
             pitch: Degrees(-90.0 + cfg.pitch_jitter_deg),
             roll: Degrees(cfg.roll_jitter_deg),
         };
-        let high = Metres(cfg.altitude_m + cfg.altitude_jitter_m);
+        let highest = cfg.highest_nominal_m();
+        let high = Metres(highest * (1.0 + cfg.altitude_jitter_m / cfg.altitude_m));
+        let widest = Camera {
+            hfov_deg: cfg.widest_hfov_deg(),
+            ..camera
+        };
         let (w, h) = (f64::from(camera.width), f64::from(camera.height));
         let reach = [(0.0, 0.0), (w, 0.0), (0.0, h), (w, h)]
             .into_iter()
-            .filter_map(|(x, y)| camera.pixel_to_ground(PhotoPx { x, y }, &tilted, high))
+            .filter_map(|(x, y)| widest.pixel_to_ground(PhotoPx { x, y }, &tilted, high))
             .map(|g| g.norm().0)
             .fold(0.0, f64::max);
         Ok(Self {
             map,
             camera,
+            min_localizable_share: cfg.min_localizable_share,
             origin,
             south_west: origin.offset_to(corner(south, west)?),
             north_east: origin.offset_to(corner(north, east)?),
@@ -82,8 +96,22 @@ impl<'a> Planner<'a> {
         self.origin.moved_by(p).ok()
     }
 
+    /// The camera of a photo with field of view `hfov_deg`.
+    fn camera(&self, hfov_deg: f64) -> Camera {
+        Camera {
+            hfov_deg,
+            ..self.camera
+        }
+    }
+
     /// Whether the point below the drone is on imagery, and the covered share of the footprint.
-    fn coverage(&self, pos: EastNorth, attitude: &Attitude, altitude: Metres) -> (bool, f64) {
+    fn coverage(
+        &self,
+        camera: &Camera,
+        pos: EastNorth,
+        attitude: &Attitude,
+        altitude: Metres,
+    ) -> (bool, f64) {
         let Some(nadir) = self.latlon(pos) else {
             return (false, 0.0);
         };
@@ -92,11 +120,10 @@ impl<'a> Planner<'a> {
         for r in 0..rows {
             for c in 0..cols {
                 let px = PhotoPx {
-                    x: (f64::from(c) + 0.5) / f64::from(cols) * f64::from(self.camera.width),
-                    y: (f64::from(r) + 0.5) / f64::from(rows) * f64::from(self.camera.height),
+                    x: (f64::from(c) + 0.5) / f64::from(cols) * f64::from(camera.width),
+                    y: (f64::from(r) + 0.5) / f64::from(rows) * f64::from(camera.height),
                 };
-                let hit = self
-                    .camera
+                let hit = camera
                     .pixel_to_ground(px, attitude, altitude)
                     .and_then(|g| nadir.moved_by(g).ok())
                     .is_some_and(|p| self.map.covers(p));
@@ -109,18 +136,28 @@ impl<'a> Planner<'a> {
         )
     }
 
-    fn is_localizable(&self, pos: EastNorth, attitude: &Attitude, altitude: Metres) -> bool {
-        let (nadir, share) = self.coverage(pos, attitude, altitude);
-        nadir && share >= MIN_COVERED_LOCALIZABLE
+    fn is_localizable(
+        &self,
+        camera: &Camera,
+        pos: EastNorth,
+        attitude: &Attitude,
+        altitude: Metres,
+    ) -> bool {
+        let (nadir, share) = self.coverage(camera, pos, attitude, altitude);
+        nadir && share >= self.min_localizable_share
     }
 
     /// A random position meeting `want`; `attitude_at` gives the attitude there, or `None` to
-    /// reject the position outright.
+    /// reject the position outright. With `best_effort`, an on-map photo that fits nowhere
+    /// within [`BEST_EFFORT_ATTEMPTS`] gets the position with its nadir on imagery and the
+    /// most of its footprint covered.
     fn place(
         &self,
         rng: &mut SmallRng,
         want: Want,
+        camera: &Camera,
         altitude: Metres,
+        best_effort: bool,
         mut attitude_at: impl FnMut(EastNorth) -> Option<Attitude>,
     ) -> Result<(EastNorth, Attitude), EngineError> {
         let m = if want == Want::OffMap {
@@ -128,7 +165,13 @@ impl<'a> Planner<'a> {
         } else {
             0.0
         };
-        for _ in 0..MAX_PLACEMENT_ATTEMPTS {
+        let mut best: Option<(f64, EastNorth, Attitude)> = None;
+        for attempt in 0..MAX_PLACEMENT_ATTEMPTS {
+            if best_effort && attempt >= BEST_EFFORT_ATTEMPTS {
+                if let Some((_, pos, attitude)) = best {
+                    return Ok((pos, attitude));
+                }
+            }
             let pos = EastNorth {
                 east: Metres(
                     rng.random_range(self.south_west.east.0 - m..=self.north_east.east.0 + m),
@@ -140,13 +183,16 @@ impl<'a> Planner<'a> {
             let Some(attitude) = attitude_at(pos) else {
                 continue;
             };
-            let (nadir, share) = self.coverage(pos, &attitude, altitude);
+            let (nadir, share) = self.coverage(camera, pos, &attitude, altitude);
             let ok = match want {
-                Want::OnMap => nadir && share >= MIN_COVERED_LOCALIZABLE,
+                Want::OnMap => nadir && share >= MIN_COVERED_ON_MAP,
                 Want::OffMap => !nadir && share <= MAX_COVERED_OFF_MAP,
             };
             if ok {
                 return Ok((pos, attitude));
+            }
+            if want == Want::OnMap && nadir && best.as_ref().is_none_or(|b| share > b.0) {
+                best = Some((share, pos, attitude));
             }
         }
         Err(EngineError::Map(format!(
@@ -168,6 +214,12 @@ impl<'a> Planner<'a> {
         }
     }
 
+    /// A photo's true field of view: `hfov_deg`, or drawn from `hfov_range_deg`.
+    fn hfov(rng: &mut SmallRng, cfg: &SimConfig) -> f64 {
+        cfg.hfov_range_deg
+            .map_or(cfg.hfov_deg, |(lo, hi)| round2(rng.random_range(lo..=hi)))
+    }
+
     /// Independent photos: random heading and position; the out-of-map share chosen exactly.
     pub(crate) fn independent(&self, cfg: &SimConfig) -> Result<Vec<Shot>, EngineError> {
         let mut rng = SmallRng::seed_from_u64(cfg.seed);
@@ -179,16 +231,27 @@ impl<'a> Planner<'a> {
             .map(|off| {
                 let yaw = rng.random_range(0.0..360.0);
                 let attitude = Self::attitude(&mut rng, cfg, yaw);
-                let altitude = Metres(round2(
-                    cfg.altitude_m + sym(&mut rng, cfg.altitude_jitter_m),
-                ));
+                // Log-uniform: as many photos per doubling of height. No draw without a range,
+                // so the default set stays as it was.
+                let nominal = cfg.altitude_range_m.map_or(cfg.altitude_m, |(lo, hi)| {
+                    rng.random_range(lo.ln()..=hi.ln()).exp()
+                });
+                let jitter = cfg.altitude_jitter_m * nominal / cfg.altitude_m;
+                let altitude = Metres(round2(nominal + sym(&mut rng, jitter)));
+                let hfov_deg = Self::hfov(&mut rng, cfg);
+                let camera = self.camera(hfov_deg);
                 let want = if off { Want::OffMap } else { Want::OnMap };
-                let (pos, attitude) = self.place(&mut rng, want, altitude, |_| Some(attitude))?;
+                let best_effort = cfg.altitude_range_m.is_some();
+                let (pos, attitude) =
+                    self.place(&mut rng, want, &camera, altitude, best_effort, |_| {
+                        Some(attitude)
+                    })?;
                 Ok(Shot {
                     pos,
                     attitude,
                     altitude,
-                    localizable: !off,
+                    hfov_deg,
+                    localizable: self.is_localizable(&camera, pos, &attitude, altitude),
                 })
             })
             .collect()
@@ -208,15 +271,16 @@ impl<'a> Planner<'a> {
             } else {
                 Want::OnMap
             };
-            self.place(rng, want, nominal, |to| {
+            self.place(rng, want, &self.camera, nominal, false, |to| {
                 (distance(from, to) >= min_leg).then(|| Attitude::nadir(bearing(from, to)))
             })
             .map(|(pos, _)| pos)
         };
         let start_yaw = Heading::from_degrees(rng.random_range(0.0..360.0)).unwrap_or_default();
-        let (mut pos, _) = self.place(&mut rng, Want::OnMap, nominal, |_| {
-            Some(Attitude::nadir(start_yaw))
-        })?;
+        let (mut pos, _) =
+            self.place(&mut rng, Want::OnMap, &self.camera, nominal, false, |_| {
+                Some(Attitude::nadir(start_yaw))
+            })?;
         let mut target = waypoint(&mut rng, pos)?;
         let mut altitude_offset = 0.0;
         let mut shots = Vec::with_capacity(cfg.count);
@@ -243,11 +307,13 @@ impl<'a> Planner<'a> {
             let j = cfg.altitude_jitter_m;
             altitude_offset = (altitude_offset + sym(&mut rng, j / 4.0)).clamp(-j, j);
             let altitude = Metres(round2(cfg.altitude_m + altitude_offset));
-            let localizable = self.is_localizable(pos, &attitude, altitude);
+            let hfov_deg = Self::hfov(&mut rng, cfg);
+            let localizable = self.is_localizable(&self.camera(hfov_deg), pos, &attitude, altitude);
             shots.push(Shot {
                 pos,
                 attitude,
                 altitude,
+                hfov_deg,
                 localizable,
             });
         }
@@ -283,7 +349,8 @@ mod tests {
         assert_eq!(photos.iter().filter(|p| !p.localizable).count(), 4);
         for p in &photos {
             let pos = planner.origin.offset_to(p.position);
-            let (nadir, share) = planner.coverage(pos, &p.true_attitude(), p.true_altitude);
+            let (nadir, share) =
+                planner.coverage(&cfg.camera(), pos, &p.true_attitude(), p.true_altitude);
             assert_eq!(nadir, map.covers(p.position));
             if p.localizable {
                 assert!(nadir && share >= 0.7, "{p:?}: {share}");
@@ -342,8 +409,40 @@ mod tests {
             let pos = planner.origin.offset_to(p.position);
             assert_eq!(
                 p.localizable,
-                planner.is_localizable(pos, &p.true_attitude(), p.true_altitude)
+                planner.is_localizable(&cfg.camera(), pos, &p.true_attitude(), p.true_altitude)
             );
         }
+    }
+
+    #[test]
+    fn drawn_altitudes_span_the_range_and_high_photos_are_localizable_only_if_covered() {
+        let map = synthetic_map("alt-range");
+        let cfg = SimConfig {
+            count: 24,
+            altitude_range_m: Some((20.0, 400.0)),
+            min_localizable_share: 0.4,
+            out_of_map_fraction: 0.0,
+            ..small_config()
+        };
+        let photos = simulate(&map, &cfg, &tmpdir("alt-range-out"), |_| {}).unwrap();
+        let planner = Planner::new(&map, &cfg).unwrap();
+        let jitter = cfg.altitude_jitter_m / cfg.altitude_m;
+        for p in &photos {
+            let alt = p.true_altitude.0;
+            assert!(alt >= 20.0 * (1.0 - jitter) - 0.01 && alt <= 400.0 * (1.0 + jitter) + 0.01);
+            let pos = planner.origin.offset_to(p.position);
+            let (nadir, share) =
+                planner.coverage(&cfg.camera(), pos, &p.true_attitude(), p.true_altitude);
+            assert!(nadir, "on-map photos keep their nadir on imagery");
+            assert_eq!(p.localizable, share >= 0.4, "{alt} m: {share}");
+        }
+        let low = photos.iter().filter(|p| p.true_altitude.0 < 60.0).count();
+        let high: Vec<_> = photos
+            .iter()
+            .filter(|p| p.true_altitude.0 > 150.0)
+            .collect();
+        assert!(low > 0 && !high.is_empty());
+        // A 400 m photo's footprint (460 x 350 m) is mostly off a 222 x 111 m map.
+        assert!(high.iter().any(|p| !p.localizable));
     }
 }

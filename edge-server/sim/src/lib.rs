@@ -2,20 +2,25 @@
 //! benchmarks.
 //!
 //! Every pixel's ray (true attitude, altitude and field of view) is cast onto flat ground with
-//! [`Camera::pixel_to_ground`](wildfix_engine::camera::Camera::pixel_to_ground) and the map mosaic is sampled there ([`render_view`]). The look is
-//! then changed the way a real photo differs from satellite imagery of another season and time
-//! (brightness, contrast, gamma, saturation, colour cast, optical blur, sensor noise, JPEG), and
-//! the metadata is written with the errors a real drone reports (compass bias and noise,
-//! altitude error) next to the truth. One seed reproduces a whole set byte for byte.
+//! [`Camera::pixel_to_ground`](wildfix_engine::camera::Camera::pixel_to_ground) and the map
+//! mosaic is sampled there, or on the tree canopy it meets first (relief displacement). The
+//! look is then changed the way a real photo differs from satellite imagery of another season
+//! and time (season shift of the vegetation, cloud shadows, haze, thin clouds, brightness,
+//! contrast, gamma, saturation, colour cast, optical blur, sensor noise, JPEG), and the metadata
+//! is written with the errors a real drone reports (compass bias and noise, altitude error, a
+//! field of view left out) next to the truth and the conditions each photo had. One seed
+//! reproduces a whole set byte for byte. [`SimConfig::default`] is the easy set,
+//! [`SimConfig::hard`] the hard one (issue 9).
 //!
 //! One module per job: `config` (what to simulate, [`SimConfig`]), `flight` (where each photo
-//! is taken from), `render` (the view of the map from there, with `terrain` off the imagery),
-//! `appearance` (the photometric changes), `metadata` (the [`METADATA_FILE`] rows); this file
-//! ties them together in [`simulate`].
+//! is taken from), `render` (the view of the map from there, with `terrain` off the imagery and
+//! `canopy` heights for parallax), `appearance` (the photometric changes and weather),
+//! `metadata` (the [`METADATA_FILE`] rows); this file ties them together in [`simulate`].
 
 #![warn(missing_docs)]
 
 mod appearance;
+mod canopy;
 mod config;
 mod flight;
 mod metadata;
@@ -33,16 +38,33 @@ use image::RgbImage;
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
+use wildfix_engine::camera::{Camera, PhotoPx};
 use wildfix_engine::map::Map;
 use wildfix_engine::EngineError;
 use wildfix_geo::{Attitude, Degrees, EastNorth, Heading, LatLon, Metres};
 
 use crate::appearance::Look;
-pub use crate::config::SimConfig;
+use crate::canopy::Canopy;
+pub use crate::config::{Condition, Preset, SimConfig};
 use crate::flight::Planner;
 pub use crate::metadata::TRUTH_COLUMNS;
-pub use crate::render::render_view;
+use crate::render::render_view;
 pub use wildfix_dataset::METADATA_FILE;
+
+/// The conditions a photo was rendered with (truth columns `Haze`, `Cloud`, `Season`,
+/// `Canopy_Parallax`); 0 where it had none.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Conditions {
+    /// Haze's air light share at the nadir.
+    pub haze: f64,
+    /// Share of the photo under thin cloud.
+    pub cloud: f64,
+    /// Season shift strength.
+    pub season: f64,
+    /// Tallest trees over the true altitude: the share of its distance from the nadir by which
+    /// the tallest canopy is displaced.
+    pub canopy_parallax: f64,
+}
 
 /// One simulated photo: what its metadata reports and the truth.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -59,8 +81,11 @@ pub struct SimPhoto {
     pub reported_yaw: Heading,
     /// True gimbal pitch in degrees, -90 = nadir (`Gimball_Pitch`).
     pub gimbal_pitch_deg: f64,
-    /// True horizontal field of view in degrees (`Hfov_Deg`).
+    /// True horizontal field of view in degrees (`True_Hfov_Deg`, and `Hfov_Deg` when
+    /// reported).
     pub hfov_deg: f64,
+    /// Whether the field of view is in the metadata the engine reads.
+    pub hfov_reported: bool,
     /// True camera heading (`True_Yaw`).
     pub true_yaw: Heading,
     /// True altitude above ground (`True_Altitude`).
@@ -69,6 +94,8 @@ pub struct SimPhoto {
     pub localizable: bool,
     /// Capture time in seconds from the first photo (`Timestamp_s`).
     pub timestamp_s: f64,
+    /// The hard conditions it was rendered with.
+    pub conditions: Conditions,
 }
 
 impl SimPhoto {
@@ -98,8 +125,8 @@ pub fn simulate(
         planner.independent(cfg)?
     };
     let mosaic = map.mosaic(Metres(cfg.render_gsd_m), |_| {})?;
+    let canopy = (cfg.canopy_height_m > 0.0).then(|| Canopy::new(&mosaic, cfg.canopy_height_m));
     std::fs::create_dir_all(out_dir).map_err(|e| EngineError::io(out_dir, e))?;
-    let camera = cfg.camera();
     let mut photos = Vec::with_capacity(shots.len());
     for (i, shot) in shots.iter().enumerate() {
         // A generator per photo keeps its look independent of how placement consumed randomness.
@@ -108,9 +135,21 @@ pub fn simulate(
         let position = planner
             .latlon(shot.pos)
             .ok_or_else(|| off_globe(shot.pos))?;
-        let view = render_view(&mosaic, &camera, &shot.attitude, shot.altitude, position);
+        let camera = Camera {
+            hfov_deg: shot.hfov_deg,
+            ..cfg.camera()
+        };
+        let view = render_view(
+            &mosaic,
+            canopy.as_ref(),
+            &camera,
+            &shot.attitude,
+            shot.altitude,
+            position,
+        );
         let look = Look::draw(&mut rng, cfg);
-        let image = look.apply(&view, cfg.noise_sigma, &mut rng);
+        let slant = |x: u32, y: u32| slant_ratio(&camera, &shot.attitude, shot.altitude, x, y);
+        let image = look.apply(&view, cfg.noise_sigma, slant, &mut rng);
         let reported = shot.attitude.yaw.degrees()
             + cfg.heading_bias_deg
             + sym(&mut rng, cfg.heading_noise_deg);
@@ -129,17 +168,39 @@ pub fn simulate(
             gimbal_roll_deg: shot.attitude.roll.0,
             reported_yaw,
             gimbal_pitch_deg: shot.attitude.pitch.0,
-            hfov_deg: cfg.hfov_deg,
+            hfov_deg: shot.hfov_deg,
+            hfov_reported: cfg.report_hfov,
             true_yaw: shot.attitude.yaw,
             true_altitude: shot.altitude,
             localizable: shot.localizable,
             timestamp_s: i as f64 * cfg.interval_s,
+            conditions: Conditions {
+                canopy_parallax: round2(cfg.canopy_height_m / shot.altitude.0),
+                ..look.conditions()
+            },
         });
         progress(i + 1);
     }
     metadata::write_metadata(out_dir, &photos)?;
     Ok(photos)
 }
+
+/// Length of the line of sight through photo pixel (`x`, `y`) over the altitude; long where
+/// it misses the ground.
+fn slant_ratio(camera: &Camera, attitude: &Attitude, altitude: Metres, x: u32, y: u32) -> f32 {
+    let px = PhotoPx {
+        x: f64::from(x) + 0.5,
+        y: f64::from(y) + 0.5,
+    };
+    camera
+        .pixel_to_ground(px, attitude, altitude)
+        .map_or(MAX_SLANT, |g| {
+            (g.norm().0.hypot(altitude.0) / altitude.0).min(f64::from(MAX_SLANT)) as f32
+        })
+}
+
+/// Longest line of sight [`slant_ratio`] gives, over the altitude (rays near or above the horizon).
+const MAX_SLANT: f32 = 6.0;
 
 /// Uniform in `[-a, a]` (`a >= 0`).
 pub(crate) fn sym(rng: &mut SmallRng, a: f64) -> f64 {
@@ -254,6 +315,30 @@ mod tests {
                 out_of_map_fraction: 1.5,
                 ..small_config()
             },
+            SimConfig {
+                hfov_range_deg: Some((70.0, 60.0)),
+                ..small_config()
+            },
+            SimConfig {
+                altitude_range_m: Some((50.0, 100.0)),
+                track: true,
+                ..small_config()
+            },
+            SimConfig {
+                haze: Condition {
+                    chance: 1.5,
+                    max: 0.2,
+                },
+                ..small_config()
+            },
+            SimConfig {
+                canopy_height_m: 30.0,
+                ..small_config()
+            },
+            SimConfig {
+                min_localizable_share: 0.1,
+                ..small_config()
+            },
         ] {
             let err = simulate(&map, &bad, &dir, |_| {}).unwrap_err();
             assert!(matches!(err, EngineError::Invalid(_)), "{err}");
@@ -271,5 +356,62 @@ mod tests {
         .unwrap_err();
         assert!(matches!(err, EngineError::Map(_)), "{err}");
         assert!(SimConfig::default().validate().is_ok());
+    }
+
+    #[test]
+    fn hard_preset_validates_reproduces_and_records_its_conditions() {
+        assert!(SimConfig::hard().validate().is_ok());
+        let map = synthetic_map("hard");
+        // The hard set, small: photos and altitudes scaled to the two-tile map.
+        let cfg = SimConfig {
+            count: 16,
+            width: 64,
+            height: 48,
+            render_gsd_m: 0.5,
+            altitude_range_m: Some((30.0, 150.0)),
+            canopy_height_m: 15.0,
+            ..SimConfig::hard()
+        };
+        let run = |name: &str| {
+            let dir = tmpdir(name);
+            let photos = simulate(&map, &cfg, &dir, |_| {}).unwrap();
+            let bytes: Vec<Vec<u8>> = photos
+                .iter()
+                .map(|p| std::fs::read(dir.join(&p.file)).unwrap())
+                .collect();
+            (
+                photos,
+                bytes,
+                std::fs::read(dir.join(METADATA_FILE)).unwrap(),
+            )
+        };
+        let (photos, images, csv) = run("hard-a");
+        assert_eq!((images, csv), {
+            let (_, images, csv) = run("hard-b");
+            (images, csv)
+        });
+        let c: Vec<Conditions> = photos.iter().map(|p| p.conditions).collect();
+        for (name, strength) in [
+            (
+                "haze",
+                &(|c: &Conditions| c.haze) as &dyn Fn(&Conditions) -> f64,
+            ),
+            ("cloud", &|c| c.cloud),
+            ("season", &|c| c.season),
+        ] {
+            let with = c.iter().filter(|c| strength(c) > 0.0).count();
+            assert!(with > 0 && with < c.len(), "{name}: {with} of {}", c.len());
+        }
+        for p in &photos {
+            assert!(!p.hfov_reported && (65.0..=84.0).contains(&p.hfov_deg));
+            assert!((p.conditions.canopy_parallax - 15.0 / p.true_altitude.0).abs() < 0.01);
+            let tilt = (p.gimbal_pitch_deg + 90.0)
+                .abs()
+                .max(p.gimbal_roll_deg.abs());
+            assert!(tilt <= 15.0);
+        }
+        assert!(photos
+            .iter()
+            .any(|p| (p.gimbal_pitch_deg + 90.0).abs() > 8.0));
     }
 }

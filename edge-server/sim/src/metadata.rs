@@ -7,9 +7,19 @@ use wildfix_dataset::{DatasetError, MetadataWriter, PhotoMeta, METADATA_FILE};
 
 use crate::SimPhoto;
 
-/// The truth columns after the dataset's: the true heading and height, and whether the
-/// photo can be localized at all.
-pub const TRUTH_COLUMNS: [&str; 3] = ["True_Yaw", "True_Altitude", "Localizable"];
+/// The truth columns after the dataset's: the true heading, height and field of view, whether
+/// the photo can be localized at all, and the conditions it had ([`crate::Conditions`]).
+/// The engine never reads them.
+pub const TRUTH_COLUMNS: [&str; 8] = [
+    "True_Yaw",
+    "True_Altitude",
+    "Localizable",
+    "True_Hfov_Deg",
+    "Haze",
+    "Cloud",
+    "Season",
+    "Canopy_Parallax",
+];
 
 /// Writes `photos` as [`METADATA_FILE`] into `out_dir`.
 pub(crate) fn write_metadata(out_dir: &Path, photos: &[SimPhoto]) -> Result<(), DatasetError> {
@@ -19,6 +29,11 @@ pub(crate) fn write_metadata(out_dir: &Path, photos: &[SimPhoto]) -> Result<(), 
             format!("{:+.2}", signed(p.true_yaw.degrees())),
             format!("{:.2}", p.true_altitude.0),
             p.localizable.to_string(),
+            format!("{:.2}", p.hfov_deg),
+            format!("{:.2}", p.conditions.haze),
+            format!("{:.2}", p.conditions.cloud),
+            format!("{:.2}", p.conditions.season),
+            format!("{:.2}", p.conditions.canopy_parallax),
         ];
         writer.write(&p.meta(), &truth)?;
     }
@@ -44,7 +59,7 @@ impl SimPhoto {
             gimbal_yaw: Some(self.reported_yaw.degrees()),
             gimbal_pitch: Some(self.gimbal_pitch_deg),
             gimbal_roll: Some(self.gimbal_roll_deg),
-            hfov_deg: Some(self.hfov_deg),
+            hfov_deg: self.hfov_reported.then_some(self.hfov_deg),
             prior: None,
             timestamp_s: Some(self.timestamp_s),
         }
@@ -56,6 +71,7 @@ mod tests {
     use super::*;
     use crate::simulate;
     use crate::test_support::{heading, small_config, synthetic_map, tmpdir};
+    use crate::SimConfig;
     use wildfix_dataset::METADATA_COLUMNS;
 
     #[test]
@@ -110,5 +126,34 @@ mod tests {
                 row[col("Altitude")].starts_with('+') && row[col("Gimball_Pitch")].starts_with('-')
             );
         }
+    }
+
+    #[test]
+    fn an_unreported_field_of_view_is_left_blank_and_kept_as_truth() {
+        let map = synthetic_map("csv-fov");
+        let cfg = SimConfig {
+            hfov_range_deg: Some((55.0, 65.0)),
+            report_hfov: false,
+            ..small_config()
+        };
+        let dir = tmpdir("csv-fov-out");
+        let photos = simulate(&map, &cfg, &dir, |_| {}).unwrap();
+        let mut reader = csv::Reader::from_path(dir.join(METADATA_FILE)).unwrap();
+        let header = reader.headers().unwrap().clone();
+        let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+        let rows: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
+        let mut fovs = Vec::new();
+        for (row, p) in rows.iter().zip(&photos) {
+            assert_eq!(&row[col("Hfov_Deg")], "");
+            let truth: f64 = row[col("True_Hfov_Deg")].parse().unwrap();
+            assert!((truth - p.hfov_deg).abs() < 1e-9 && (55.0..=65.0).contains(&truth));
+            fovs.push(truth);
+        }
+        assert!(
+            fovs.iter().any(|&f| (f - fovs[0]).abs() > 0.5),
+            "drawn per photo"
+        );
+        let read = wildfix_dataset::read_photo_metadata(&dir.join(METADATA_FILE)).unwrap();
+        assert!(read.iter().all(|m| m.hfov_deg.is_none()));
     }
 }

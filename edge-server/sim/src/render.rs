@@ -1,4 +1,5 @@
-//! Perspective rendering: the view a camera above flat ground has of the map mosaic.
+//! Perspective rendering: the view a camera above flat ground (with tree canopy, when asked)
+//! has of the map mosaic.
 
 use std::num::NonZeroUsize;
 
@@ -8,6 +9,8 @@ use wildfix_engine::map::{MapPx, Mosaic};
 use wildfix_geo::Attitude;
 use wildfix_geo::{EastNorth, LatLon, Metres};
 
+use crate::canopy::Canopy;
+
 /// Most sub-samples per photo pixel along each axis.
 const MAX_SUPERSAMPLING: u32 = 4;
 /// Colour of rays that miss the ground (only with strong tilt and a wide field of view).
@@ -15,10 +18,13 @@ const SKY: [f32; 3] = [196.0, 208.0, 222.0];
 
 /// The photo a camera at `position`, `altitude` above flat ground, sees of the mosaic, without
 /// photometric changes. Ground off the imagery is drawn as a synthetic forest/field texture
-/// (fixed, so views of it are repeatable) and rays above the horizon as sky. When a photo pixel
-/// spans more than a mosaic pixel, it averages up to 4x4 sub-samples against aliasing.
-pub fn render_view(
+/// (fixed, so views of it are repeatable) and rays above the horizon as sky. With a `canopy`,
+/// each ray shows the canopy top it meets, nearer the nadir than the ground it would meet.
+/// When a photo pixel spans more than a mosaic pixel, it averages up to 4x4 sub-samples
+/// against aliasing.
+pub(crate) fn render_view(
     mosaic: &Mosaic,
+    canopy: Option<&Canopy>,
     camera: &Camera,
     attitude: &Attitude,
     altitude: Metres,
@@ -33,6 +39,8 @@ pub fn render_view(
     let threads = std::thread::available_parallelism().map_or(1, NonZeroUsize::get);
     let rows_per_chunk = (h as usize).div_ceil(threads);
     let row_len = w as usize * 3;
+    let nadir = mosaic.georef.to_px(position);
+    let seen = |ground: MapPx| canopy.map_or(ground, |c| c.seen(nadir, ground, altitude.0));
     std::thread::scope(|scope| {
         for (chunk_index, chunk) in image.chunks_mut(rows_per_chunk * row_len).enumerate() {
             scope.spawn(move || {
@@ -49,7 +57,9 @@ pub fn render_view(
                                 let colour = camera
                                     .pixel_to_ground(px, attitude, altitude)
                                     .and_then(|g| position.moved_by(g).ok())
-                                    .map_or(SKY, |p| ground_colour(mosaic, mosaic.georef.to_px(p)));
+                                    .map_or(SKY, |p| {
+                                        ground_colour(mosaic, seen(mosaic.georef.to_px(p)))
+                                    });
                                 for (a, c) in acc.iter_mut().zip(colour) {
                                     *a += c;
                                 }
@@ -162,7 +172,14 @@ mod tests {
             hfov_deg: 60.0,
         };
         let (alt, pos) = (Metres(40.0), LatLon::new(60.0005, 22.0010).unwrap());
-        let view = render_view(&mosaic, &camera, &Attitude::nadir(heading(0.0)), alt, pos);
+        let view = render_view(
+            &mosaic,
+            None,
+            &camera,
+            &Attitude::nadir(heading(0.0)),
+            alt,
+            pos,
+        );
         // Tile a's red is its pixel column and green its row: compare each photo pixel with the
         // tile pixel under it, computed here from first principles (north up, east right).
         let gsd = alt.0 / camera.focal_px();
@@ -194,8 +211,17 @@ mod tests {
             hfov_deg: 60.0,
         };
         let (alt, pos) = (Metres(40.0), LatLon::new(60.0005, 22.0030).unwrap());
-        let north = render_view(&mosaic, &camera, &Attitude::nadir(heading(0.0)), alt, pos);
-        let east = render_view(&mosaic, &camera, &Attitude::nadir(heading(90.0)), alt, pos);
+        let view = |deg| {
+            render_view(
+                &mosaic,
+                None,
+                &camera,
+                &Attitude::nadir(heading(deg)),
+                alt,
+                pos,
+            )
+        };
+        let (north, east) = (view(0.0), view(90.0));
         // Heading east puts east (the heading-0 view's right side) at the top: a quarter turn
         // counter-clockwise.
         let turned = imageops::rotate270(&north);

@@ -1,5 +1,6 @@
 //! Synthetic ground for where the map has no imagery: fixed value noise, so every view of the
-//! same place shows the same forest and fields.
+//! same place shows the same forest and fields. The noise is shared with the canopy heights
+//! and the weather.
 
 /// Plausible ground where the map has no imagery: forest with crown texture, meadow and bare
 /// soil patches, from value noise in metres east (`x`) and south (`y`) of the mosaic corner.
@@ -7,9 +8,7 @@ pub(crate) fn terrain(x: f64, y: f64) -> [f32; 3] {
     const FOREST: [f32; 3] = [48.0, 64.0, 38.0];
     const MEADOW: [f32; 3] = [122.0, 124.0, 80.0];
     const SOIL: [f32; 3] = [112.0, 106.0, 92.0];
-    let cover =
-        0.65 * value_noise(x / 70.0, y / 70.0, 1) + 0.35 * value_noise(x / 23.0, y / 23.0, 2);
-    let forest = smoothstep(0.42, 0.58, cover);
+    let forest = forest_share(x, y);
     let soil = smoothstep(0.62, 0.75, value_noise(x / 45.0, y / 45.0, 3));
     let crowns = value_noise(x / 2.5, y / 2.5, 4);
     let grain = value_noise(x / 0.7, y / 0.7, 5);
@@ -25,8 +24,17 @@ pub(crate) fn terrain(x: f64, y: f64) -> [f32; 3] {
     })
 }
 
-/// Smoothly interpolated lattice noise in `[0, 1]`.
-fn value_noise(x: f64, y: f64, salt: u64) -> f32 {
+/// How much of the synthetic ground at (`x`, `y`) is forest, in `[0, 1]` (also where its
+/// canopy stands, for parallax).
+pub(crate) fn forest_share(x: f64, y: f64) -> f32 {
+    let cover =
+        0.65 * value_noise(x / 70.0, y / 70.0, 1) + 0.35 * value_noise(x / 23.0, y / 23.0, 2);
+    smoothstep(0.42, 0.58, cover)
+}
+
+/// Smoothly interpolated lattice noise in `[0, 1]`; `salt` picks an independent field. The
+/// one noise of the simulator: terrain, canopy heights, clouds and season patches.
+pub(crate) fn value_noise(x: f64, y: f64, salt: u64) -> f32 {
     let (xf, yf) = (x.floor(), y.floor());
     let (tx, ty) = (
         smoothstep(0.0, 1.0, (x - xf) as f32),
@@ -52,7 +60,8 @@ fn lattice_hash(x: i64, y: i64, salt: u64) -> f32 {
     (h >> 40) as f32 / (1u64 << 24) as f32
 }
 
-fn smoothstep(lo: f32, hi: f32, v: f32) -> f32 {
+/// 0 below `lo`, 1 above `hi` (either order), smooth in between.
+pub(crate) fn smoothstep(lo: f32, hi: f32, v: f32) -> f32 {
     let t = ((v - lo) / (hi - lo)).clamp(0.0, 1.0);
     t * t * (3.0 - 2.0 * t)
 }

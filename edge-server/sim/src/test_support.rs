@@ -58,3 +58,42 @@ pub(crate) fn small_config() -> SimConfig {
 pub(crate) fn heading(deg: f64) -> Heading {
     Heading::from_degrees(deg).unwrap()
 }
+
+/// Two ~111 m square tiles at 0.5 m/px: summer forest (dark green crowns, textured) west and
+/// a flat grey field east.
+pub(crate) fn forest_map(name: &str) -> Map {
+    let d = tmpdir(name);
+    RgbImage::from_fn(222, 222, |x, y| {
+        // Crowns ~2 m across: a bright top and dark gaps.
+        let crown = ((f64::from(x) * 1.3).sin() * (f64::from(y) * 1.1).cos() * 18.0) as i32;
+        let c = |v: i32| (v + crown).clamp(0, 255) as u8;
+        Rgb([c(46), c(70), c(38)])
+    })
+    .save(d.join("forest.png"))
+    .unwrap();
+    RgbImage::from_pixel(222, 222, Rgb([140, 140, 140]))
+        .save(d.join("field.png"))
+        .unwrap();
+    std::fs::write(
+        d.join("map.csv"),
+        "Filename,Top_left_lat,Top_left_lon,Bottom_right_lat,Bottom_right_long\n\
+         forest.png,60.0010,22.0000,60.0000,22.0020\nfield.png,60.0010,22.0020,60.0000,22.0040\n",
+    )
+    .unwrap();
+    Map::from_csv(&d.join("map.csv")).unwrap()
+}
+
+/// [`small_config`] without any photometric change, blur or noise: a look that changes
+/// nothing unless a condition is switched on.
+pub(crate) fn plain_config() -> SimConfig {
+    SimConfig {
+        brightness: 0.0,
+        contrast: 0.0,
+        gamma: 0.0,
+        saturation: 0.0,
+        colour_shift: 0.0,
+        blur_sigma_px: (0.0, 0.0),
+        noise_sigma: 0.0,
+        ..small_config()
+    }
+}

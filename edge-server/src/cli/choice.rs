@@ -1,12 +1,13 @@
-//! Engine choices on the command line (`--method`, `--extractor`, `--matcher`): the names are
-//! the engine's, the help shown for each is the CLI's.
+//! Engine and simulator choices on the command line (`--method`, `--extractor`, `--matcher`,
+//! `--preset`): the names are the library's, the help shown for each is the CLI's.
 
 use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
 
 use wildfix_engine::engine::{ExtractorKind, MatcherKind, MethodKind};
 use wildfix_engine::EngineError;
+use wildfix_sim::Preset;
 
-/// An engine choice: its values, and the name and help of each.
+/// A choice: its values, and the name and help of each.
 pub trait Choice: Copy + std::str::FromStr<Err = EngineError> + Send + Sync + 'static {
     /// Every value, in the order help lists them.
     const ALL: &'static [Self];
@@ -56,6 +57,24 @@ impl Choice for MethodKind {
             Self::Template => {
                 "Normalised cross-correlation of photo patches (the thesis' template-matching \
                  baseline)"
+            }
+        }
+    }
+}
+
+impl Choice for Preset {
+    const ALL: &'static [Self] = Self::ALL;
+    fn name(self) -> &'static str {
+        self.name()
+    }
+    fn help(self) -> &'static str {
+        match self {
+            Self::Easy => {
+                "Near-nadir photos at ~120 m, field of view in the metadata (the default)"
+            }
+            Self::Hard => {
+                "Tilt to 15 deg, unreported field of view 65-84 deg, 50-600 m, haze, thin \
+                 clouds, season shift, 25 m trees with parallax"
             }
         }
     }

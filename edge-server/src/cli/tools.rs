@@ -20,7 +20,7 @@ use wildfix_engine::map::Map;
 use wildfix_engine::map_index::IndexParams;
 use wildfix_engine::EngineError;
 use wildfix_geo::{LatLon, Metres, Prior};
-use wildfix_sim::{simulate, SimConfig};
+use wildfix_sim::{simulate, Preset, SimConfig};
 
 use super::choice::choice;
 use super::progress;
@@ -235,7 +235,8 @@ fn print_answer(row: &batch::Localized) {
     );
 }
 
-/// `simulate`.
+/// `simulate`: renders drone photos of a map with their metadata and truth (the easy set by
+/// default; `--preset hard` for the hard conditions, `--config` for any other).
 #[derive(Args)]
 pub struct SimulateArgs {
     /// WildNav `map.csv`.
@@ -244,6 +245,13 @@ pub struct SimulateArgs {
     /// Output folder (photos + photo_metadata.csv).
     #[arg(long)]
     out: PathBuf,
+    /// Set to simulate.
+    #[arg(long, value_parser = choice::<Preset>(), default_value_t)]
+    preset: Preset,
+    /// JSON (or JSON5) simulator configuration (wildfix-sim's SimConfig; fields left out keep the
+    /// easy set's values) instead of a preset. --count and --seed still apply.
+    #[arg(long, conflicts_with = "preset")]
+    config: Option<PathBuf>,
     /// Number of photos.
     #[arg(long, default_value_t = 50)]
     count: usize,
@@ -264,11 +272,18 @@ pub struct SimulateArgs {
 impl SimulateArgs {
     /// Renders the photos and their metadata into the output folder.
     pub fn run(self) -> Result<(), ServiceError> {
-        let defaults = SimConfig::default();
+        let defaults = match &self.config {
+            Some(path) => {
+                let text = std::fs::read_to_string(path).map_err(|e| EngineError::io(path, e))?;
+                json5::from_str::<SimConfig>(&text)
+                    .map_err(|e| EngineError::Invalid(format!("{}: {e}", path.display())))?
+            }
+            None => self.preset.config(),
+        };
         let cfg = SimConfig {
             count: self.count,
             seed: self.seed,
-            track: self.track,
+            track: self.track || defaults.track,
             out_of_map_fraction: self
                 .out_of_map_fraction
                 .unwrap_or(defaults.out_of_map_fraction),
