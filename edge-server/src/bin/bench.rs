@@ -1,10 +1,12 @@
 //! Engine benchmark: per-stage latency and accuracy on simulated photos, with and without a
 //! position prior, map-cache load time, peak memory, and the same photos in WildNav's
 //! exhaustive per-tile mode (tile features recomputed for every photo) for the speed ratio.
+//! On the hard set (`--set hard`), recall per condition (tilt, unreported field of view,
+//! altitude error, haze, cloud, season, canopy parallax, altitude band).
 //!
 //! `cargo run --release -p edge-server --bin bench -- --map ../shared/data/wildnav/map/map.csv`
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use clap::Parser;
@@ -16,10 +18,11 @@ use wildfix_engine::localizer::{Localizer, LocalizerParams, PhotoRequest};
 use wildfix_engine::map::Map;
 use wildfix_engine::map_index::{IndexParams, MapIndex};
 use wildfix_engine::method::DeepFeatures;
+use wildfix_engine::photo::DEFAULT_HFOV_DEG;
 use wildfix_engine::{EngineError, Outcome, StageTimes};
 use wildfix_geo::Prior;
 use wildfix_geo::{EastNorth, Metres};
-use wildfix_sim::{simulate, SimConfig, METADATA_FILE};
+use wildfix_sim::{simulate, Preset, SimConfig, SimPhoto, METADATA_FILE};
 
 #[derive(Parser)]
 struct Args {
@@ -41,7 +44,62 @@ struct Args {
     /// Prior radius for the with-prior run, metres (centred 20 m off the truth).
     #[arg(long, default_value_t = 50.0)]
     prior_radius_m: f64,
+    /// Simulated set(s) to run, each with every table.
+    #[arg(long, value_enum, default_value_t = Sets::Easy)]
+    set: Sets,
 }
+
+/// The `--set` choices.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum Sets {
+    /// The easy set (the simulator's default).
+    Easy,
+    /// The hard set of issue 9, with the per-condition table.
+    Hard,
+    /// Both, easy first.
+    Both,
+}
+
+impl Sets {
+    fn presets(self) -> &'static [Preset] {
+        match self {
+            Self::Easy => &[Preset::Easy],
+            Self::Hard => &[Preset::Hard],
+            Self::Both => Preset::ALL,
+        }
+    }
+}
+
+/// A condition bucket of the per-condition table: its name and which photos it holds.
+type Bucket = (&'static str, fn(&SimPhoto) -> bool);
+
+/// The per-condition table's buckets; a photo is in every bucket it matches.
+const BUCKETS: [Bucket; 11] = [
+    ("all photos", |_| true),
+    ("tilt > 8 deg", |p| {
+        (p.gimbal_pitch_deg + 90.0)
+            .abs()
+            .max(p.gimbal_roll_deg.abs())
+            > 8.0
+    }),
+    ("FOV unknown, > 5 deg off the engine's default", |p| {
+        !p.hfov_reported && (p.hfov_deg - DEFAULT_HFOV_DEG).abs() > 5.0
+    }),
+    ("reported altitude > 8% off", |p| {
+        (p.reported_altitude.0 / p.true_altitude.0 - 1.0).abs() > 0.08
+    }),
+    ("haze", |p| p.conditions.haze > 0.0),
+    ("thin cloud", |p| p.conditions.cloud > 0.0),
+    ("season shift", |p| p.conditions.season > 0.0),
+    ("canopy parallax > 10%", |p| {
+        p.conditions.canopy_parallax > 0.1
+    }),
+    ("altitude < 150 m", |p| p.true_altitude.0 < 150.0),
+    ("altitude 150-400 m", |p| {
+        (150.0..400.0).contains(&p.true_altitude.0)
+    }),
+    ("altitude >= 400 m", |p| p.true_altitude.0 >= 400.0),
+];
 
 fn ms(d: Duration) -> f64 {
     d.as_secs_f64() * 1e3
@@ -91,6 +149,45 @@ fn stage_table(title: &str, rows: &[Localized]) {
         println!("| {name} | {p50:.1} | {p95:.1} |");
     }
     println!("\n{}", Summary::from_rows(&result_rows(rows)));
+}
+
+/// Recall per condition bucket: localizable photos fixed within 50 m and their MAE, wrong
+/// fixes (>= 50 m off) among all its photos, and the latency of all its photos.
+fn condition_table(title: &str, sims: &[SimPhoto], rows: &[Localized]) {
+    println!("\n## {title}: per condition");
+    println!(
+        "| condition | photos | localizable | fixed < 50 m | % | MAE m | wrong fixes | p50 ms | p95 ms |"
+    );
+    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
+    let num = |v: Option<f64>, decimals: usize| {
+        v.map_or_else(|| "n/a".to_owned(), |x| format!("{x:.decimals$}"))
+    };
+    for (name, holds) in BUCKETS {
+        let summary = |localizable_only: bool| {
+            let picked: Vec<ResultRow> = sims
+                .iter()
+                .zip(rows)
+                .filter(|(s, _)| holds(s) && (s.localizable || !localizable_only))
+                .map(|(_, r)| r.to_row())
+                .collect();
+            Summary::from_rows(&picked)
+        };
+        let (every, judged) = (summary(false), summary(true));
+        if every.total == 0 {
+            continue;
+        }
+        println!(
+            "| {name} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            every.total,
+            judged.total,
+            judged.localized,
+            num(judged.localized_pct, 0),
+            num(judged.mae_m, 2),
+            every.wrong_fixes,
+            num(every.latency_p50_ms, 0),
+            num(every.latency_p95_ms, 0),
+        );
+    }
 }
 
 /// WildNav's Algorithm 1 cost model: for each photo, extract every tile's features afresh,
@@ -166,20 +263,47 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("build-map {build_s:.2} s; cache {cache_mib:.1} MiB loads in {load_ms:.0} ms (ONNX session creation included)");
 
     let map = Map::from_csv(&args.map)?;
-    let dir = std::env::temp_dir().join(format!("wildfix-bench-sim-{}", std::process::id()));
+    for &preset in args.set.presets() {
+        run_set(&args, preset, &map, &localizer, &cache)?;
+    }
+    if let Some(mib) = peak_rss_mib() {
+        println!("\npeak resident memory {mib:.0} MiB");
+    }
+    let _ = std::fs::remove_file(&cache);
+    Ok(())
+}
+
+/// Simulates `preset`'s photos and prints every table for them: without and with a prior
+/// (per condition too on the hard set), the other methods and the exhaustive mode.
+fn run_set(
+    args: &Args,
+    preset: Preset,
+    map: &Map,
+    localizer: &Localizer,
+    cache: &Path,
+) -> Result<(), Box<dyn std::error::Error>> {
+    let dir = std::env::temp_dir().join(format!(
+        "wildfix-bench-sim-{}-{}",
+        preset.name(),
+        std::process::id()
+    ));
     std::fs::create_dir_all(&dir).map_err(|e| EngineError::io(&dir, e))?;
     let cfg = SimConfig {
         count: args.count,
         seed: args.seed,
-        ..SimConfig::default()
+        ..preset.config()
     };
-    let sims = simulate(&map, &cfg, &dir, |_| {})?;
+    let sims = simulate(map, &cfg, &dir, |_| {})?;
     let metas = read_photo_metadata(&dir.join(METADATA_FILE))?;
     let localizable = sims.iter().filter(|s| s.localizable).count();
-    println!("simulated {} photos ({localizable} localizable) with heading bias {} deg, altitude error up to {:.0}%", sims.len(), cfg.heading_bias_deg, cfg.altitude_error_frac * 100.0);
+    println!("\n# {preset} set\n\nsimulated {} photos ({localizable} localizable) with heading bias {} deg, altitude error up to {:.0}%", sims.len(), cfg.heading_bias_deg, cfg.altitude_error_frac * 100.0);
+    let conditions = preset == Preset::Hard;
 
-    let global = batch::run(&localizer, &metas, &dir, BatchOptions::default(), |_| {});
-    stage_table("no prior, whole map", &global);
+    let global = batch::run(localizer, &metas, &dir, BatchOptions::default(), |_| {});
+    stage_table(&format!("{preset}: no prior, whole map"), &global);
+    if conditions {
+        condition_table(&format!("{preset}: no prior"), &sims, &global);
+    }
 
     // A tracker-like prior: centred 20 m off the truth with the given radius.
     let mut with_prior = Vec::new();
@@ -199,9 +323,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }),
             ..BatchOptions::default()
         };
-        with_prior.extend(batch::run(&localizer, one, &dir, options, |_| {}));
+        with_prior.extend(batch::run(localizer, one, &dir, options, |_| {}));
     }
-    stage_table(&format!("prior of {} m", args.prior_radius_m), &with_prior);
+    let title = format!("{preset}: prior of {} m", args.prior_radius_m);
+    stage_table(&title, &with_prior);
+    if conditions {
+        condition_table(&title, &sims, &with_prior);
+    }
 
     if args.methods > 0 {
         let first = &metas[..args.methods.min(metas.len())];
@@ -210,22 +338,25 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 "xfeat+mnn, lighterglue on the refinement region",
                 EngineConfig {
                     matcher: MatcherKind::Lightglue,
-                    ..EngineConfig::new(&cache)
+                    ..EngineConfig::new(cache)
                 },
             ),
             (
                 "template matching baseline",
                 EngineConfig {
                     method: MethodKind::Template,
-                    ..EngineConfig::new(&cache)
+                    ..EngineConfig::new(cache)
                 },
             ),
         ] {
             let other = engine::build(&config, |_, _| {})?;
             let rows = batch::run(&other, first, &dir, BatchOptions::default(), |_| {});
-            stage_table(title, &rows);
+            stage_table(&format!("{preset}: {title}"), &rows);
         }
-        stage_table("default method, same photos", &global[..first.len()]);
+        stage_table(
+            &format!("{preset}: default method, same photos"),
+            &global[..first.len()],
+        );
     }
 
     if args.exhaustive > 0 {
@@ -234,7 +365,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let bytes = std::fs::read(dir.join(&meta.filename))
                 .map_err(|e| EngineError::io(&meta.filename, e))?;
             let outcome = exhaustive(
-                &map,
+                map,
                 IndexParams::default(),
                 &PhotoRequest::from_meta(meta, bytes),
             )?;
@@ -252,13 +383,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 .map(|r| ms(r.outcome.times.total)),
             50.0,
         );
-        println!("\n## WildNav exhaustive per-tile mode ({} photos)\np50 {p50:.0} ms per photo vs {ours:.0} ms with the prebuilt index: {:.1}x", rows.len(), p50 / ours);
+        println!("\n## {preset}: WildNav exhaustive per-tile mode ({} photos)\np50 {p50:.0} ms per photo vs {ours:.0} ms with the prebuilt index: {:.1}x", rows.len(), p50 / ours);
         println!("\n{}", Summary::from_rows(&result_rows(&rows)));
     }
-    if let Some(mib) = peak_rss_mib() {
-        println!("\npeak resident memory {mib:.0} MiB");
-    }
-    let _ = std::fs::remove_file(&cache);
     let _ = std::fs::remove_dir_all(&dir);
     Ok(())
 }
