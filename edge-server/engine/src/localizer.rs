@@ -148,6 +148,10 @@ impl Default for LocalizerParams {
     }
 }
 
+/// Below this tilt of the optical axis a homography's perspective says too little about the
+/// focal length to measure it.
+const MIN_CALIBRATION_TILT_DEG: f64 = 10.0;
+
 /// Photos are decoded at this multiple of the size their normalisation needs: room for the
 /// scale retries and the refinement, which may enlarge it.
 const DECODE_MARGIN: f64 = 2.0;
@@ -621,7 +625,8 @@ impl Localizer {
         let photo_to_map = photo_to_map(best);
         let heading = self.checked_heading(photo, &photo_to_map)?;
         let scale = shape.scale * best.scale_factor;
-        let position = self.nadir_position(photo, scale, &photo_to_map)?;
+        let full = fit.inliers.len() >= self.params.homography_min_inliers;
+        let position = self.nadir_position(photo, scale, &photo_to_map, full)?;
         let (error_estimate, confidence) = self.quality(photo, fit, found, second)?;
         Ok(Fix {
             position,
@@ -700,14 +705,13 @@ impl Localizer {
         photo: &Photo,
         scale: f64,
         photo_to_map: &Homography,
+        full_homography: bool,
     ) -> Result<wildfix_geo::LatLon, NoFixReason> {
         let geom = &photo.geom;
-        // With a guessed field of view the measured scale gives the focal length instead
-        // (the ground per pixel is altitude / focal), so the guess does not shift the nadir.
         let camera = if photo.known.hfov {
             geom.camera
         } else {
-            let focal_px = geom.camera.focal_px() / scale;
+            let focal_px = self.measured_focal(photo, scale, photo_to_map, full_homography);
             let w = f64::from(geom.camera.width);
             crate::camera::Camera {
                 hfov_deg: 2.0 * (w / 2.0 / focal_px).atan().to_degrees(),
@@ -727,6 +731,32 @@ impl Localizer {
                 y: nadir_map.y,
             })
             .ok_or(NoFixReason::OutOfMap)
+    }
+
+    /// The focal length of a photo whose field of view was guessed, so the guess does not
+    /// shift the nadir. A tilted view fitted with a full homography shows it in its
+    /// perspective, whatever the altitude error; otherwise the measured scale gives it (the
+    /// ground per pixel is altitude / focal), with the altitude error folded in.
+    fn measured_focal(
+        &self,
+        photo: &Photo,
+        scale: f64,
+        photo_to_map: &Homography,
+        full_homography: bool,
+    ) -> f64 {
+        let camera = &photo.geom.camera;
+        let from_scale = camera.focal_px() / scale;
+        let axis = crate::camera::camera_to_world(&photo.geom.attitude) * nalgebra::Vector3::z();
+        let tilt_deg = (-axis.z).clamp(-1.0, 1.0).acos().to_degrees();
+        if !full_homography || tilt_deg < MIN_CALIBRATION_TILT_DEG {
+            return from_scale;
+        }
+        // Lenses of 40-130 deg; anything else is the noise of a weak perspective.
+        let plausible = 0.6 * from_scale..1.6 * from_scale;
+        match camera.focal_from_plane(photo_to_map) {
+            Some(f) if plausible.contains(&f) => f,
+            _ => from_scale,
+        }
     }
 
     /// The error estimate (match residuals, attitude, map georeference) and the confidence

@@ -186,7 +186,7 @@ impl Warp {
         } else {
             (nadir, false)
         };
-        let to_ground = ground_homography(camera, &attitude, altitude_px);
+        let to_ground = camera.ground_homography(&attitude, altitude_px);
         // The canvas is the bounding box of the photo's corners on the ground.
         let (w, h) = (f64::from(camera.width), f64::from(camera.height));
         let corners = [(0.0, 0.0), (w, 0.0), (0.0, h), (w, h)]
@@ -303,38 +303,6 @@ impl NormalisedPhoto {
         let (w, h) = (f64::from(self.photo_size.0), f64::from(self.photo_size.1));
         q.x >= m && q.y >= m && q.x <= w - m && q.y <= h - m
     }
-}
-
-/// Photo pixel -> point on flat ground in normalised pixels (x east, y south, the point below
-/// the camera at the origin) for a camera `altitude_px` normalised pixels up: the ray through
-/// the pixel, `camera_to_world · (u - cx, v - cy, f)`, scaled to meet the ground.
-fn ground_homography(camera: &Camera, attitude: &Attitude, altitude_px: f64) -> Homography {
-    let r = camera_to_world(attitude);
-    let r = r.matrix();
-    let intrinsics = Matrix3::new(
-        1.0,
-        0.0,
-        -f64::from(camera.width) / 2.0,
-        0.0,
-        1.0,
-        -f64::from(camera.height) / 2.0,
-        0.0,
-        0.0,
-        camera.focal_px(),
-    );
-    // (east, north) = altitude · (ray.x, ray.y) / -ray.z; y is south, so north is negated.
-    let to_ground = Matrix3::new(
-        altitude_px,
-        0.0,
-        0.0,
-        0.0,
-        -altitude_px,
-        0.0,
-        0.0,
-        0.0,
-        -1.0,
-    );
-    Homography::new(to_ground * r * intrinsics)
 }
 
 /// Whether every corner ray of the photo points within [`MAX_RECTIFIED_OFF_NADIR_DEG`] of
