@@ -69,8 +69,10 @@ impl<'a> Planner<'a> {
             pitch: Degrees(-90.0 + cfg.pitch_jitter_deg),
             roll: Degrees(cfg.roll_jitter_deg),
         };
+        // The jitter scales with the nominal altitude (written so that it is exact for a fixed
+        // one: the default set's placement must not move by a rounding).
         let highest = cfg.highest_nominal_m();
-        let high = Metres(highest * (1.0 + cfg.altitude_jitter_m / cfg.altitude_m));
+        let high = Metres(highest + cfg.altitude_jitter_m * (highest / cfg.altitude_m));
         let widest = Camera {
             hfov_deg: cfg.widest_hfov_deg(),
             ..camera
