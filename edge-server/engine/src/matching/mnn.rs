@@ -1,10 +1,12 @@
 //! Mutual nearest neighbour matching of L2-normalised descriptors by dot product.
 //!
 //! Built for ~1000 photo keypoints against up to ~20000 map keypoints on a small CPU: the
-//! similarity matrix is never stored; blocks of four query rows are swept over all train rows
-//! (SIMD-friendly fixed-width accumulators), keeping each query's best two and each train
-//! row's best query. Query ranges run on `available_parallelism` scoped threads and their
-//! per-train bests are merged.
+//! similarity matrix is never stored whole; it is computed a block of train rows at a time by
+//! a matrix product and swept for each query's best two and each train row's best query.
+//! Query ranges run on `available_parallelism` scoped threads and their per-train bests are
+//! merged.
+
+use ndarray::{Array2, ArrayView2};
 
 use super::{ImageSize, Match, Matcher};
 use crate::features::Features;
@@ -31,10 +33,11 @@ impl Default for MutualNearest {
 
 /// Below this many similarity evaluations threads cost more than they save.
 const PARALLEL_MIN_WORK: usize = 2_000_000;
-/// Query rows evaluated together against each train row (register blocking).
-const ROWS: usize = 4;
-/// Accumulator width; descriptor lengths that are multiples of it vectorise fully.
-const LANES: usize = 8;
+/// Query rows per thread are a multiple of this (whole cache lines of results).
+const ROWS: usize = 16;
+/// Train rows whose similarities to a thread's queries are computed at once (with ~500
+/// queries a thread, 4 MB of them).
+const TRAIN_BLOCK: usize = 2048;
 
 /// Best and second-best similarity of a query row, and the best's train index.
 #[derive(Clone, Copy)]
@@ -63,33 +66,10 @@ impl RowBest {
     }
 }
 
-/// Dot products of `ROWS` query rows with one train row.
-#[inline]
-fn dots(q: [&[f32]; ROWS], t: &[f32]) -> [f32; ROWS] {
-    // LANES independent accumulators per row let the lane loop compile to packed multiply-adds
-    // (measured faster here than iterator-zipped variants)
-    let mut acc = [[0f32; LANES]; ROWS];
-    let body = t.len() / LANES * LANES;
-    for (k, tc) in t[..body].chunks_exact(LANES).enumerate() {
-        for r in 0..ROWS {
-            let qc = &q[r][k * LANES..(k + 1) * LANES];
-            for l in 0..LANES {
-                acc[r][l] += qc[l] * tc[l];
-            }
-        }
-    }
-    std::array::from_fn(|r| {
-        acc[r].iter().sum::<f32>()
-            + q[r][body..]
-                .iter()
-                .zip(&t[body..])
-                .map(|(a, b)| a * b)
-                .sum::<f32>()
-    })
-}
-
 /// Scans queries `q0..q1` against all of `train`: each query's [`RowBest`] and, per train row,
-/// the best similarity and query index among these queries.
+/// the best similarity and query index among these queries. Similarities come a block of
+/// train rows at a time from one matrix product (ndarray's, which picks the CPU's widest
+/// vector instructions at run time), so only `q1 - q0` x [`TRAIN_BLOCK`] of them exist at once.
 fn scan(
     query: &Features,
     train: &Features,
@@ -97,42 +77,29 @@ fn scan(
     q1: usize,
 ) -> (Vec<RowBest>, Vec<(f32, u32)>) {
     let d = query.dim;
-    let mut rows = vec![RowBest::NONE; q1 - q0];
+    let n = q1 - q0;
+    let q = ArrayView2::from_shape((n, d), &query.descriptors[q0 * d..q1 * d])
+        .expect("descriptor rows of the stated length");
+    let mut rows = vec![RowBest::NONE; n];
     let mut cols = vec![(f32::NEG_INFINITY, u32::MAX); train.len()];
-    let zero = vec![0f32; d];
-    let mut i = q0;
-    while i < q1 {
-        let n = (q1 - i).min(ROWS);
-        // pad a short final block with zero rows; their results are ignored
-        let q: [&[f32]; ROWS] = std::array::from_fn(|r| {
-            if r < n {
-                query.descriptor(i + r)
-            } else {
-                &zero[..]
-            }
-        });
-        // bests of this block stay in registers during the sweep
-        let mut best = [RowBest::NONE; ROWS];
-        for (j, (t, col)) in train
-            .descriptors
-            .chunks_exact(d)
-            .zip(cols.iter_mut())
-            .enumerate()
-        {
-            let s = dots(q, t);
-            let mut top = (f32::NEG_INFINITY, 0);
-            for r in 0..n {
-                best[r].offer(s[r], j as u32);
-                if s[r] > top.0 {
-                    top = (s[r], r);
+    let mut sims = Array2::<f32>::zeros((n, TRAIN_BLOCK.min(train.len())));
+    for (b, block) in train.descriptors.chunks(TRAIN_BLOCK * d).enumerate() {
+        let m = block.len() / d;
+        let t =
+            ArrayView2::from_shape((m, d), block).expect("descriptor rows of the stated length");
+        let mut s = sims.slice_mut(ndarray::s![.., ..m]);
+        ndarray::linalg::general_mat_mul(1.0, &q, &t.t(), 0.0, &mut s);
+        let j0 = b * TRAIN_BLOCK;
+        for (i, row) in s.rows().into_iter().enumerate() {
+            let best = &mut rows[i];
+            for (k, (&v, col)) in row.iter().zip(&mut cols[j0..j0 + m]).enumerate() {
+                best.offer(v, (j0 + k) as u32);
+                // Strict > keeps the lowest query index on ties.
+                if v > col.0 {
+                    *col = (v, (q0 + i) as u32);
                 }
             }
-            if top.0 > col.0 {
-                *col = (top.0, (i + top.1) as u32);
-            }
         }
-        rows[i - q0..i - q0 + n].copy_from_slice(&best[..n]);
-        i += n;
     }
     (rows, cols)
 }
