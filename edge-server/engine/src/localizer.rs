@@ -108,8 +108,10 @@ pub struct LocalizerParams {
     /// Normalised pixels one photo's search may extract over all its attempts: the retries
     /// stop there, so a photo's time is bounded whatever its metadata claims.
     pub max_search_pixels: f64,
-    /// The refinement is skipped when the match's heading is within this many degrees of
-    /// the one assumed ...
+    /// The refinement is skipped when the match has this many inliers (its model is already
+    /// well determined) ...
+    pub settled_inliers: usize,
+    /// ... or its heading is within this many degrees of the one assumed ...
     pub settled_heading_deg: f64,
     /// ... and its scale within this fraction of 1: re-extracting would see the same photo.
     pub settled_scale: f64,
@@ -141,6 +143,7 @@ impl Default for LocalizerParams {
             // pixel) to ~250 MB and a search's extraction to about 20 such attempts.
             max_normalised_pixels: 1.2e6,
             max_search_pixels: 6.0e6,
+            settled_inliers: 200,
             settled_heading_deg: 4.0,
             settled_scale: 0.05,
             ransac: RansacParams::default(),
@@ -483,9 +486,9 @@ impl Localizer {
     }
 
     /// A second attempt at the heading and scale recovered by `best`, within the photo's
-    /// reach of where it was found; `None` when `best` already had them (within
-    /// [`LocalizerParams::settled_heading_deg`] and [`LocalizerParams::settled_scale`]): one
-    /// pass is enough for a photo whose metadata the match confirmed.
+    /// reach of where it was found; `None` when `best` is settled already (see
+    /// [`LocalizerParams::settled_inliers`]): one pass is enough for a photo whose metadata
+    /// the match confirmed or whose model is well supported.
     fn refine(
         &self,
         photo: &Photo,
@@ -508,9 +511,9 @@ impl Localizer {
         if !shape.scale.is_finite() || !(0.5..2.0).contains(&shape.scale) {
             return Ok(None);
         }
-        let settled = heading.difference(best.photo.heading).abs()
-            <= self.params.settled_heading_deg
-            && (shape.scale - 1.0).abs() <= self.params.settled_scale;
+        let settled = best.inliers() >= self.params.settled_inliers
+            || heading.difference(best.photo.heading).abs() <= self.params.settled_heading_deg
+                && (shape.scale - 1.0).abs() <= self.params.settled_scale;
         if settled {
             return Ok(None);
         }
