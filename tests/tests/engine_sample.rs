@@ -317,6 +317,72 @@ fn bad_photos_end_as_reasoned_no_fixes() {
     assert!(l.localize(&request(jpeg(&noise))).result.is_err());
 }
 
+/// Tilted views (pitch up to 15 deg, roll up to 10), a field of view of 65-84 deg that the
+/// metadata does not give and altitudes reported up to 15% off, each on its own and together:
+/// fixed or refused, never wrong.
+#[test]
+fn tilted_views_wrong_field_of_view_and_wrong_altitude() {
+    let base = SimConfig {
+        count: 10,
+        out_of_map_fraction: 0.0,
+        altitude_error_frac: 0.0,
+        pitch_jitter_deg: 0.0,
+        roll_jitter_deg: 0.0,
+        ..SimConfig::default()
+    };
+    let cases = [
+        (
+            "tilt",
+            SimConfig {
+                pitch_jitter_deg: 15.0,
+                roll_jitter_deg: 10.0,
+                ..base.clone()
+            },
+        ),
+        (
+            "fov",
+            SimConfig {
+                hfov_range_deg: Some((65.0, 84.0)),
+                report_hfov: false,
+                ..base.clone()
+            },
+        ),
+        (
+            "altitude",
+            SimConfig {
+                altitude_error_frac: 0.15,
+                ..base.clone()
+            },
+        ),
+        (
+            "all",
+            SimConfig {
+                pitch_jitter_deg: 15.0,
+                roll_jitter_deg: 10.0,
+                hfov_range_deg: Some((65.0, 84.0)),
+                report_hfov: false,
+                altitude_error_frac: 0.15,
+                ..base.clone()
+            },
+        ),
+    ];
+    for (seed, (name, cfg)) in cases.into_iter().enumerate() {
+        let (dir, photos) = flight(
+            &format!("hard-{name}"),
+            SimConfig {
+                seed: 40 + seed as u64,
+                ..cfg
+            },
+        );
+        let (_, rows) = run(&dir, BatchOptions::default());
+        let (share, mae, wrong) = score(&photos, &rows);
+        eprintln!("{name}: {:.0}% fixed, MAE {mae:.2} m", share * 100.0);
+        assert_eq!(wrong, 0, "{name}: no fix may be 50 m or more off");
+        assert!(share >= 0.7, "{name}: fixed {:.0}%", share * 100.0);
+        assert!(mae <= 5.0, "{name}: MAE {mae:.2} m");
+    }
+}
+
 /// A simulated photo of the sample map and its request (truth dropped).
 fn one_photo(name: &str, cfg: SimConfig) -> (SimPhoto, PhotoRequest) {
     let (dir, photos) = flight(name, cfg);
