@@ -5,7 +5,8 @@
 //! are thin shells around [`localizer::Localizer`].
 //!
 //! The path of a photo, one module per step:
-//! [`photo`] (decode, rotate north-up and rescale to the map's resolution) ->
+//! [`photo`] (decode at the size needed, warp to a north-up nadir view at the resolution of
+//! the chosen level of the [`map_index`] pyramid) ->
 //! [`method`] (photo-to-map point pairs: [`features`] on ONNX Runtime via [`onnx`], matched by
 //! [`matching`] against the [`map_index`] built once; or the [`template`] baseline) ->
 //! [`geometry`] (RANSAC homography, shape checks) -> [`localizer`] (checks, point below the

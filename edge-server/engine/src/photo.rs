@@ -231,7 +231,7 @@ pub struct NormalisedPhoto {
     pub image: GrayImage,
     /// The heading that was assumed for the image top.
     pub heading: Heading,
-    /// Whether the pitch and roll were taken out (see [`MAX_RECTIFIED_OFF_NADIR_DEG`]); a view
+    /// Whether the pitch and roll were taken out (every corner ray within 70 deg of nadir); a view
     /// too oblique for that is only rotated and scaled, its tilt left to the perspective check.
     pub rectified: bool,
     from_photo: Homography,
