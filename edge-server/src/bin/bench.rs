@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use clap::Parser;
 use wildfix_dataset::summary::{percentile, sorted};
-use wildfix_dataset::{read_photo_metadata, ResultRow, Summary};
+use wildfix_dataset::{read_photo_metadata, PhotoMeta, ResultRow, Summary};
 use wildfix_engine::batch::{self, BatchOptions, Localized};
 use wildfix_engine::engine::{self, EngineConfig, MatcherKind, MethodKind};
 use wildfix_engine::localizer::{Localizer, LocalizerParams, PhotoRequest};
@@ -21,7 +21,7 @@ use wildfix_engine::method::DeepFeatures;
 use wildfix_engine::photo::DEFAULT_HFOV_DEG;
 use wildfix_engine::{EngineError, Outcome, StageTimes};
 use wildfix_geo::Prior;
-use wildfix_geo::{EastNorth, Metres};
+use wildfix_geo::{EastNorth, Fix, LatLon, Metres};
 use wildfix_sim::{simulate, Preset, SimConfig, SimPhoto, METADATA_FILE};
 
 #[derive(Parser)]
@@ -44,6 +44,11 @@ struct Args {
     /// Prior radius for the with-prior run, metres (centred 20 m off the truth).
     #[arg(long, default_value_t = 50.0)]
     prior_radius_m: f64,
+    /// Photos also located by WildNav's method with OpenCV SIFT (every tile described and
+    /// matched afresh for each photo; scripts/sift_baseline.py, installed by
+    /// scripts/setup-sift-baseline.sh), for the speed ratio measured in the same run.
+    #[arg(long, default_value_t = 0)]
+    sift: usize,
     /// Simulated set(s) to run, each with every table.
     #[arg(long, value_enum, default_value_t = Sets::Easy)]
     set: Sets,
@@ -203,6 +208,89 @@ fn bounded_work(
             req.bytes.len()
         );
     }
+    Ok(())
+}
+
+/// One photo as the SIFT baseline located it (a line of scripts/sift_baseline.py's output).
+#[derive(serde::Deserialize)]
+struct SiftRow {
+    file: String,
+    ms: f64,
+    inliers: usize,
+    lat: Option<f64>,
+    lon: Option<f64>,
+}
+
+/// WildNav's method with OpenCV SIFT on the first `--sift` photos of the set, against this
+/// engine's whole-map search on the same photos.
+fn sift_baseline(
+    args: &Args,
+    dir: &Path,
+    metas: &[PhotoMeta],
+    ours: &[Localized],
+    set: &str,
+) -> Result<(), Box<dyn std::error::Error>> {
+    let python = Path::new(".cache/venv-bench/bin/python");
+    if !python.exists() {
+        println!("\n## {set}: SIFT baseline skipped: run scripts/setup-sift-baseline.sh first");
+        return Ok(());
+    }
+    let out = std::process::Command::new(python)
+        .arg("scripts/sift_baseline.py")
+        .arg("--map")
+        .arg(&args.map)
+        .arg("--photos")
+        .arg(dir.join(METADATA_FILE))
+        .arg("--count")
+        .arg(args.sift.to_string())
+        .output()?;
+    if !out.status.success() {
+        return Err(format!(
+            "sift_baseline.py failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        )
+        .into());
+    }
+    let mut rows = Vec::new();
+    for line in String::from_utf8_lossy(&out.stdout).lines() {
+        let r: SiftRow = serde_json::from_str(line)?;
+        let truth = metas
+            .iter()
+            .find(|m| m.filename == r.file)
+            .and_then(|m| m.truth);
+        let position = match (r.lat, r.lon) {
+            (Some(lat), Some(lon)) => LatLon::new(lat, lon).ok(),
+            _ => None,
+        };
+        rows.push(ResultRow {
+            filename: r.file,
+            result: position
+                .map(|position| Fix {
+                    position,
+                    error_estimate: Metres(f64::NAN),
+                    confidence: 1.0,
+                    heading: Default::default(),
+                    inliers: r.inliers,
+                })
+                .ok_or_else(|| "no tile gave a homography".to_string()),
+            latency: Duration::from_secs_f64(r.ms / 1e3),
+            truth,
+            captured_at: None,
+        });
+    }
+    let theirs = p_ms(rows.iter().map(|r| ms(r.latency)), 50.0);
+    let ours = p_ms(
+        ours.iter()
+            .take(rows.len())
+            .map(|r| ms(r.outcome.times.total)),
+        50.0,
+    );
+    println!(
+        "\n## {set}: WildNav's method with OpenCV SIFT, every tile per photo ({} photos)\np50 {theirs:.0} ms per photo vs {ours:.0} ms here without a prior: {:.1}x faster",
+        rows.len(),
+        theirs / ours
+    );
+    println!("\n{}", Summary::from_rows(&rows));
     Ok(())
 }
 
@@ -470,6 +558,9 @@ fn run_set(
         );
         println!("\n## {preset}: WildNav exhaustive per-tile mode ({} photos)\np50 {p50:.0} ms per photo vs {ours:.0} ms with the prebuilt index: {:.1}x", rows.len(), p50 / ours);
         println!("\n{}", Summary::from_rows(&result_rows(&rows)));
+    }
+    if args.sift > 0 {
+        sift_baseline(args, &dir, &metas, &global, preset.name())?;
     }
     if let Some((meta, _)) = metas.iter().zip(&sims).find(|(_, s)| s.localizable) {
         let bytes = std::fs::read(dir.join(&meta.filename))
