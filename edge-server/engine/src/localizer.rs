@@ -123,8 +123,9 @@ impl Default for LocalizerParams {
     fn default() -> Self {
         Self {
             default_hfov_deg: DEFAULT_HFOV_DEG,
-            // XFeat tolerates about +-10 deg of rotation: 15 deg steps leave no heading more
-            // than 7.5 deg from a try (20 deg steps lost a real WildNav photo on the full map).
+            // XFeat's descriptors are not rotation invariant: 15 deg steps leave no heading
+            // more than 7.5 deg from a try (with 20 deg steps a real WildNav photo whose
+            // heading fell between two tries was lost on the full map).
             heading_offsets_deg: vec![0.0, 15.0, -15.0, 30.0, -30.0, 45.0, -45.0],
             unknown_heading_step_deg: 30.0,
             strong_inliers: 30,
