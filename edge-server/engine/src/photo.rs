@@ -396,6 +396,14 @@ mod tests {
         );
     }
 
+    fn vga(hfov_deg: f64) -> Camera {
+        Camera {
+            width: 640,
+            height: 480,
+            hfov_deg,
+        }
+    }
+
     fn nadir(yaw: f64) -> Attitude {
         Attitude {
             yaw: Heading::from_degrees(yaw).unwrap(),
@@ -438,11 +446,7 @@ mod tests {
     fn a_tilted_view_warps_back_to_nadir() {
         // Ground: bright 1 m dots on a 10 m grid; the photo is rendered through the camera
         // model, 15 deg forward and 8 deg sideways, heading 30.
-        let camera = Camera {
-            width: 640,
-            height: 480,
-            hfov_deg: 80.0,
-        };
+        let camera = vga(80.0);
         let attitude = Attitude {
             yaw: Heading::from_degrees(30.0).unwrap(),
             pitch: Degrees(-75.0),
@@ -499,11 +503,7 @@ mod tests {
 
     #[test]
     fn views_near_the_horizon_are_not_rectified() {
-        let camera = Camera {
-            width: 640,
-            height: 480,
-            hfov_deg: 120.0,
-        };
+        let camera = vga(120.0);
         let attitude = Attitude {
             pitch: Degrees(-65.0),
             ..nadir(0.0)

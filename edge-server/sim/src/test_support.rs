@@ -18,24 +18,29 @@ pub(crate) fn tmpdir(name: &str) -> PathBuf {
 /// Two ~111 m square tiles side by side at 0.5 m/px: a colour gradient (west) and a
 /// texture (east).
 pub(crate) fn synthetic_map(name: &str) -> Map {
+    two_tiles(
+        name,
+        RgbImage::from_fn(222, 222, |x, y| Rgb([x as u8, y as u8, 90])),
+        RgbImage::from_fn(222, 222, |x, y| {
+            let (fx, fy) = (f64::from(x), f64::from(y));
+            Rgb([
+                (128.0 + 100.0 * (fx / 7.0).sin()) as u8,
+                (128.0 + 100.0 * (fy / 5.0 + fx / 11.0).sin()) as u8,
+                if (x / 16 + y / 16) % 2 == 0 { 40 } else { 210 },
+            ])
+        }),
+    )
+}
+
+/// A map of two 222 px tiles side by side (west, east), ~111 m square each at 0.5 m/px.
+fn two_tiles(name: &str, west: RgbImage, east: RgbImage) -> Map {
     let d = tmpdir(name);
-    RgbImage::from_fn(222, 222, |x, y| Rgb([x as u8, y as u8, 90]))
-        .save(d.join("a.png"))
-        .unwrap();
-    RgbImage::from_fn(222, 222, |x, y| {
-        let (fx, fy) = (f64::from(x), f64::from(y));
-        Rgb([
-            (128.0 + 100.0 * (fx / 7.0).sin()) as u8,
-            (128.0 + 100.0 * (fy / 5.0 + fx / 11.0).sin()) as u8,
-            if (x / 16 + y / 16) % 2 == 0 { 40 } else { 210 },
-        ])
-    })
-    .save(d.join("b.png"))
-    .unwrap();
+    west.save(d.join("west.png")).unwrap();
+    east.save(d.join("east.png")).unwrap();
     std::fs::write(
         d.join("map.csv"),
         "Filename,Top_left_lat,Top_left_lon,Bottom_right_lat,Bottom_right_long\n\
-         a.png,60.0010,22.0000,60.0000,22.0020\nb.png,60.0010,22.0020,60.0000,22.0040\n",
+         west.png,60.0010,22.0000,60.0000,22.0020\neast.png,60.0010,22.0020,60.0000,22.0040\n",
     )
     .unwrap();
     Map::from_csv(&d.join("map.csv")).unwrap()
@@ -62,25 +67,16 @@ pub(crate) fn heading(deg: f64) -> Heading {
 /// Two ~111 m square tiles at 0.5 m/px: summer forest (dark green crowns, textured) west and
 /// a flat grey field east.
 pub(crate) fn forest_map(name: &str) -> Map {
-    let d = tmpdir(name);
-    RgbImage::from_fn(222, 222, |x, y| {
-        // Crowns ~2 m across: a bright top and dark gaps.
-        let crown = ((f64::from(x) * 1.3).sin() * (f64::from(y) * 1.1).cos() * 18.0) as i32;
-        let c = |v: i32| (v + crown).clamp(0, 255) as u8;
-        Rgb([c(46), c(70), c(38)])
-    })
-    .save(d.join("forest.png"))
-    .unwrap();
-    RgbImage::from_pixel(222, 222, Rgb([140, 140, 140]))
-        .save(d.join("field.png"))
-        .unwrap();
-    std::fs::write(
-        d.join("map.csv"),
-        "Filename,Top_left_lat,Top_left_lon,Bottom_right_lat,Bottom_right_long\n\
-         forest.png,60.0010,22.0000,60.0000,22.0020\nfield.png,60.0010,22.0020,60.0000,22.0040\n",
+    two_tiles(
+        name,
+        RgbImage::from_fn(222, 222, |x, y| {
+            // Crowns ~2 m across: a bright top and dark gaps.
+            let crown = ((f64::from(x) * 1.3).sin() * (f64::from(y) * 1.1).cos() * 18.0) as i32;
+            let c = |v: i32| (v + crown).clamp(0, 255) as u8;
+            Rgb([c(46), c(70), c(38)])
+        }),
+        RgbImage::from_pixel(222, 222, Rgb([140, 140, 140])),
     )
-    .unwrap();
-    Map::from_csv(&d.join("map.csv")).unwrap()
 }
 
 /// [`small_config`] without any photometric change, blur or noise: a look that changes
