@@ -85,6 +85,10 @@ pub struct LocalizerParams {
     pub scale_range: (f64, f64),
     /// Scale factors tried, after the compass headings, on a photo still weak.
     pub scale_factors: Vec<f64>,
+    /// The scale retries are made only when some heading found at least this many inliers:
+    /// a photo with next to none at every heading is off the map or featureless, and its
+    /// scale is not what is wrong (they would double its time for nothing).
+    pub scale_retry_min_inliers: usize,
     /// Largest accepted ratio of the local affine's singular values.
     pub max_anisotropy: f64,
     /// Largest accepted projective distortion (see [`crate::geometry::HomographyShape`]).
@@ -134,7 +138,9 @@ impl Default for LocalizerParams {
             min_confidence: 0.5,
             ambiguity_ratio: 0.5,
             scale_range: (0.6, 1.65),
-            scale_factors: vec![0.8, 1.25],
+            // Larger first: on both simulated sets 1.25 rescued photos, 0.8 none.
+            scale_factors: vec![1.25, 0.8],
+            scale_retry_min_inliers: 10,
             max_anisotropy: 1.35,
             max_perspective: 0.35,
             max_heading_error_deg: 75.0,
@@ -419,9 +425,9 @@ impl Localizer {
     }
 
     /// One attempt per `(heading, scale factor)` candidate, in order, until one is strong or
-    /// the photo's deadline has passed (then the search is cut, and says so) or its work
-    /// budget is spent. Candidates whose normalised photo would exceed the size matched are
-    /// skipped.
+    /// the photo's deadline has passed (then the search is cut, and says so), its work
+    /// budget is spent, or the scale retries are due for a photo no heading matched at all.
+    /// Candidates whose normalised photo would exceed the size matched are skipped.
     fn search(
         &self,
         photo: &Photo,
@@ -433,7 +439,9 @@ impl Localizer {
         let mut attempts: Vec<Attempt> = Vec::new();
         let mut work = 0.0;
         for (heading, factor) in candidates {
-            if work >= self.params.max_search_pixels {
+            let best = attempts.iter().map(Attempt::inliers).max().unwrap_or(0);
+            let hopeless = factor != 1.0 && best < self.params.scale_retry_min_inliers;
+            if work >= self.params.max_search_pixels || hopeless {
                 break;
             }
             if past(deadline) {
