@@ -10,7 +10,7 @@ use wildfix_dataset::{read_photo_metadata, PhotoMeta};
 use wildfix_engine::batch::{self, BatchOptions, Localized};
 use wildfix_engine::engine::{self, EngineConfig, MethodKind};
 use wildfix_engine::localizer::{Localizer, PhotoRequest};
-use wildfix_engine::map::Map;
+use wildfix_engine::map::{Map, MapSpec};
 use wildfix_engine::{EngineError, NoFixReason};
 use wildfix_geo::Prior;
 use wildfix_geo::{LatLon, Metres};
@@ -457,7 +457,7 @@ fn map_cache_round_trip_and_stale_cache() {
     let dir = tmp("cache");
     let extractor = engine::extractor(Default::default()).unwrap();
     let index = engine::build_index(
-        &sample_map(),
+        &MapSpec::path(sample_map()),
         extractor.as_ref(),
         Default::default(),
         |_, _| {},

@@ -2,7 +2,7 @@
 //! command line, the benchmark, the tests and the network service get their engine from.
 
 use std::fmt;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::str::FromStr;
 use std::sync::Arc;
 
@@ -10,7 +10,7 @@ use crate::features::aliked::Aliked;
 use crate::features::xfeat::XFeat;
 use crate::features::Extractor;
 use crate::localizer::{Localizer, LocalizerParams};
-use crate::map::Map;
+use crate::map::{Map, MapSpec};
 use crate::map_index::{IndexParams, MapIndex};
 use crate::matching::lightglue::LightGlue;
 use crate::matching::mnn::MutualNearest;
@@ -96,8 +96,8 @@ named_choice!(MethodKind, "method", Deep => "deep", Template => "template");
 /// Everything needed to build an engine.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EngineConfig {
-    /// `map.csv` (features are extracted now) or a cache written by `build-map`.
-    pub map: PathBuf,
+    /// Map sources (features are extracted now) or one cache written by `build-map`.
+    pub map: MapSpec,
     /// Registration method.
     pub method: MethodKind,
     /// Extractor for the deep method.
@@ -111,10 +111,15 @@ pub struct EngineConfig {
 }
 
 impl EngineConfig {
-    /// Defaults for a map path.
+    /// Defaults for one map path (a source or a cache).
     pub fn new(map: impl Into<PathBuf>) -> Self {
+        Self::for_map(MapSpec::path(map))
+    }
+
+    /// Defaults for a map of one or more sources (or one cache).
+    pub fn for_map(map: MapSpec) -> Self {
         Self {
-            map: map.into(),
+            map,
             method: MethodKind::Deep,
             extractor: ExtractorKind::Xfeat,
             matcher: MatcherKind::Mnn,
@@ -157,38 +162,49 @@ fn learned_matcher(
     })
 }
 
-fn is_csv(path: &Path) -> bool {
-    path.extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("csv"))
+/// True when `spec` names one file that is not a map source: a cache from `build-map`.
+fn is_cache(spec: &MapSpec) -> bool {
+    match spec.paths.as_slice() {
+        [path] => {
+            !path.is_dir()
+                && !path.extension().is_some_and(|e| {
+                    ["csv", "tif", "tiff", "mbtiles"]
+                        .iter()
+                        .any(|s| e.eq_ignore_ascii_case(s))
+                })
+        }
+        _ => false,
+    }
 }
 
-/// Builds the map index of `map_csv` with `extractor`, reporting `(done, total)` windows.
+/// Builds the map index of the sources of `spec` with `extractor`, reporting `(done, total)`
+/// windows.
 pub fn build_index(
-    map_csv: &Path,
+    spec: &MapSpec,
     extractor: &dyn Extractor,
     params: IndexParams,
     progress: impl FnMut(usize, usize),
 ) -> Result<MapIndex, EngineError> {
-    let map = Map::from_csv(map_csv)?;
+    let map = Map::open(spec)?;
     MapIndex::build(&map, extractor, params, progress)
 }
 
 /// Builds the localizer described by `config`; `progress` reports index building when the
-/// map is a `map.csv`.
+/// map is given by its sources rather than a cache.
 pub fn build(
     config: &EngineConfig,
     progress: impl FnMut(usize, usize),
 ) -> Result<Localizer, EngineError> {
     let extractor = extractor(config.extractor)?;
-    let index = if is_csv(&config.map) {
+    let index = if is_cache(&config.map) {
+        MapIndex::load(&config.map.paths[0], extractor.model_id())?
+    } else {
         build_index(
             &config.map,
             extractor.as_ref(),
             config.index.clone(),
             progress,
         )?
-    } else {
-        MapIndex::load(&config.map, extractor.model_id())?
     };
     let index = Arc::new(index);
     let (method, params): (Box<dyn Method>, LocalizerParams) = match config.method {

@@ -8,9 +8,10 @@
 //!
 //! Cache layout: `MAGIC`, format version (u32 LE), SHA-256 of the body, then the postcard body.
 //! A cache of another format version, with a bad checksum, built with other model weights or
-//! for tiles that changed since, is rejected with a message that says to rebuild it.
+//! for source files that changed since (size, then SHA-256), is rejected with a message that
+//! says to rebuild it. The sources' CRS, zoom and area are part of the stored [`Map`].
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -22,7 +23,7 @@ use wildfix_geo::Metres;
 
 const MAGIC: &[u8; 8] = b"WFIXMAP\0";
 /// Version of the cache layout; bump on any change to [`MapIndex`]'s serialised form.
-pub const FORMAT_VERSION: u32 = 2;
+pub const FORMAT_VERSION: u32 = 3;
 
 /// Side of the square windows the mosaic is cut into for extraction (the extractor sees
 /// images of bounded size), and their overlap, so no keypoint loses its context at a seam.
@@ -137,8 +138,8 @@ pub struct MapIndex {
     pub extractor: String,
     /// Extractor model identity (SHA-256 of its weights).
     pub model_id: String,
-    /// Byte length of each tile file at build time, to detect changed tiles.
-    pub tile_sizes: Vec<u64>,
+    /// Each source file at build time, to detect changed sources.
+    pub files: Vec<FileStamp>,
     /// The pyramid, finest first (as `params.levels`).
     pub levels: Vec<Level>,
 }
@@ -172,7 +173,11 @@ impl MapIndex {
             params,
             extractor: extractor.name().to_string(),
             model_id: extractor.model_id().to_string(),
-            tile_sizes: tile_sizes(map),
+            files: map
+                .files()
+                .iter()
+                .map(|p| FileStamp::of(p))
+                .collect::<Result<_, _>>()?,
             levels,
         })
     }
@@ -239,21 +244,11 @@ impl MapIndex {
                     .into(),
             ));
         }
-        // Tiles beside the cache that changed since the build make it stale.
-        let now = tile_sizes(&index.map);
-        let changed = index
-            .map
-            .tiles
-            .iter()
-            .zip(now.iter().zip(&index.tile_sizes))
-            .find(|(_, (n, b))| **n != 0 && n != b);
-        if let Some((tile, _)) = changed {
+        // Sources beside the cache that changed since the build make it stale.
+        if let Some(why) = index.files.iter().find_map(FileStamp::changed) {
             return Err(cache_err(
                 path,
-                format!(
-                    "stale: tile {} changed since the cache was built; rebuild it",
-                    tile.file
-                ),
+                format!("stale: {why} since the cache was built; rebuild it"),
             ));
         }
         Ok(index)
@@ -319,16 +314,65 @@ fn extract_level(
     Ok(features)
 }
 
-/// Size of each tile file, 0 where the file is absent (a cache may travel without its tiles).
-fn tile_sizes(map: &Map) -> Vec<u64> {
-    map.tiles
-        .iter()
-        .map(|t| {
-            std::fs::metadata(map.tile_path(t))
-                .map(|m| m.len())
-                .unwrap_or(0)
+/// A source file as it was when the cache was built.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FileStamp {
+    /// The file.
+    pub path: PathBuf,
+    /// Its length, bytes.
+    pub len: u64,
+    /// Its modification time (seconds, nanoseconds since the Unix epoch), when known.
+    pub modified: Option<(u64, u32)>,
+    /// SHA-256 of its content.
+    pub sha256: [u8; 32],
+}
+
+impl FileStamp {
+    /// Reads and hashes `path`.
+    pub fn of(path: &Path) -> Result<Self, EngineError> {
+        let meta = std::fs::metadata(path).map_err(|e| EngineError::io(path, e))?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            len: meta.len(),
+            modified: modified(&meta),
+            sha256: sha256_file(path)?,
         })
-        .collect()
+    }
+
+    /// Why the file no longer is what it was; `None` when unchanged or absent (a cache may
+    /// travel without its sources). The content is hashed only when the size is the same and
+    /// the modification time is not (a copy), so loading stays cheap.
+    pub fn changed(&self) -> Option<String> {
+        let meta = std::fs::metadata(&self.path).ok()?;
+        let name = self.path.display();
+        if meta.len() != self.len {
+            return Some(format!("{name} changed size"));
+        }
+        if modified(&meta) == self.modified {
+            return None;
+        }
+        match sha256_file(&self.path) {
+            Ok(sum) if sum == self.sha256 => None,
+            Ok(_) => Some(format!("{name} changed")),
+            Err(e) => Some(format!("{name} is unreadable ({e})")),
+        }
+    }
+}
+
+fn modified(meta: &std::fs::Metadata) -> Option<(u64, u32)> {
+    let t = meta
+        .modified()
+        .ok()?
+        .duration_since(std::time::UNIX_EPOCH)
+        .ok()?;
+    Some((t.as_secs(), t.subsec_nanos()))
+}
+
+fn sha256_file(path: &Path) -> Result<[u8; 32], EngineError> {
+    let mut file = std::fs::File::open(path).map_err(|e| EngineError::io(path, e))?;
+    let mut hasher = Sha256::new();
+    std::io::copy(&mut file, &mut hasher).map_err(|e| EngineError::io(path, e))?;
+    Ok(hasher.finalize().into())
 }
 
 fn cache_err(path: &Path, reason: String) -> EngineError {
@@ -341,7 +385,7 @@ fn cache_err(path: &Path, reason: String) -> EngineError {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::map::Tile;
+    use crate::map::{Source, Tile, TileSet};
     use wildfix_geo::LatLon;
 
     fn sample_index() -> MapIndex {
@@ -351,8 +395,10 @@ mod tests {
             bottom_right: LatLon::new(60.0, 22.002).unwrap(),
         };
         let map = Map {
-            dir: std::env::temp_dir(),
-            tiles: vec![tile],
+            sources: vec![Source::Tiles(TileSet {
+                dir: std::env::temp_dir(),
+                tiles: vec![tile],
+            })],
         };
         let georef = map.georef(Metres(0.5));
         let mut features = Features::empty(2);
@@ -372,7 +418,7 @@ mod tests {
             },
             extractor: "xfeat".into(),
             model_id: "abc".into(),
-            tile_sizes: vec![0],
+            files: Vec::new(),
             levels: vec![Level { georef, features }],
         }
     }
@@ -410,6 +456,34 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("not a wildfix map cache"));
+    }
+
+    #[test]
+    fn a_changed_source_makes_the_cache_stale_a_copy_or_an_absent_one_does_not() {
+        let dir = std::env::temp_dir().join(format!("wildfix-stamp-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (source, cache) = (dir.join("ortho.tif"), dir.join("map.wfx"));
+        std::fs::write(&source, b"imagery v1").unwrap();
+        let mut index = sample_index();
+        index.files = vec![FileStamp::of(&source).unwrap()];
+        index.save(&cache).unwrap();
+        assert!(MapIndex::load(&cache, "abc").is_ok());
+        // Same bytes written again (a copy: new modification time): still fresh.
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        std::fs::write(&source, b"imagery v1").unwrap();
+        assert!(MapIndex::load(&cache, "abc").is_ok());
+        // Same size, other content.
+        std::fs::write(&source, b"imagery v2").unwrap();
+        let err = MapIndex::load(&cache, "abc").unwrap_err().to_string();
+        assert!(
+            err.contains("stale") && err.contains("ortho.tif changed"),
+            "{err}"
+        );
+        std::fs::write(&source, b"imagery, longer").unwrap();
+        let err = MapIndex::load(&cache, "abc").unwrap_err().to_string();
+        assert!(err.contains("changed size"), "{err}");
+        std::fs::remove_file(&source).unwrap();
+        assert!(MapIndex::load(&cache, "abc").is_ok());
     }
 
     #[test]

@@ -15,7 +15,7 @@ use wildfix_dataset::{read_photo_metadata, PhotoMeta, ResultRow, Summary};
 use wildfix_engine::batch::{self, BatchOptions, Localized};
 use wildfix_engine::engine::{self, EngineConfig, MatcherKind, MethodKind};
 use wildfix_engine::localizer::{Localizer, LocalizerParams, PhotoRequest};
-use wildfix_engine::map::Map;
+use wildfix_engine::map::{Map, MapSpec, Source, TileSet};
 use wildfix_engine::map_index::{IndexParams, MapIndex};
 use wildfix_engine::method::DeepFeatures;
 use wildfix_engine::photo::DEFAULT_HFOV_DEG;
@@ -365,10 +365,15 @@ fn exhaustive(
 ) -> Result<Outcome, EngineError> {
     let start = Instant::now();
     let mut best: Option<Outcome> = None;
-    for tile in &map.tiles {
+    let tiles = map
+        .tile_set()
+        .ok_or_else(|| EngineError::Map("the exhaustive mode needs a map.csv".into()))?;
+    for tile in &tiles.tiles {
         let one = Map {
-            dir: map.dir.clone(),
-            tiles: vec![tile.clone()],
+            sources: vec![Source::Tiles(TileSet {
+                dir: tiles.dir.clone(),
+                tiles: vec![tile.clone()],
+            })],
         };
         let extractor = engine::extractor(Default::default())?;
         let index = std::sync::Arc::new(MapIndex::build(
@@ -402,7 +407,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let extractor = engine::extractor(Default::default())?;
     let t = Instant::now();
     let index = engine::build_index(
-        &args.map,
+        &MapSpec::path(&args.map),
         extractor.as_ref(),
         IndexParams::default(),
         |_, _| {},
@@ -418,9 +423,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let load_ms = ms(t.elapsed());
     println!("# wildfix engine benchmark\n");
     println!(
-        "map {} : {} tiles, {} keypoints ({})",
+        "map {} : {}, {} keypoints ({})",
         args.map.display(),
-        index.map.tiles.len(),
+        index.map.sources[0].describe(),
         index.keypoints(),
         index
             .levels

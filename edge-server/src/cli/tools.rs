@@ -16,7 +16,7 @@ use wildfix_edge::demo::{self, DemoOptions};
 use wildfix_edge::ServiceError;
 use wildfix_engine::batch::{self, BatchOptions};
 use wildfix_engine::engine::{self, EngineConfig, ExtractorKind, MatcherKind, MethodKind};
-use wildfix_engine::map::Map;
+use wildfix_engine::map::{Map, MapSpec};
 use wildfix_engine::map_index::IndexParams;
 use wildfix_engine::EngineError;
 use wildfix_geo::{LatLon, Metres, Prior};
@@ -54,12 +54,57 @@ impl IndexArgs {
     }
 }
 
+/// The map's sources (`build-map`, `localize`).
+#[derive(Args)]
+pub struct MapArgs {
+    /// A map source: WildNav `map.csv`, a GeoTIFF/COG (`.tif`; EPSG:4326, 3857, UTM...), an
+    /// MBTiles file or an XYZ tile folder (`{z}/{x}/{y}.png|jpg`); repeat for several (later
+    /// ones on top). `localize` also takes a cache from `build-map`.
+    #[arg(long, required = true)]
+    map: Vec<PathBuf>,
+    /// Zoom level of the tile caches (default: the only one an XYZ folder has, the deepest of
+    /// an MBTiles).
+    #[arg(long, value_parser = clap::value_parser!(u8).range(0..=24))]
+    zoom: Option<u8>,
+    /// Area of the tile caches to use: WEST,SOUTH,EAST,NORTH in degrees (default: all tiles).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        num_args = 4,
+        allow_negative_numbers = true
+    )]
+    bbox: Option<Vec<f64>>,
+}
+
+impl MapArgs {
+    fn spec(&self) -> Result<MapSpec, EngineError> {
+        let bbox = match self.bbox.as_deref() {
+            None => None,
+            Some(&[w, s, e, n]) if w < e && s < n => {
+                let at = |lat, lon| {
+                    LatLon::new(lat, lon).map_err(|e| EngineError::Invalid(format!("--bbox: {e}")))
+                };
+                Some((at(n, w)?, at(s, e)?))
+            }
+            Some(_) => {
+                return Err(EngineError::Invalid(
+                    "--bbox is WEST,SOUTH,EAST,NORTH with west < east and south < north".into(),
+                ))
+            }
+        };
+        Ok(MapSpec {
+            paths: self.map.clone(),
+            zoom: self.zoom,
+            bbox,
+        })
+    }
+}
+
 /// `build-map`.
 #[derive(Args)]
 pub struct BuildMapArgs {
-    /// WildNav `map.csv`.
-    #[arg(long)]
-    map: PathBuf,
+    #[command(flatten)]
+    map: MapArgs,
     /// Cache file to write.
     #[arg(long)]
     out: PathBuf,
@@ -76,7 +121,7 @@ impl BuildMapArgs {
         let extractor = engine::extractor(self.extractor)?;
         let pb = progress::map_features();
         let index = engine::build_index(
-            &self.map,
+            &self.map.spec()?,
             extractor.as_ref(),
             self.index.params()?,
             progress::follow(&pb),
@@ -88,12 +133,13 @@ impl BuildMapArgs {
             .iter()
             .map(|l| format!("{} at {} m/px", l.features.len(), l.gsd().0))
             .collect();
+        let sources: Vec<String> = index.map.sources.iter().map(|s| s.describe()).collect();
         println!(
-            "wrote {} ({} keypoints: {}; {} tiles)",
+            "wrote {} ({} keypoints: {}; from {})",
             self.out.display(),
             index.keypoints(),
             levels.join(", "),
-            index.map.tiles.len()
+            sources.join(", ")
         );
         Ok(())
     }
@@ -102,9 +148,8 @@ impl BuildMapArgs {
 /// `localize`.
 #[derive(Args)]
 pub struct LocalizeArgs {
-    /// WildNav `map.csv` or a cache from `build-map`.
-    #[arg(long)]
-    map: PathBuf,
+    #[command(flatten)]
+    map: MapArgs,
     /// WildNav `photo_metadata.csv`.
     #[arg(long)]
     photos: PathBuf,
@@ -179,7 +224,7 @@ impl LocalizeArgs {
             extractor: self.extractor,
             matcher: self.matcher,
             index: self.index.params()?,
-            ..EngineConfig::new(&self.map)
+            ..EngineConfig::for_map(self.map.spec()?)
         };
         let localizer = progress::localizer(&config)?;
         let photos = read_photo_metadata(&self.photos)?;

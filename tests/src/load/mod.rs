@@ -24,7 +24,7 @@ use wildfix_agent::source::{self, Capture};
 use wildfix_dataset::PathPolicy;
 use wildfix_edge::coordinator;
 use wildfix_engine::engine::{self, ExtractorKind};
-use wildfix_engine::map::Map;
+use wildfix_engine::map::{Map, MapSpec, TileSet};
 use wildfix_engine::map_index::IndexParams;
 use wildfix_net::{free_loopback_endpoint, Mode, ZenohOptions};
 use wildfix_protocol::{keys, DroneId};
@@ -138,7 +138,7 @@ fn worker_maps(dir: &Path, workers: usize, split: bool) -> Result<Vec<PathBuf>, 
     if !split || workers < 2 {
         return Ok(vec![sample_map(); workers]);
     }
-    let map = Map::from_csv(&sample_map())?;
+    let map = TileSet::from_csv(&sample_map())?;
     let mut columns: Vec<f64> = map.tiles.iter().map(|t| t.top_left.lon_deg()).collect();
     columns.sort_by(f64::total_cmp);
     columns.dedup_by(|a, b| (*a - *b).abs() < 1e-4);
@@ -196,8 +196,13 @@ fn prepare(config: &LoadConfig) -> Result<(Vec<PathBuf>, Vec<Vec<Capture>>), Box
         .enumerate()
     {
         let cache = dir.join(format!("map_w{i}.wfx"));
-        engine::build_index(csv, extractor.as_ref(), IndexParams::default(), |_, _| {})?
-            .save(&cache)?;
+        engine::build_index(
+            &MapSpec::path(csv),
+            extractor.as_ref(),
+            IndexParams::default(),
+            |_, _| {},
+        )?
+        .save(&cache)?;
         caches.push(cache);
     }
     let map = Map::from_csv(&sample_map())?;

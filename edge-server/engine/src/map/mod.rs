@@ -1,10 +1,18 @@
-//! The georeferenced map: WildNav's `map.csv`, its tiles, and the mosaic they form.
+//! The georeferenced map: its sources (WildNav's `map.csv`, GeoTIFF/COG orthophotos, XYZ or
+//! MBTiles tile caches) and the mosaic they form.
 //!
-//! Tiles are north-up and position inside a tile is linear in latitude and longitude between
-//! its corners (the thesis' eq. 3.1/3.2). The mosaic keeps that property: its pixel grid is
-//! linear in longitude (x) and latitude (y) over the whole map, so one [`Georef`] converts
-//! between mosaic pixels and lat/lon everywhere, and a photo straddling tiles is just a photo
-//! over one image. Holes between tiles stay holes: [`Map::covers`] says where imagery exists.
+//! Whatever the sources' CRS, the mosaic's pixel grid is linear in longitude (x) and latitude
+//! (y) over the whole map (as WildNav's eq. 3.1/3.2 for its tiles), so one [`Georef`]
+//! converts between mosaic pixels and lat/lon everywhere and a photo straddling tiles or files
+//! is just a photo over one image. Sources in a projected CRS are resampled into that grid
+//! through their exact projection ([`raster`]). Holes stay holes: [`Mosaic::covered`] and
+//! [`Map::covers`] say where imagery exists.
+
+pub mod crs;
+pub mod geotiff;
+pub mod raster;
+pub mod webtiles;
+mod wildnav;
 
 use std::path::{Path, PathBuf};
 
@@ -12,8 +20,10 @@ use image::{imageops, GrayImage, Rgb, RgbImage};
 use serde::{Deserialize, Serialize};
 
 use crate::EngineError;
-use wildfix_dataset::{listed_path, PathPolicy};
+pub use geotiff::GeoTiffSource;
+pub use webtiles::{TileStore, WebTileSource};
 use wildfix_geo::{LatLon, Metres};
+pub use wildnav::{Tile, TileSet};
 
 /// A position in mosaic pixels (x right/east, y down/south) at the mosaic's ground sampling distance.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
@@ -24,151 +34,213 @@ pub struct MapPx {
     pub y: f64,
 }
 
-/// One tile of `map.csv`: an image file and the lat/lon of its top-left and bottom-right corners.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Tile {
-    /// Image file name as written in `map.csv` (relative to the csv's folder).
-    pub file: String,
-    /// North-west corner.
-    pub top_left: LatLon,
-    /// South-east corner.
-    pub bottom_right: LatLon,
+/// What `--map` names: one or more sources, and for tile caches the zoom and area to use.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct MapSpec {
+    /// `map.csv` files, GeoTIFF/COG files (`.tif`, `.tiff`), MBTiles files (`.mbtiles`) or XYZ
+    /// tile folders, painted in this order (later ones on top where they overlap).
+    pub paths: Vec<PathBuf>,
+    /// Zoom of the tile caches (default: the only one an XYZ folder has, an MBTiles' deepest).
+    pub zoom: Option<u8>,
+    /// Area of the tile caches to use, (north-west, south-east) (default: all their tiles).
+    pub bbox: Option<(LatLon, LatLon)>,
 }
 
-impl Tile {
-    /// True when `p` lies inside the tile.
-    pub fn contains(&self, p: LatLon) -> bool {
-        (self.bottom_right.lat_deg()..=self.top_left.lat_deg()).contains(&p.lat_deg())
-            && (self.top_left.lon_deg()..=self.bottom_right.lon_deg()).contains(&p.lon_deg())
+impl MapSpec {
+    /// A spec of one path.
+    pub fn path(path: impl Into<PathBuf>) -> Self {
+        Self {
+            paths: vec![path.into()],
+            ..Self::default()
+        }
     }
 }
 
-/// A map: its tiles and the folder they live in.
+/// One source of imagery.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Source {
+    /// WildNav's `map.csv` and its tiles.
+    Tiles(TileSet),
+    /// A GeoTIFF or COG orthophoto.
+    GeoTiff(GeoTiffSource),
+    /// An XYZ folder or MBTiles file at one zoom.
+    WebTiles(WebTileSource),
+}
+
+impl Source {
+    /// Opens `path` by its kind: a folder is an XYZ cache, otherwise by extension.
+    pub fn open(path: &Path, spec: &MapSpec) -> Result<Self, EngineError> {
+        let ext = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(str::to_ascii_lowercase);
+        match ext.as_deref() {
+            _ if path.is_dir() => Ok(Self::WebTiles(WebTileSource::open(
+                TileStore::Folder(path.to_path_buf()),
+                spec.zoom,
+                spec.bbox,
+            )?)),
+            Some("csv") => Ok(Self::Tiles(TileSet::from_csv(path)?)),
+            Some("tif" | "tiff") => Ok(Self::GeoTiff(GeoTiffSource::open(path)?)),
+            Some("mbtiles") => Ok(Self::WebTiles(WebTileSource::open(
+                TileStore::MbTiles(path.to_path_buf()),
+                spec.zoom,
+                spec.bbox,
+            )?)),
+            _ => Err(EngineError::Map(format!(
+                "{}: not a map source (expected a map.csv, a .tif/.tiff GeoTIFF, an .mbtiles \
+                 file or an XYZ tile folder)",
+                path.display()
+            ))),
+        }
+    }
+
+    /// Bounding box `(north-west, south-east)`.
+    fn bounds(&self) -> (LatLon, LatLon) {
+        match self {
+            Self::Tiles(t) => t.bounds(),
+            Self::GeoTiff(g) => ring_bounds(&g.footprint),
+            Self::WebTiles(w) => ring_bounds(&w.footprint),
+        }
+    }
+
+    /// True when `p` lies on this source's imagery (inside a tile or the raster's outline).
+    fn covers(&self, p: LatLon) -> bool {
+        match self {
+            Self::Tiles(t) => t.covers(p),
+            Self::GeoTiff(g) => raster::ring_contains(&g.footprint, p),
+            Self::WebTiles(w) => raster::ring_contains(&w.footprint, p),
+        }
+    }
+
+    fn paint(
+        &self,
+        georef: &Georef,
+        image: &mut RgbImage,
+        coverage: &mut GrayImage,
+    ) -> Result<(), EngineError> {
+        match self {
+            Self::Tiles(t) => t.paint(georef, image, coverage),
+            Self::GeoTiff(g) => {
+                let crs = crs::Crs::from_epsg(g.georef.epsg)?;
+                let (pixels, level) = g.read(&crs, georef.gsd().0)?;
+                raster::paint(&pixels, &level, &crs, georef, image, coverage)
+            }
+            Self::WebTiles(w) => {
+                let crs = crs::Crs::from_epsg(crs::WEB_MERCATOR)?;
+                let (pixels, level) = w.read()?;
+                raster::paint(&pixels, &level, &crs, georef, image, coverage)
+            }
+        }
+    }
+
+    /// The files whose content makes this source's imagery.
+    pub fn files(&self) -> Vec<PathBuf> {
+        match self {
+            Self::Tiles(t) => t.tiles.iter().map(|tile| t.tile_path(tile)).collect(),
+            Self::GeoTiff(g) => vec![g.path.clone()],
+            Self::WebTiles(w) => w.files(),
+        }
+    }
+
+    /// One line for logs and `build-map`'s report.
+    pub fn describe(&self) -> String {
+        match self {
+            Self::Tiles(t) => format!("{} tiles of {}", t.tiles.len(), t.dir.display()),
+            Self::GeoTiff(g) => format!(
+                "{} ({}x{} px, EPSG:{}, {} overviews)",
+                g.path.display(),
+                g.georef.width,
+                g.georef.height,
+                g.georef.epsg,
+                g.levels.len() - 1
+            ),
+            Self::WebTiles(w) => format!(
+                "{} ({} tiles at zoom {})",
+                w.store.path().display(),
+                w.tiles.len(),
+                w.zoom
+            ),
+        }
+    }
+}
+
+fn ring_bounds(ring: &[LatLon]) -> (LatLon, LatLon) {
+    let (mut n, mut w, mut s, mut e) = (f64::MIN, f64::MAX, f64::MAX, f64::MIN);
+    for p in ring {
+        (n, s) = (n.max(p.lat_deg()), s.min(p.lat_deg()));
+        (w, e) = (w.min(p.lon_deg()), e.max(p.lon_deg()));
+    }
+    // The outline's points are valid positions, so their extremes are too.
+    (
+        LatLon::new(n, w).expect("valid by construction"),
+        LatLon::new(s, e).expect("valid by construction"),
+    )
+}
+
+/// A map: its sources of imagery.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Map {
-    /// Folder holding the tile images.
-    pub dir: PathBuf,
-    /// Tiles in `map.csv` order.
-    pub tiles: Vec<Tile>,
+    /// The sources, painted in this order.
+    pub sources: Vec<Source>,
 }
 
 impl Map {
-    /// Reads WildNav's `map.csv` (`Filename,Top_left_lat,Top_left_lon,Bottom_right_lat,Bottom_right_long`),
-    /// tolerating the spaces and quotes of the original file.
+    /// Opens every source of `spec`.
+    pub fn open(spec: &MapSpec) -> Result<Self, EngineError> {
+        if spec.paths.is_empty() {
+            return Err(EngineError::Map("no map source given".into()));
+        }
+        let sources = spec
+            .paths
+            .iter()
+            .map(|p| Source::open(p, spec))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self { sources })
+    }
+
+    /// Reads WildNav's `map.csv`.
     pub fn from_csv(path: &Path) -> Result<Self, EngineError> {
-        let text = std::fs::read_to_string(path).map_err(|e| EngineError::io(path, e))?;
-        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
-        let mut reader = csv::ReaderBuilder::new()
-            .trim(csv::Trim::All)
-            .flexible(true)
-            .from_reader(text.as_bytes());
-        let bad = |line: usize, why: String| {
-            EngineError::Map(format!("{}:{line}: {why}", path.display()))
-        };
-        let mut tiles = Vec::new();
-        for (i, record) in reader.records().enumerate() {
-            let line = i + 2;
-            let record = record.map_err(|e| bad(line, e.to_string()))?;
-            if record.iter().all(str::is_empty) {
-                continue;
-            }
-            if record.len() < 5 {
-                return Err(bad(
-                    line,
-                    format!("expected 5 columns, found {}", record.len()),
-                ));
-            }
-            let num = |c: usize| -> Result<f64, EngineError> {
-                let field = record[c].trim_matches(|ch| ch == '"' || ch == '\'' || ch == ' ');
-                field
-                    .parse::<f64>()
-                    .map_err(|_| bad(line, format!("column {} is not a number: {field:?}", c + 1)))
-            };
-            let corner = |lat, lon| LatLon::new(lat, lon).map_err(|e| bad(line, e.to_string()));
-            let top_left = corner(num(1)?, num(2)?)?;
-            let bottom_right = corner(num(3)?, num(4)?)?;
-            if top_left.lat_deg() <= bottom_right.lat_deg()
-                || top_left.lon_deg() >= bottom_right.lon_deg()
-            {
-                return Err(bad(
-                    line,
-                    "top-left corner must be north-west of bottom-right".into(),
-                ));
-            }
-            let file = record[0]
-                .trim_matches(|ch| ch == '"' || ch == '\'')
-                .to_string();
-            listed_path(&dir, &file, PathPolicy::Confined).map_err(|why| bad(line, why))?;
-            tiles.push(Tile {
-                file,
-                top_left,
-                bottom_right,
-            });
-        }
-        if tiles.is_empty() {
-            return Err(EngineError::Map(format!(
-                "{}: no tiles listed",
-                path.display()
-            )));
-        }
-        Ok(Self { dir, tiles })
+        Ok(Self {
+            sources: vec![Source::Tiles(TileSet::from_csv(path)?)],
+        })
     }
 
-    /// Path of a tile's image.
-    pub fn tile_path(&self, tile: &Tile) -> PathBuf {
-        self.dir.join(&tile.file)
+    /// The tiles when the map is one WildNav `map.csv` (what the thesis' per-tile baselines
+    /// and the mirrored test maps work on).
+    pub fn tile_set(&self) -> Option<&TileSet> {
+        match self.sources.as_slice() {
+            [Source::Tiles(t)] => Some(t),
+            _ => None,
+        }
     }
 
-    /// True when `p` lies on imagery (inside some tile, not in a hole or outside the map).
+    /// The files whose content makes the map.
+    pub fn files(&self) -> Vec<PathBuf> {
+        self.sources.iter().flat_map(Source::files).collect()
+    }
+
+    /// True when `p` lies on imagery (inside some tile or raster outline; a GeoTIFF's no-data
+    /// areas inside its outline count as covered here, not in the mosaic).
     pub fn covers(&self, p: LatLon) -> bool {
-        self.tiles.iter().any(|t| t.contains(p))
+        self.sources.iter().any(|s| s.covers(p))
     }
 
-    /// The bounding box of all tiles: `(north-west, south-east)` corners.
+    /// The bounding box of all sources: `(north-west, south-east)` corners.
     pub fn bounds(&self) -> (LatLon, LatLon) {
-        let lat = |t: &Tile| (t.bottom_right.lat_deg(), t.top_left.lat_deg());
-        let lon = |t: &Tile| (t.top_left.lon_deg(), t.bottom_right.lon_deg());
-        let (south, north) = self
-            .tiles
-            .iter()
-            .map(lat)
-            .fold((f64::MAX, f64::MIN), |(s, n), (a, b)| (s.min(a), n.max(b)));
-        let (west, east) = self
-            .tiles
-            .iter()
-            .map(lon)
-            .fold((f64::MAX, f64::MIN), |(w, e), (a, b)| (w.min(a), e.max(b)));
-        // Tile corners are valid positions, so their extremes are too.
-        (
-            LatLon::new(north, west).expect("valid by construction"),
-            LatLon::new(south, east).expect("valid by construction"),
-        )
+        let boxes: Vec<(LatLon, LatLon)> = self.sources.iter().map(Source::bounds).collect();
+        let ring: Vec<LatLon> = boxes.iter().flat_map(|&(a, b)| [a, b]).collect();
+        ring_bounds(&ring)
     }
 
-    /// The mosaic grid at `gsd` metres per pixel spanning all tiles.
+    /// The mosaic grid at `gsd` metres per pixel spanning all sources.
     pub fn georef(&self, gsd: Metres) -> Georef {
         let (nw, se) = self.bounds();
-        let (north, west, south, east) = (nw.lat_deg(), nw.lon_deg(), se.lat_deg(), se.lon_deg());
-        // Pixel scale is fixed at the map's central latitude; over a few km the metric scale
-        // varies by far less than a pixel.
-        let centre =
-            LatLon::new((north + south) / 2.0, (west + east) / 2.0).expect("valid by construction");
-        let (m_lat, m_lon) = centre.metres_per_degree();
-        let px_per_deg_lat = m_lat / gsd.0;
-        let px_per_deg_lon = m_lon / gsd.0;
-        Georef {
-            north,
-            west,
-            px_per_deg_lat,
-            px_per_deg_lon,
-            gsd,
-            width: ((east - west) * px_per_deg_lon).ceil() as u32,
-            height: ((north - south) * px_per_deg_lat).ceil() as u32,
-        }
+        Georef::spanning(nw, se, gsd)
     }
 
-    /// Loads every tile and pastes it into one RGB mosaic at `gsd` metres per pixel.
-    /// Uncovered pixels stay black and are reported by [`Mosaic::covered`].
+    /// Paints every source into one RGB mosaic at `gsd` metres per pixel, reporting each
+    /// source done. Uncovered pixels stay black and are reported by [`Mosaic::covered`].
     pub fn mosaic(
         &self,
         gsd: Metres,
@@ -189,27 +261,8 @@ impl Map {
         }
         let mut image = RgbImage::new(georef.width, georef.height);
         let mut coverage = GrayImage::new(georef.width, georef.height);
-        for (i, tile) in self.tiles.iter().enumerate() {
-            let path = self.tile_path(tile);
-            let img = image::open(&path)
-                .map_err(|e| EngineError::Image {
-                    path: path.clone(),
-                    reason: e.to_string(),
-                })?
-                .to_rgb8();
-            let a = georef.to_px(tile.top_left);
-            let b = georef.to_px(tile.bottom_right);
-            let (x0, y0) = (a.x.round() as i64, a.y.round() as i64);
-            let w = (b.x.round() as i64 - x0).max(1) as u32;
-            let h = (b.y.round() as i64 - y0).max(1) as u32;
-            let resized = imageops::resize(&img, w, h, imageops::FilterType::Triangle);
-            imageops::replace(&mut image, &resized, x0, y0);
-            imageops::replace(
-                &mut coverage,
-                &GrayImage::from_pixel(w, h, image::Luma([255])),
-                x0,
-                y0,
-            );
+        for (i, source) in self.sources.iter().enumerate() {
+            source.paint(&georef, &mut image, &mut coverage)?;
             progress(i + 1);
         }
         Ok(Mosaic {
@@ -235,6 +288,28 @@ pub struct Georef {
 }
 
 impl Georef {
+    /// The grid at `gsd` metres per pixel spanning the box from `nw` to `se`, linear in
+    /// lat/lon. Pixel scale is fixed at the box's central latitude: positions convert exactly
+    /// everywhere, and the metric scale varies by 0.2% over 10 km north-south at 60 deg,
+    /// which the matcher's scale tolerance absorbs.
+    pub fn spanning(nw: LatLon, se: LatLon, gsd: Metres) -> Self {
+        let (north, west, south, east) = (nw.lat_deg(), nw.lon_deg(), se.lat_deg(), se.lon_deg());
+        let centre =
+            LatLon::new((north + south) / 2.0, (west + east) / 2.0).expect("valid by construction");
+        let (m_lat, m_lon) = centre.metres_per_degree();
+        let px_per_deg_lat = m_lat / gsd.0;
+        let px_per_deg_lon = m_lon / gsd.0;
+        Self {
+            north,
+            west,
+            px_per_deg_lat,
+            px_per_deg_lon,
+            gsd,
+            width: ((east - west) * px_per_deg_lon).ceil() as u32,
+            height: ((north - south) * px_per_deg_lat).ceil() as u32,
+        }
+    }
+
     /// Ground sampling distance: metres per mosaic pixel.
     pub fn gsd(&self) -> Metres {
         self.gsd
@@ -355,7 +430,7 @@ mod tests {
              \"sat_map_00.png\", 60.403962 ,22.460441,60.402409, \"22.464059\"\n\n\
              sat_map_01.png,60.403963,22.464054,60.402409,22.467672\n",
         );
-        let map = Map::from_csv(&p).unwrap();
+        let map = TileSet::from_csv(&p).unwrap();
         assert_eq!(map.tiles.len(), 2);
         assert_eq!(map.tiles[0].file, "sat_map_00.png");
         assert!((map.tiles[0].bottom_right.lon_deg() - 22.464059).abs() < 1e-12);
@@ -387,8 +462,10 @@ mod tests {
             bottom_right: LatLon::new(60.402409, 22.464059).unwrap(),
         };
         let map = Map {
-            dir: PathBuf::new(),
-            tiles: vec![tile.clone()],
+            sources: vec![Source::Tiles(TileSet {
+                dir: PathBuf::new(),
+                tiles: vec![tile.clone()],
+            })],
         };
         let g = map.georef(Metres(0.5));
         let tl = g.to_px(tile.top_left);
