@@ -67,12 +67,7 @@ pub struct MapArgs {
     #[arg(long, value_parser = clap::value_parser!(u8).range(0..=24))]
     zoom: Option<u8>,
     /// Area of the tile caches to use: WEST,SOUTH,EAST,NORTH in degrees (default: all tiles).
-    #[arg(
-        long,
-        value_delimiter = ',',
-        num_args = 4,
-        allow_negative_numbers = true
-    )]
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
     bbox: Option<Vec<f64>>,
 }
 
