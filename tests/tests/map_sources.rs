@@ -16,6 +16,7 @@ use wildfix_engine::engine::{self, EngineConfig};
 use wildfix_engine::map::crs::Crs;
 use wildfix_engine::map::{GeoTiffSource, Map, MapSpec, Source, TileStore, WebTileSource};
 use wildfix_engine::map_index::MapIndex;
+use wildfix_engine::terrain::Dem;
 use wildfix_geo::{LatLon, Metres};
 use wildfix_sim::{simulate, SimConfig, METADATA_FILE};
 
@@ -282,4 +283,40 @@ fn a_changed_geotiff_makes_its_cache_stale() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("stale") && err.contains("ortho.tif"), "{err}");
+}
+
+#[test]
+fn terrain_models_give_gdals_heights_and_voids() {
+    let (dir, reference) = fixtures();
+    let dem = Dem::open(&dir.join("dem_slope.tif")).unwrap();
+    let r = &reference["dem_slope"];
+    for p in r["points"].as_array().unwrap() {
+        let h = dem.height(ll(p)).unwrap().0;
+        let gdal = p["height"].as_f64().unwrap();
+        assert!((h - gdal).abs() < 0.01, "{:?}: {h} m, GDAL {gdal} m", ll(p));
+    }
+    // Between posts the plane is interpolated exactly.
+    let (e0, n0) = (r["E0"].as_f64().unwrap(), r["N0"].as_f64().unwrap());
+    let utm = Crs::from_epsg(32634).unwrap();
+    let (e, n) = (e0 + 333.3, n0 + 222.2);
+    let h = dem.height(utm.to_latlon(e, n).unwrap()).unwrap().0;
+    let plane = 40.0 + 0.08 * (e - e0) + 0.03 * (n - n0);
+    assert!((h - plane).abs() < 0.01, "{h} vs {plane}");
+    let void = &r["void"];
+    let at = LatLon::new(
+        void["centre_lat"].as_f64().unwrap(),
+        void["centre_lon"].as_f64().unwrap(),
+    )
+    .unwrap();
+    assert_eq!(dem.height(at), None, "the void has no height");
+
+    let hgt = Dem::open(&dir.join("N60E022.hgt")).unwrap();
+    for p in reference["srtm_hgt"]["points"].as_array().unwrap() {
+        let h = hgt.height(ll(p)).unwrap().0;
+        assert!(
+            (h - p["height"].as_f64().unwrap()).abs() < 1e-6,
+            "{:?}",
+            ll(p)
+        );
+    }
 }

@@ -9,7 +9,7 @@ use std::sync::Arc;
 use crate::features::aliked::Aliked;
 use crate::features::xfeat::XFeat;
 use crate::features::Extractor;
-use crate::localizer::{Localizer, LocalizerParams};
+use crate::localizer::{Localizer, LocalizerParams, Terrain};
 use crate::map::{Map, MapSpec};
 use crate::map_index::{IndexParams, MapIndex};
 use crate::matching::lightglue::LightGlue;
@@ -17,7 +17,9 @@ use crate::matching::mnn::MutualNearest;
 use crate::matching::Matcher;
 use crate::method::{DeepFeatures, Method};
 use crate::template::TemplateMatching;
+use crate::terrain::{AltitudeRef, Dem};
 use crate::EngineError;
+use wildfix_geo::{LatLon, Metres};
 
 /// Which keypoint extractor.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -108,6 +110,49 @@ pub struct EngineConfig {
     pub index: IndexParams,
     /// Keypoints extracted per photo.
     pub max_keypoints: usize,
+    /// The terrain under the photos, when their altitudes are not above the ground.
+    pub terrain: Option<TerrainConfig>,
+}
+
+/// Where the ground is: a terrain model, what altitudes are relative to and the take-off.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TerrainConfig {
+    /// SRTM `.hgt` or GeoTIFF DEM.
+    pub dem: PathBuf,
+    /// What request altitudes are measured from.
+    pub reference: AltitudeRef,
+    /// The take-off point's height (for altitudes above take-off).
+    pub takeoff: Option<TakeOff>,
+}
+
+/// The take-off point's height above mean sea level, or where it was (its height is then
+/// read from the terrain model).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TakeOff {
+    /// Height above mean sea level.
+    Msl(Metres),
+    /// Position, its ground height from the terrain model.
+    At(LatLon),
+}
+
+impl TerrainConfig {
+    /// Reads the terrain model and resolves the take-off height.
+    pub fn load(&self) -> Result<Terrain, EngineError> {
+        let dem = Dem::open(&self.dem)?;
+        let takeoff_msl = match self.takeoff {
+            None => None,
+            Some(TakeOff::Msl(h)) => Some(h),
+            Some(TakeOff::At(p)) => Some(dem.height(p).ok_or_else(|| {
+                EngineError::Invalid(format!(
+                    "the take-off point {:.6}, {:.6} is off the terrain model {}",
+                    p.lat_deg(),
+                    p.lon_deg(),
+                    self.dem.display()
+                ))
+            })?),
+        };
+        Terrain::new(dem, self.reference, takeoff_msl)
+    }
 }
 
 impl EngineConfig {
@@ -125,6 +170,7 @@ impl EngineConfig {
             matcher: MatcherKind::Mnn,
             index: IndexParams::default(),
             max_keypoints: 1024,
+            terrain: None,
         }
     }
 }
@@ -226,7 +272,11 @@ pub fn build(
             (Box::new(template), params)
         }
     };
-    Ok(Localizer::new(index, method, params))
+    let localizer = Localizer::new(index, method, params);
+    Ok(match &config.terrain {
+        Some(t) => localizer.with_terrain(t.load()?),
+        None => localizer,
+    })
 }
 
 #[cfg(test)]

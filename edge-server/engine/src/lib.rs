@@ -33,6 +33,7 @@ pub mod onnx;
 pub mod outcome;
 pub mod photo;
 pub mod template;
+pub mod terrain;
 pub mod tracking;
 
 pub use error::EngineError;

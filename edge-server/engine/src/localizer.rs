@@ -5,6 +5,7 @@
 //! point below the drone -> lat/lon, error estimate and confidence. When the compass heading
 //! gives a weak answer, nearby headings are tried: the thesis' compass was off by ~15 deg.
 
+use std::borrow::Cow;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -18,10 +19,11 @@ use crate::map_index::{choose_level, Level, MapIndex};
 use crate::method::{Correspondences, Method, Region};
 use crate::outcome::{NoFixReason, Outcome, StageTimes};
 use crate::photo::{self, NormalisedPhoto, PhotoGeometry, Warp, DEFAULT_HFOV_DEG};
+use crate::terrain::{AltitudeRef, Dem};
 use crate::EngineError;
 use wildfix_dataset::exif::exif_hfov_deg;
 use wildfix_dataset::PhotoMeta;
-use wildfix_geo::{Fix, Heading, Metres, Prior};
+use wildfix_geo::{Fix, Heading, LatLon, Metres, Prior};
 
 /// What the localizer is told about a photo: its pixels and the drone's own estimates.
 /// There is deliberately no ground truth in here.
@@ -173,7 +175,61 @@ pub struct Localizer {
     index: Arc<MapIndex>,
     method: Box<dyn Method>,
     params: LocalizerParams,
+    terrain: Option<Terrain>,
 }
+
+/// The ground under the photos: a terrain model and what the requests' altitudes are
+/// measured from.
+#[derive(Debug)]
+pub struct Terrain {
+    /// Ground heights above mean sea level.
+    pub dem: Dem,
+    /// What request altitudes are relative to.
+    pub reference: AltitudeRef,
+    /// Height of the take-off point above mean sea level (for [`AltitudeRef::TakeOff`]).
+    pub takeoff_msl: Option<Metres>,
+}
+
+impl Terrain {
+    /// Checks that the reference can be resolved: above take-off needs the take-off height.
+    pub fn new(
+        dem: Dem,
+        reference: AltitudeRef,
+        takeoff_msl: Option<Metres>,
+    ) -> Result<Self, EngineError> {
+        if reference == AltitudeRef::TakeOff && takeoff_msl.is_none() {
+            return Err(EngineError::Invalid(
+                "altitudes above take-off need the take-off height (--takeoff-msl-m, or \
+                 --takeoff LAT,LON to read it from the terrain model)"
+                    .into(),
+            ));
+        }
+        Ok(Self {
+            dem,
+            reference,
+            takeoff_msl,
+        })
+    }
+
+    /// The drone's height above mean sea level from a request altitude.
+    fn camera_msl(&self, altitude: f64) -> f64 {
+        match self.reference {
+            AltitudeRef::TakeOff => self.takeoff_msl.map_or(0.0, |h| h.0) + altitude,
+            AltitudeRef::Msl => altitude,
+            // Above the ground already: the terrain is not needed for the scale.
+            AltitudeRef::Ground => altitude,
+        }
+    }
+}
+
+/// A fix whose ground height differs from the one assumed by more than this share of the
+/// altitude is localized again with the height under the fix (the photo's scale changes by
+/// as much).
+const TERRAIN_RESETTLE: f64 = 0.02;
+/// Radius of the second pass's search around the first fix.
+const TERRAIN_RESETTLE_RADIUS_M: f64 = 100.0;
+/// Lowest height above the terrain a request may resolve to.
+const MIN_HEIGHT_ABOVE_GROUND_M: f64 = 5.0;
 
 /// Which metadata values were given rather than assumed.
 #[derive(Debug, Clone, Copy)]
@@ -222,7 +278,14 @@ impl Localizer {
             index,
             method,
             params,
+            terrain: None,
         }
+    }
+
+    /// The same localizer, with altitudes taken relative to `terrain`.
+    pub fn with_terrain(mut self, terrain: Terrain) -> Self {
+        self.terrain = Some(terrain);
+        self
     }
 
     /// The map index in use.
@@ -239,9 +302,87 @@ impl Localizer {
     pub fn localize(&self, request: &PhotoRequest) -> Outcome {
         let start = Instant::now();
         let mut times = StageTimes::default();
-        let result = self.run(request, &mut times);
+        let result = self.on_terrain(request, &mut times);
         times.total = start.elapsed();
         Outcome { result, times }
+    }
+
+    /// [`Localizer::run`] with the altitude taken above the ground under the photo: first the
+    /// ground at the prior's centre (or the map's), then, when the fix lands on ground of
+    /// another height, once more around the fix with the height there.
+    fn on_terrain(&self, req: &PhotoRequest, times: &mut StageTimes) -> Result<Fix, NoFixReason> {
+        let Some(terrain) = self
+            .terrain
+            .as_ref()
+            .filter(|t| t.reference != AltitudeRef::Ground)
+        else {
+            return self.run(req, times);
+        };
+        let guess = req.prior.map_or_else(|| self.map_centre(), |p| p.centre);
+        let first = self.above_ground(terrain, req, guess)?;
+        let fix = self.run(&first, times)?;
+        let (Some(assumed), Some(there)) = (
+            self.ground_at(terrain, guess),
+            terrain.dem.height(fix.position),
+        ) else {
+            return Ok(fix);
+        };
+        let agl = first.altitude.unwrap_or(0.0);
+        if (there.0 - assumed.0).abs() <= TERRAIN_RESETTLE * agl {
+            return Ok(fix);
+        }
+        let mut second = self.above_ground(terrain, req, fix.position)?.into_owned();
+        second.prior = Some(Prior {
+            centre: fix.position,
+            radius: Metres(TERRAIN_RESETTLE_RADIUS_M.max(3.0 * fix.error_estimate.0)),
+        });
+        // The first fix passed every check; keep it if the better-scaled pass finds nothing.
+        Ok(self.run(&second, times).unwrap_or(fix))
+    }
+
+    fn map_centre(&self) -> LatLon {
+        let (nw, se) = self.index.map.bounds();
+        LatLon::new(
+            (nw.lat_deg() + se.lat_deg()) / 2.0,
+            (nw.lon_deg() + se.lon_deg()) / 2.0,
+        )
+        .expect("valid by construction")
+    }
+
+    /// Ground height at `at`, or at the map's centre when the terrain model misses `at`.
+    fn ground_at(&self, terrain: &Terrain, at: LatLon) -> Option<Metres> {
+        terrain
+            .dem
+            .height(at)
+            .or_else(|| terrain.dem.height(self.map_centre()))
+    }
+
+    /// The request with its altitude above the terrain at `at` (see [`Localizer::ground_at`]).
+    fn above_ground<'r>(
+        &self,
+        terrain: &Terrain,
+        req: &'r PhotoRequest,
+        at: LatLon,
+    ) -> Result<Cow<'r, PhotoRequest>, NoFixReason> {
+        let Some(altitude) = req.altitude else {
+            return Ok(Cow::Borrowed(req));
+        };
+        let ground = self.ground_at(terrain, at).ok_or_else(|| {
+            NoFixReason::InvalidMetadata(
+                "the terrain model does not cover the map: no ground height".into(),
+            )
+        })?;
+        let agl = terrain.camera_msl(altitude) - ground.0;
+        if agl < MIN_HEIGHT_ABOVE_GROUND_M {
+            return Err(NoFixReason::InvalidMetadata(format!(
+                "altitude {altitude:.0} m ({:?}) is {agl:.0} m above the terrain ({:.0} m MSL)",
+                terrain.reference, ground.0
+            )));
+        }
+        Ok(Cow::Owned(PhotoRequest {
+            altitude: Some(agl),
+            ..req.clone()
+        }))
     }
 
     /// Decode, pyramid level, search over headings and scales, distinctiveness, local

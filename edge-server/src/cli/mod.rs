@@ -43,7 +43,8 @@ pub enum Command {
     /// Extract map features once and write the versioned cache file.
     BuildMap(tools::BuildMapArgs),
     /// Localize every photo of a WildNav dataset and write results.csv.
-    Localize(tools::LocalizeArgs),
+    // Boxed: its many options make it several times larger than the other variants.
+    Localize(Box<tools::LocalizeArgs>),
     /// Render simulated drone photos with truth from a map.
     Simulate(tools::SimulateArgs),
     /// Serve fixes to drones over Zenoh until Ctrl-C.

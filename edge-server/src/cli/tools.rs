@@ -15,9 +15,12 @@ use wildfix_dataset::{
 use wildfix_edge::demo::{self, DemoOptions};
 use wildfix_edge::ServiceError;
 use wildfix_engine::batch::{self, BatchOptions};
-use wildfix_engine::engine::{self, EngineConfig, ExtractorKind, MatcherKind, MethodKind};
+use wildfix_engine::engine::{
+    self, EngineConfig, ExtractorKind, MatcherKind, MethodKind, TakeOff, TerrainConfig,
+};
 use wildfix_engine::map::{Map, MapSpec};
 use wildfix_engine::map_index::IndexParams;
+use wildfix_engine::terrain::AltitudeRef;
 use wildfix_engine::EngineError;
 use wildfix_geo::{LatLon, Metres, Prior};
 use wildfix_sim::{simulate, Preset, SimConfig};
@@ -201,6 +204,58 @@ pub struct LocalizeArgs {
     matcher: MatcherKind,
     #[command(flatten)]
     index: IndexArgs,
+    #[command(flatten)]
+    terrain: TerrainArgs,
+}
+
+/// The ground under the photos (`localize`).
+#[derive(Args)]
+pub struct TerrainArgs {
+    /// Terrain model: an SRTM `.hgt` tile or a GeoTIFF DEM (heights above mean sea level);
+    /// the photos' scale then uses their height above the ground under them.
+    #[arg(long, requires = "altitude_ref")]
+    dem: Option<PathBuf>,
+    /// What the photos' altitudes are measured from: `ground` (no terrain model needed),
+    /// `takeoff` (DJI RelativeAltitude; give --takeoff or --takeoff-msl-m) or `msl`.
+    #[arg(long, value_parser = ["ground", "takeoff", "msl"])]
+    altitude_ref: Option<String>,
+    /// Take-off point height above mean sea level, metres.
+    #[arg(long, conflicts_with = "takeoff")]
+    takeoff_msl_m: Option<f64>,
+    /// Take-off point LAT,LON (its height is read from the terrain model).
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    takeoff: Option<Vec<f64>>,
+}
+
+impl TerrainArgs {
+    fn config(&self) -> Result<Option<TerrainConfig>, EngineError> {
+        let reference: AltitudeRef = self.altitude_ref.as_deref().unwrap_or("ground").parse()?;
+        let Some(dem) = &self.dem else {
+            if reference != AltitudeRef::Ground {
+                return Err(EngineError::Invalid(
+                    "--altitude-ref takeoff|msl needs a terrain model (--dem)".into(),
+                ));
+            }
+            return Ok(None);
+        };
+        let takeoff = match (self.takeoff_msl_m, self.takeoff.as_deref()) {
+            (Some(h), _) => Some(TakeOff::Msl(Metres(h))),
+            (None, Some(&[lat, lon])) => {
+                Some(TakeOff::At(LatLon::new(lat, lon).map_err(|e| {
+                    EngineError::Invalid(format!("--takeoff: {e}"))
+                })?))
+            }
+            (None, Some(_)) => {
+                return Err(EngineError::Invalid("--takeoff is LAT,LON".into()));
+            }
+            (None, None) => None,
+        };
+        Ok(Some(TerrainConfig {
+            dem: dem.clone(),
+            reference,
+            takeoff,
+        }))
+    }
 }
 
 impl LocalizeArgs {
@@ -219,6 +274,7 @@ impl LocalizeArgs {
             extractor: self.extractor,
             matcher: self.matcher,
             index: self.index.params()?,
+            terrain: self.terrain.config()?,
             ..EngineConfig::for_map(self.map.spec()?)
         };
         let localizer = progress::localizer(&config)?;

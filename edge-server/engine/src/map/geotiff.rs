@@ -197,6 +197,45 @@ impl GeoTiffSource {
     }
 }
 
+impl GeoTiffSource {
+    /// The first band of the full-resolution image as numbers (a terrain model), `None` where
+    /// it holds the no-data value; at most `max_pixels`.
+    pub(crate) fn read_band(&self, max_pixels: u64) -> Result<Vec<Option<f32>>, EngineError> {
+        let bad = |why: String| EngineError::Map(format!("{}: {why}", self.path.display()));
+        let (w, h) = (self.georef.width, self.georef.height);
+        if u64::from(w) * u64::from(h) > max_pixels {
+            return Err(bad(format!(
+                "{w}x{h} posts: more than {} M; crop or resample it (`gdalwarp -te ... -tr ...`)",
+                max_pixels / 1_000_000
+            )));
+        }
+        let mut decoder = decoder(&self.path)?;
+        let tiff_err = |e: tiff::TiffError| bad(e.to_string());
+        let channels = match decoder.colortype().map_err(tiff_err)? {
+            ColorType::Gray(_) => 1,
+            ColorType::Multiband { num_samples, .. } => usize::from(num_samples),
+            other => return Err(bad(format!("{other:?}: a terrain model has one band"))),
+        };
+        let values: Vec<f64> = match decoder.read_image().map_err(tiff_err)? {
+            DecodingResult::U8(v) => v.into_iter().map(f64::from).collect(),
+            DecodingResult::U16(v) => v.into_iter().map(f64::from).collect(),
+            DecodingResult::I16(v) => v.into_iter().map(f64::from).collect(),
+            DecodingResult::I32(v) => v.into_iter().map(f64::from).collect(),
+            DecodingResult::F32(v) => v.into_iter().map(f64::from).collect(),
+            DecodingResult::F64(v) => v,
+            _ => return Err(bad("unsupported sample type for a terrain model".into())),
+        };
+        Ok(values
+            .into_iter()
+            .step_by(channels)
+            .map(|v| {
+                let void = !v.is_finite() || self.nodata.is_some_and(|nd| v == nd);
+                (!void).then_some(v as f32)
+            })
+            .collect())
+    }
+}
+
 /// A decoder with limits sized for [`MAX_RASTER_PIXELS`] of 4 bytes (16-bit RGBA has 8: such
 /// an image is refused at half the size).
 fn decoder(path: &Path) -> Result<Decoder<BufReader<File>>, EngineError> {
