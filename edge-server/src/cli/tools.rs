@@ -208,7 +208,7 @@ pub struct LocalizeArgs {
     terrain: TerrainArgs,
 }
 
-/// The ground under the photos (`localize`).
+/// The ground under the photos (`localize`, `serve`).
 #[derive(Args)]
 pub struct TerrainArgs {
     /// Terrain model: an SRTM `.hgt` tile or a GeoTIFF DEM (heights above mean sea level);
@@ -228,7 +228,8 @@ pub struct TerrainArgs {
 }
 
 impl TerrainArgs {
-    fn config(&self) -> Result<Option<TerrainConfig>, EngineError> {
+    /// The terrain settings, `None` when altitudes are above the ground (the default).
+    pub(super) fn config(&self) -> Result<Option<TerrainConfig>, EngineError> {
         let reference: AltitudeRef = self.altitude_ref.as_deref().unwrap_or("ground").parse()?;
         let Some(dem) = &self.dem else {
             if reference != AltitudeRef::Ground {

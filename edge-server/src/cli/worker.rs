@@ -14,6 +14,7 @@ use wildfix_protocol::WorkerId;
 
 use super::progress;
 use super::signal::ready_until_stopped;
+use super::tools::TerrainArgs;
 
 /// `serve`.
 #[derive(Args)]
@@ -45,6 +46,9 @@ pub struct ServeArgs {
     /// Frames waiting for a worker at most.
     #[arg(long)]
     queue_bound: Option<usize>,
+    /// The ground under every drone's frames (one altitude reference and take-off for all).
+    #[command(flatten)]
+    terrain: TerrainArgs,
 }
 
 impl ServeArgs {
@@ -71,7 +75,10 @@ impl ServeArgs {
     /// Builds the engine, serves until Ctrl-C, then answers the frames in flight and stops.
     pub fn run(self) -> Result<(), ServiceError> {
         let config = self.service_config()?;
-        let localizer = progress::localizer(&EngineConfig::new(&self.map))?;
+        let localizer = progress::localizer(&EngineConfig {
+            terrain: self.terrain.config()?,
+            ..EngineConfig::new(&self.map)
+        })?;
         let server = EdgeServer::start(&config, Arc::new(localizer))?;
         println!(
             "edge {} serving wildfix/uav/*/frame on {} ({} engine threads); Ctrl-C to stop",
