@@ -11,7 +11,8 @@
 //! [`matching`] against the [`map_index`] built once; or the [`template`] baseline) ->
 //! [`geometry`] (RANSAC homography, shape checks) -> [`localizer`] (checks, point below the
 //! drone through [`camera`], lat/lon through [`map`]'s georeference, error and confidence,
-//! ending in an [`outcome`]) -> [`tracking`] (previous fix as the next prior).
+//! ending in an [`outcome`]) -> [`tracking`] (previous fix as the next prior). [`terrain`]
+//! gives the ground height under a photo when altitudes are above take-off or sea level.
 //! [`batch`] runs a dataset through it. Photo metadata and the results schema are
 //! `wildfix-dataset`'s, plots `wildfix-eval`'s, and `wildfix-sim` renders test flights with
 //! truth from a [`map::Map`].
