@@ -24,6 +24,7 @@ pub mod engine;
 mod error;
 pub mod features;
 pub mod geometry;
+pub mod localizability;
 pub mod localizer;
 pub mod map;
 pub mod map_index;
