@@ -16,13 +16,15 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use crate::features::{Extractor, Features};
+use crate::localizability::{Coverage, Localizability, LocalizabilityParams};
 use crate::map::{Georef, Map, MapPx, Mosaic};
 use crate::EngineError;
 use wildfix_geo::Metres;
 
 const MAGIC: &[u8; 8] = b"WFIXMAP\0";
 /// Version of the cache layout; bump on any change to [`MapIndex`]'s serialised form.
-pub const FORMAT_VERSION: u32 = 2;
+/// 3: the localizability layer ([`MapIndex::localizability`]).
+pub const FORMAT_VERSION: u32 = 3;
 
 /// Side of the square windows the mosaic is cut into for extraction (the extractor sees
 /// images of bounded size), and their overlap, so no keypoint loses its context at a seam.
@@ -141,6 +143,8 @@ pub struct MapIndex {
     pub tile_sizes: Vec<u64>,
     /// The pyramid, finest first (as `params.levels`).
     pub levels: Vec<Level>,
+    /// How well a photo can be fixed at each place, rated from `levels`.
+    pub localizability: Localizability,
 }
 
 impl MapIndex {
@@ -157,8 +161,14 @@ impl MapIndex {
         let total: usize = grids.iter().map(|g| windows(g.width, g.height).len()).sum();
         let mut done = 0;
         let mut levels = Vec::with_capacity(grids.len());
+        let rating = LocalizabilityParams::default();
+        let mut coverage = None;
         for &gsd in &params.levels {
             let mosaic = map.mosaic(gsd, |_| {})?;
+            // The finest mosaic says which cells of the localizability layer have imagery.
+            coverage.get_or_insert_with(|| {
+                Coverage::of(&mosaic.georef, &mosaic.coverage, rating.cell_m)
+            });
             levels.push(Level {
                 georef: mosaic.georef,
                 features: extract_level(&mosaic, extractor, params.keypoints_per_mpx, || {
@@ -167,6 +177,11 @@ impl MapIndex {
                 })?,
             });
         }
+        let coverage = coverage.expect("validated: at least one level");
+        let t = std::time::Instant::now();
+        let localizability =
+            Localizability::rate(&levels, params.keypoints_per_mpx, &coverage, &rating)?;
+        tracing::info!(ms = t.elapsed().as_millis() as u64, %localizability, "localizability rated");
         Ok(Self {
             map: map.clone(),
             params,
@@ -174,6 +189,7 @@ impl MapIndex {
             model_id: extractor.model_id().to_string(),
             tile_sizes: tile_sizes(map),
             levels,
+            localizability,
         })
     }
 
@@ -364,6 +380,10 @@ mod tests {
             features.scores.push(i as f32);
             features.descriptors.extend_from_slice(&[1.0, 0.0]);
         }
+        let levels = vec![Level { georef, features }];
+        let mask = image::GrayImage::from_pixel(georef.width, georef.height, image::Luma([255]));
+        let rating = LocalizabilityParams::default();
+        let coverage = Coverage::of(&georef, &mask, rating.cell_m);
         MapIndex {
             map,
             params: IndexParams {
@@ -373,7 +393,8 @@ mod tests {
             extractor: "xfeat".into(),
             model_id: "abc".into(),
             tile_sizes: vec![0],
-            levels: vec![Level { georef, features }],
+            localizability: Localizability::rate(&levels, 4000, &coverage, &rating).unwrap(),
+            levels,
         }
     }
 
