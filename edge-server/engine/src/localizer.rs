@@ -14,6 +14,7 @@ use crate::geometry::{
     ransac_homography, refit_affine, shape_at, Homography, HomographyFit, HomographyShape,
     PointPair, RansacParams, PERSPECTIVE_REFERENCE_PX,
 };
+use crate::localizability::CellClass;
 use crate::map_index::{choose_level, Level, MapIndex};
 use crate::method::{Correspondences, Method, Region};
 use crate::outcome::{NoFixReason, Outcome, StageTimes};
@@ -21,7 +22,7 @@ use crate::photo::{self, NormalisedPhoto, PhotoGeometry, Warp, DEFAULT_HFOV_DEG}
 use crate::EngineError;
 use wildfix_dataset::exif::exif_hfov_deg;
 use wildfix_dataset::PhotoMeta;
-use wildfix_geo::{Fix, Heading, Metres, Prior};
+use wildfix_geo::{Fix, Heading, LatLon, Metres, Prior};
 
 /// What the localizer is told about a photo: its pixels and the drone's own estimates.
 /// There is deliberately no ground truth in here.
@@ -100,6 +101,11 @@ pub struct LocalizerParams {
     /// Accuracy of the map's georeference against GNSS, metres, for the error estimate
     /// (satellite mosaics are typically registered to a few metres).
     pub map_sigma_m: f64,
+    /// Factors on the error estimate of a fix in a fair and in a poor cell of the map's
+    /// localizability layer (a good cell's, or one without imagery, is unchanged): there
+    /// the inliers come from few or repeated keypoints, so a fix is off by more than its
+    /// residuals say more often (see `localizability`).
+    pub cell_error_factors: (f64, f64),
     /// Below this many inliers the model is affine: a full homography's perspective terms
     /// would be fitted to noise.
     pub homography_min_inliers: usize,
@@ -146,6 +152,7 @@ impl Default for LocalizerParams {
             max_heading_error_deg: 75.0,
             attitude_sigma_deg: 0.5,
             map_sigma_m: 3.0,
+            cell_error_factors: (1.5, 3.0),
             homography_min_inliers: 100,
             // A photo is normalised near its own resolution (a 640x480 one to 0.3-0.6 MP
             // depending on its heading), so this bounds XFeat's memory (roughly 150-250 B per
@@ -156,6 +163,17 @@ impl Default for LocalizerParams {
             settled_heading_deg: 4.0,
             settled_scale: 0.05,
             ransac: RansacParams::default(),
+        }
+    }
+}
+
+impl LocalizerParams {
+    /// The factor on the error estimate of a fix in a cell of class `class`.
+    pub fn cell_error_factor(&self, class: CellClass) -> f64 {
+        match class {
+            CellClass::Fair => self.cell_error_factors.0,
+            CellClass::Poor => self.cell_error_factors.1,
+            CellClass::Good | CellClass::NoImagery => 1.0,
         }
     }
 }
@@ -641,7 +659,7 @@ impl Localizer {
         let scale = shape.scale * best.scale_factor;
         let full = fit.inliers.len() >= self.params.homography_min_inliers;
         let position = self.nadir_position(photo, scale, &photo_to_map, full)?;
-        let (error_estimate, confidence) = self.quality(photo, fit, found, second)?;
+        let (error_estimate, confidence) = self.quality(photo, fit, found, second, position)?;
         Ok(Fix {
             position,
             error_estimate,
@@ -720,7 +738,7 @@ impl Localizer {
         scale: f64,
         photo_to_map: &Homography,
         full_homography: bool,
-    ) -> Result<wildfix_geo::LatLon, NoFixReason> {
+    ) -> Result<LatLon, NoFixReason> {
         let geom = &photo.geom;
         let camera = if photo.known.hfov {
             geom.camera
@@ -773,14 +791,16 @@ impl Localizer {
         }
     }
 
-    /// The error estimate (match residuals, attitude, map georeference) and the confidence
-    /// (support and distinctiveness), refused below the confidence bar.
+    /// The error estimate (match residuals, attitude, map georeference, the localizability of
+    /// the map where the fix is) and the confidence (support and distinctiveness), refused
+    /// below the confidence bar.
     fn quality(
         &self,
         photo: &Photo,
         fit: &HomographyFit,
         found: usize,
         second: usize,
+        position: LatLon,
     ) -> Result<(Metres, f64), NoFixReason> {
         let p = &self.params;
         let gsd = self.index.levels[photo.level].gsd().0;
@@ -788,6 +808,9 @@ impl Localizer {
         let match_sigma = gsd * fit.rms_residual_px * (8.0 / n as f64).sqrt();
         let attitude_sigma = photo.geom.altitude.0 * p.attitude_sigma_deg.to_radians().tan();
         let error = (match_sigma.powi(2) + attitude_sigma.powi(2) + p.map_sigma_m.powi(2)).sqrt();
+        // Only the estimate: the confidence bar decides fix or no-fix, and a poor cell's
+        // photo that passes it is still a fix, just a less certain one.
+        let error = error * p.cell_error_factor(self.index.localizability.class_at(position));
         let support = 1.0 / (1.0 + (-(found as f64 - p.half_confidence_inliers) / 6.0).exp());
         let distinct = 1.0 - second as f64 / found as f64;
         let confidence = support * distinct;
@@ -824,4 +847,18 @@ fn recovered_heading(photo_to_map: &Homography, centre: Point2<f64>) -> Option<H
     let b = photo_to_map.apply(centre - nalgebra::Vector2::new(0.0, 20.0))?;
     let d = b - a;
     Heading::from_degrees(d.x.atan2(-d.y).to_degrees())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_fair_and_poor_cells_raise_the_error_estimate() {
+        let p = LocalizerParams::default();
+        assert_eq!(p.cell_error_factor(CellClass::Good), 1.0);
+        assert_eq!(p.cell_error_factor(CellClass::NoImagery), 1.0);
+        assert!(p.cell_error_factor(CellClass::Fair) > 1.0);
+        assert!(p.cell_error_factor(CellClass::Poor) > p.cell_error_factor(CellClass::Fair));
+    }
 }
