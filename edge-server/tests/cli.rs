@@ -128,3 +128,188 @@ fn localize_writes_the_tracks_users_open() {
         assert!(gpx.contains(&format!("<trkpt lat=\"{lat:.7}\" lon=\"{lon:.7}\">")));
     }
 }
+
+/// The numbers after each of `keys` in `line` (`... west 22.46 south 60.40 ...`).
+fn numbers_after(line: &str, keys: &[&str]) -> Vec<f64> {
+    let words: Vec<&str> = line.split_whitespace().collect();
+    keys.iter()
+        .map(|k| {
+            let i = words
+                .iter()
+                .position(|w| w == k)
+                .unwrap_or_else(|| panic!("{k} in {line}"));
+            words[i + 1].parse().unwrap()
+        })
+        .collect()
+}
+
+#[test]
+fn build_map_writes_a_localizability_layer_gdal_reads() {
+    let dir = tempfile::tempdir().unwrap();
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let python = repo.join(".cache/venv-tests/bin/python");
+    assert!(
+        python.exists(),
+        "{} is missing: run scripts/setup-python-tests.sh (rasterio)",
+        python.display()
+    );
+    let output = Command::new(env!("CARGO_BIN_EXE_edge-server"))
+        .arg("build-map")
+        .arg("--map")
+        .arg(repo.join("data/sample/map/map.csv"))
+        .arg("--out")
+        .arg(dir.path().join("map.wfx"))
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8(output.stdout).unwrap();
+    assert!(
+        output.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let tif = dir.path().join("map.localizability.tif");
+    let geojson = dir.path().join("map.low-confidence.geojson");
+    assert!(tif.exists() && geojson.exists(), "{stdout}");
+
+    // What the engine computed, as build-map printed it.
+    let line = |start: &str| {
+        stdout
+            .lines()
+            .find(|l| l.starts_with(start))
+            .unwrap_or_else(|| panic!("no `{start}` line in {stdout}"))
+    };
+    let summary = line("localizability: ");
+    let [cols, rows]: [usize; 2] = summary["localizability: ".len()..]
+        .split(" cells")
+        .next()
+        .unwrap()
+        .split(" x ")
+        .map(|n| n.parse().unwrap())
+        .collect::<Vec<_>>()
+        .try_into()
+        .unwrap();
+    // "... cells of 50.0 m: 20 good, 3 fair, 9 poor, 52 no imagery"
+    let counts: Vec<usize> = ["good", "fair", "poor", "no imagery"]
+        .iter()
+        .map(|class| {
+            let (before, _) = summary.split_once(&format!(" {class}")).unwrap();
+            before.rsplit([' ', ':']).next().unwrap().parse().unwrap()
+        })
+        .collect();
+    assert_eq!(counts.iter().sum::<usize>(), cols * rows, "{summary}");
+    let bounds = numbers_after(
+        line("localizability grid:"),
+        &["west", "south", "east", "north"],
+    );
+
+    // GDAL (through rasterio) reads the georeference and the values.
+    let script = r#"
+import json, sys, rasterio
+with rasterio.open(sys.argv[1]) as ds:
+    b = ds.bounds
+    print(json.dumps({
+        "width": ds.width, "height": ds.height, "epsg": ds.crs.to_epsg(),
+        "bounds": [b.left, b.bottom, b.right, b.top], "transform": list(ds.transform)[:6],
+        "nodata": ds.nodata, "dtype": ds.dtypes[0], "values": ds.read(1).tolist(),
+    }))
+"#;
+    let gdal = Command::new(&python)
+        .args(["-c", script])
+        .arg(&tif)
+        .output()
+        .unwrap();
+    assert!(
+        gdal.status.success(),
+        "{}",
+        String::from_utf8_lossy(&gdal.stderr)
+    );
+    let ds: serde_json::Value = serde_json::from_slice(&gdal.stdout).unwrap();
+    assert_eq!(
+        (ds["width"].as_u64(), ds["height"].as_u64()),
+        (Some(cols as u64), Some(rows as u64))
+    );
+    assert_eq!(ds["epsg"], 4326);
+    assert_eq!(
+        (ds["dtype"].as_str(), ds["nodata"].as_f64()),
+        (Some("float32"), Some(-1.0))
+    );
+    let got: Vec<f64> = ds["bounds"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    for (g, want) in got.iter().zip(&bounds) {
+        assert!(
+            (g - want).abs() < 1e-7,
+            "rasterio bounds {got:?}, engine {bounds:?}"
+        );
+    }
+    let t: Vec<f64> = ds["transform"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let (west, south, east, north) = (bounds[0], bounds[1], bounds[2], bounds[3]);
+    let want = [
+        (east - west) / cols as f64,
+        0.0,
+        west,
+        0.0,
+        -(north - south) / rows as f64,
+        north,
+    ];
+    for (g, w) in t.iter().zip(want) {
+        assert!((g - w).abs() < 1e-9, "transform {t:?}, expected {want:?}");
+    }
+    let values: Vec<Vec<f64>> = serde_json::from_value(ds["values"].clone()).unwrap();
+    let flat: Vec<f64> = values.concat();
+    let of_class = |keep: fn(f64) -> bool| flat.iter().filter(|&&v| keep(v)).count();
+    // Score bars 0.5 and 0.25 (LocalizabilityParams' defaults); -1 where no imagery.
+    assert_eq!(of_class(|v| v >= 0.5), counts[0], "good");
+    assert_eq!(of_class(|v| (0.25..0.5).contains(&v)), counts[1], "fair");
+    assert_eq!(of_class(|v| (0.0..0.25).contains(&v)), counts[2], "poor");
+    assert_eq!(of_class(|v| v == -1.0), counts[3], "no imagery");
+
+    // The GeoJSON: one counter-clockwise lon/lat square per poor cell, on the GeoTIFF's pixel.
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&geojson).unwrap()).unwrap();
+    assert_eq!(v["type"], "FeatureCollection");
+    let features = v["features"].as_array().unwrap();
+    assert_eq!(features.len(), counts[2]);
+    assert!(!features.is_empty(), "the sample map has water and fields");
+    for f in features {
+        let p = &f["properties"];
+        assert_eq!(p["class"], "poor");
+        let (col, row) = (
+            p["col"].as_u64().unwrap() as usize,
+            p["row"].as_u64().unwrap() as usize,
+        );
+        assert!(
+            (values[row][col] - p["score"].as_f64().unwrap()).abs() < 1e-4,
+            "{f}"
+        );
+        let ring: Vec<(f64, f64)> = f["geometry"]["coordinates"][0]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|q| (q[0].as_f64().unwrap(), q[1].as_f64().unwrap()))
+            .collect();
+        assert_eq!((ring.len(), ring.first()), (5, ring.last()));
+        for &(lon, lat) in &ring {
+            assert!(
+                (west - 1e-9..=east + 1e-9).contains(&lon)
+                    && (south - 1e-9..=north + 1e-9).contains(&lat),
+                "lon, lat {lon}, {lat} outside {bounds:?}"
+            );
+        }
+        let area: f64 = ring
+            .windows(2)
+            .map(|w| w[0].0 * w[1].1 - w[1].0 * w[0].1)
+            .sum();
+        assert!(area > 0.0, "counter-clockwise: {f}");
+        // The cell's west edge is its column's in the GeoTIFF.
+        assert!((ring[0].0 - (west + col as f64 * want[0])).abs() < 1e-9);
+    }
+}

@@ -16,6 +16,7 @@ use wildfix_edge::demo::{self, DemoOptions};
 use wildfix_edge::ServiceError;
 use wildfix_engine::batch::{self, BatchOptions};
 use wildfix_engine::engine::{self, EngineConfig, ExtractorKind, MatcherKind, MethodKind};
+use wildfix_engine::localizability;
 use wildfix_engine::map::Map;
 use wildfix_engine::map_index::IndexParams;
 use wildfix_engine::EngineError;
@@ -60,7 +61,9 @@ pub struct BuildMapArgs {
     /// WildNav `map.csv`.
     #[arg(long)]
     map: PathBuf,
-    /// Cache file to write.
+    /// Cache file to write; the localizability layer is written beside it, with the same
+    /// stem: `<stem>.localizability.tif` (a GeoTIFF of each cell's score) and
+    /// `<stem>.low-confidence.geojson` (the poor cells).
     #[arg(long)]
     out: PathBuf,
     #[command(flatten)]
@@ -71,7 +74,7 @@ pub struct BuildMapArgs {
 }
 
 impl BuildMapArgs {
-    /// Extracts the map's features and writes the cache.
+    /// Extracts the map's features and writes the cache and the localizability layer.
     pub fn run(self) -> Result<(), ServiceError> {
         let extractor = engine::extractor(self.extractor)?;
         let pb = progress::map_features();
@@ -95,6 +98,20 @@ impl BuildMapArgs {
             levels.join(", "),
             index.map.tiles.len()
         );
+        let layer = &index.localizability;
+        let (tif, geojson) = (
+            self.out.with_extension("localizability.tif"),
+            self.out.with_extension("low-confidence.geojson"),
+        );
+        localizability::files::save(layer, &tif, &geojson)?;
+        println!("localizability: {layer}");
+        if let Some(e) = layer.grid.extent() {
+            println!(
+                "localizability grid: west {:.10} south {:.10} east {:.10} north {:.10}",
+                e.west, e.south, e.east, e.north
+            );
+        }
+        println!("wrote {} and {}", tif.display(), geojson.display());
         Ok(())
     }
 }
