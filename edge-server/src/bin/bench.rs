@@ -2,7 +2,8 @@
 //! position prior, map-cache load time, peak memory, and the same photos in WildNav's
 //! exhaustive per-tile mode (tile features recomputed for every photo) for the speed ratio.
 //! On the hard set (`--set hard`), recall per condition (tilt, unreported field of view,
-//! altitude error, haze, cloud, season, canopy parallax, altitude band).
+//! altitude error, haze, cloud, season, canopy parallax, altitude band). On both, the photos
+//! by the localizability class of the map cell under their true position.
 //!
 //! `cargo run --release -p edge-server --bin bench -- --map ../shared/data/wildnav/map/map.csv`
 
@@ -14,6 +15,7 @@ use wildfix_dataset::summary::{percentile, sorted};
 use wildfix_dataset::{read_photo_metadata, PhotoMeta, ResultRow, Summary};
 use wildfix_engine::batch::{self, BatchOptions, Localized};
 use wildfix_engine::engine::{self, EngineConfig, MatcherKind, MethodKind};
+use wildfix_engine::localizability::{CellClass, Coverage, Localizability};
 use wildfix_engine::localizer::{Localizer, LocalizerParams, PhotoRequest};
 use wildfix_engine::map::Map;
 use wildfix_engine::map_index::{IndexParams, MapIndex};
@@ -356,6 +358,85 @@ fn condition_table(title: &str, sims: &[SimPhoto], rows: &[Localized]) {
     }
 }
 
+/// The photos by the localizability class of the cell under their true position: photos,
+/// localizable ones fixed within 50 m, their share, the median error and error estimate of
+/// the fixes, wrong fixes; then the correlation of the cell's score with being fixed.
+fn localizability_table(
+    title: &str,
+    layer: &Localizability,
+    sims: &[SimPhoto],
+    rows: &[Localized],
+) {
+    println!("\n## {title}: by the localizability of the cell under the true position");
+    println!("| cell class | photos | localizable | fixed < 50 m | fix rate % | median error m | median estimate m | wrong fixes |");
+    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
+    let num = |v: Option<f64>, decimals: usize| {
+        v.map_or_else(|| "n/a".to_owned(), |x| format!("{x:.decimals$}"))
+    };
+    for class in CellClass::ALL {
+        let picked: Vec<(&SimPhoto, ResultRow)> = sims
+            .iter()
+            .zip(rows)
+            .filter(|(s, _)| layer.class_at(s.position) == class)
+            .map(|(s, r)| (s, r.to_row()))
+            .collect();
+        if picked.is_empty() {
+            continue;
+        }
+        let every: Vec<ResultRow> = picked.iter().map(|(_, r)| r.clone()).collect();
+        let judged: Vec<ResultRow> = picked
+            .iter()
+            .filter(|(s, _)| s.localizable)
+            .map(|(_, r)| r.clone())
+            .collect();
+        let (every_s, judged_s) = (Summary::from_rows(&every), Summary::from_rows(&judged));
+        let estimate = percentile(
+            &sorted(
+                every
+                    .iter()
+                    .filter_map(|r| r.fix())
+                    .map(|f| f.error_estimate.0),
+            ),
+            50.0,
+        );
+        println!(
+            "| {class} | {} | {} | {} | {} | {} | {} | {} |",
+            every.len(),
+            judged.len(),
+            judged_s.localized,
+            num(judged_s.localized_pct, 0),
+            num(every_s.median_m, 2),
+            num(estimate, 2),
+            every_s.wrong_fixes,
+        );
+    }
+    // Point-biserial correlation (Pearson's r with a 0/1 variable) of the score with a fix
+    // within 50 m, over the localizable photos in rated cells.
+    let pairs: Vec<(f64, f64)> = sims
+        .iter()
+        .zip(rows)
+        .filter(|(s, _)| s.localizable)
+        .filter_map(|(s, r)| {
+            let cell = layer
+                .at(s.position)
+                .filter(|c| c.class != CellClass::NoImagery)?;
+            let fixed = r.to_row().error_m().is_some_and(|e| e < 50.0);
+            Some((f64::from(cell.score), f64::from(u8::from(fixed))))
+        })
+        .collect();
+    let n = pairs.len() as f64;
+    let mean = |f: fn(&(f64, f64)) -> f64| pairs.iter().map(f).sum::<f64>() / n;
+    let (mx, my) = (mean(|p| p.0), mean(|p| p.1));
+    let cov: f64 = pairs.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum();
+    let var =
+        |f: fn(&(f64, f64)) -> f64, m: f64| pairs.iter().map(|p| (f(p) - m).powi(2)).sum::<f64>();
+    let r = cov / (var(|p| p.0, mx) * var(|p| p.1, my)).sqrt();
+    println!(
+        "\nr(cell score, fixed < 50 m) = {r:.2} over {} localizable photos in rated cells",
+        pairs.len()
+    );
+}
+
 /// WildNav's Algorithm 1 cost model: for each photo, extract every tile's features afresh,
 /// match against each tile alone, keep the tile with the most inliers.
 fn exhaustive(
@@ -430,10 +511,23 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .join(", ")
     );
     println!("build-map {build_s:.2} s; cache {cache_mib:.1} MiB loads in {load_ms:.0} ms (ONNX session creation included)");
+    // The rating again on its own, to time it (build-map did it once already).
+    let layer = &index.localizability;
+    let t = Instant::now();
+    Localizability::rate(
+        &index.levels,
+        index.params.keypoints_per_mpx,
+        &Coverage::of_layer(layer),
+        &layer.params,
+    )?;
+    println!(
+        "localizability: {layer}; rated in {:.0} ms",
+        ms(t.elapsed())
+    );
 
     let map = Map::from_csv(&args.map)?;
     for &preset in args.set.presets() {
-        run_set(&args, preset, &map, &localizer, &cache)?;
+        run_set(&args, preset, &map, &localizer, &cache, layer)?;
     }
     if let Some(mib) = peak_rss_mib() {
         println!("\npeak resident memory {mib:.0} MiB");
@@ -450,6 +544,7 @@ fn run_set(
     map: &Map,
     localizer: &Localizer,
     cache: &Path,
+    layer: &Localizability,
 ) -> Result<(), Box<dyn std::error::Error>> {
     let dir = std::env::temp_dir().join(format!(
         "wildfix-bench-sim-{}-{}",
@@ -473,6 +568,7 @@ fn run_set(
     if conditions {
         condition_table(&format!("{preset}: no prior"), &sims, &global);
     }
+    localizability_table(&format!("{preset}: no prior"), layer, &sims, &global);
 
     // A tracker-like prior: centred 20 m off the truth with the given radius.
     let mut with_prior = Vec::new();
@@ -499,6 +595,7 @@ fn run_set(
     if conditions {
         condition_table(&title, &sims, &with_prior);
     }
+    localizability_table(&title, layer, &sims, &with_prior);
 
     if args.methods > 0 {
         let first = &metas[..args.methods.min(metas.len())];
