@@ -9,6 +9,8 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use wildfix_engine::localizability::LocalizabilityParams;
+
 /// The next datagram on `socket` as text, waiting at most `patience`.
 fn next_state(socket: &UnixDatagram, patience: Duration) -> String {
     socket.set_read_timeout(Some(patience)).unwrap();
@@ -265,12 +267,14 @@ with rasterio.open(sys.argv[1]) as ds:
     }
     let values: Vec<Vec<f64>> = serde_json::from_value(ds["values"].clone()).unwrap();
     let flat: Vec<f64> = values.concat();
-    let of_class = |keep: fn(f64) -> bool| flat.iter().filter(|&&v| keep(v)).count();
-    // Score bars 0.5 and 0.25 (LocalizabilityParams' defaults); -1 where no imagery.
-    assert_eq!(of_class(|v| v >= 0.5), counts[0], "good");
-    assert_eq!(of_class(|v| (0.25..0.5).contains(&v)), counts[1], "fair");
-    assert_eq!(of_class(|v| (0.0..0.25).contains(&v)), counts[2], "poor");
-    assert_eq!(of_class(|v| v == -1.0), counts[3], "no imagery");
+    // The classes' score bars (build-map rates with the defaults); -1 where no imagery.
+    let bars = LocalizabilityParams::default();
+    let (good, fair) = (f64::from(bars.good_score), f64::from(bars.fair_score));
+    let of_class = |keep: &dyn Fn(f64) -> bool| flat.iter().filter(|&&v| keep(v)).count();
+    assert_eq!(of_class(&|v| v >= good), counts[0], "good");
+    assert_eq!(of_class(&|v| (fair..good).contains(&v)), counts[1], "fair");
+    assert_eq!(of_class(&|v| (0.0..fair).contains(&v)), counts[2], "poor");
+    assert_eq!(of_class(&|v| v == -1.0), counts[3], "no imagery");
 
     // The GeoJSON: one counter-clockwise lon/lat square per poor cell, on the GeoTIFF's pixel.
     let v: serde_json::Value =

@@ -14,9 +14,12 @@
 //!   Such a far keypoint would win the matcher's mutual-nearest test against the true one:
 //!   repeated patterns (crop rows, a forest seen again elsewhere) fail it.
 //!
-//! The score is texture x distinctiveness (a photo needs keypoints that are there *and*
-//! that point to one place), classed [`CellClass::Good`] / `Fair` / `Poor`. Cells (almost)
-//! without imagery are [`CellClass::NoImagery`], not poor: there is nothing to rate.
+//! A cell's own rating is texture x distinctiveness (a photo needs keypoints that are there
+//! *and* that point to one place). A photo sees its footprint, not the cell under it, so a
+//! cell's score is the mean own rating of the cells with imagery around it
+//! ([`LocalizabilityParams::footprint_m`]), classed [`CellClass::Good`] / `Fair` / `Poor`.
+//! Cells (almost) without imagery are [`CellClass::NoImagery`], not poor: there is nothing
+//! to rate.
 //!
 //! Cost: each cell's strongest keypoints (at most `queries_per_cell`) against a fixed random
 //! sample of the level's keypoints (at most `far_sample`), by blocks of one matrix product
@@ -71,6 +74,11 @@ pub struct LocalizabilityParams {
     pub reference_score: f32,
     /// A cell with less of its area on imagery than this share has no imagery to rate.
     pub min_covered: f32,
+    /// Side of the square of cells around a cell whose own ratings are averaged into its
+    /// score (rounded to an odd number of cells). 150 m: what a photo 100 m above ground
+    /// with an 80 deg lens sees (170 x 125 m). On the full WildNav map's hard set this
+    /// predicted the photos that fail better than the cell alone (AUC 0.73 against 0.63).
+    pub footprint_m: f64,
     /// Score from which a cell is good ...
     pub good_score: f32,
     /// ... and fair; below it poor.
@@ -88,10 +96,11 @@ impl Default for LocalizabilityParams {
             max_far_similarity: 0.8,
             reference_score: 0.05,
             min_covered: 0.25,
-            // Good: most of the texture and distinctiveness a cell can have (a textured
-            // cell's distinctiveness is typically 0.6-1); poor: under a quarter of it.
-            good_score: 0.5,
-            fair_score: 0.25,
+            footprint_m: 150.0,
+            // On the full WildNav map a quarter of the cells score below 0.4 and half above
+            // 0.6 (a textured cell's distinctiveness is typically 0.6-1).
+            good_score: 0.6,
+            fair_score: 0.4,
         }
     }
 }
@@ -135,6 +144,12 @@ impl LocalizabilityParams {
             return bad(format!(
                 "least covered share {} outside (0, 1]",
                 self.min_covered
+            ));
+        }
+        if !(self.footprint_m >= self.cell_m && self.footprint_m <= 1000.0) {
+            return bad(format!(
+                "footprint of {} m must be at least the cell ({} m) and at most 1 km",
+                self.footprint_m, self.cell_m
             ));
         }
         if !(0.0 <= self.fair_score && self.fair_score < self.good_score && self.good_score <= 1.0)
@@ -189,11 +204,12 @@ pub struct Cell {
     pub covered: f32,
     /// Keypoints of the rated level in the cell.
     pub keypoints: u32,
-    /// 0..=1, see the module documentation.
+    /// The cell's own texture, 0..=1 (see the module documentation).
     pub texture: f32,
-    /// 0..=1, see the module documentation.
+    /// The cell's own distinctiveness, 0..=1.
     pub distinctiveness: f32,
-    /// texture x distinctiveness; 0 without imagery.
+    /// The mean texture x distinctiveness of the cells with imagery in the footprint around
+    /// this one; 0 without imagery.
     pub score: f32,
     /// The class of the score.
     pub class: CellClass,
@@ -247,6 +263,23 @@ impl CellGrid {
         );
         (c >= 0.0 && r >= 0.0 && c < f64::from(self.cols) && r < f64::from(self.rows))
             .then(|| r as usize * self.cols as usize + c as usize)
+    }
+
+    /// The mean of the `Some` values of `values` (one per cell) within `reach` cells of cell
+    /// `i` in each direction (`i` itself must have one).
+    fn mean_around(&self, values: &[Option<f32>], i: usize, reach: usize) -> f32 {
+        let (cols, rows) = (self.cols as usize, self.rows as usize);
+        let (c, r) = (i % cols, i / cols);
+        let (mut sum, mut n) = (0.0, 0);
+        for rr in r.saturating_sub(reach)..(r + reach + 1).min(rows) {
+            for cc in c.saturating_sub(reach)..(c + reach + 1).min(cols) {
+                if let Some(v) = values[rr * cols + cc] {
+                    sum += v;
+                    n += 1;
+                }
+            }
+        }
+        sum / n as f32
     }
 
     /// The centre of cell `i` in pixels of the finest level.
@@ -430,7 +463,17 @@ impl Localizability {
                 .fold(0.0, |m, &i| m + f64::from(features.scores[i]));
             cell.texture = (mass / (f64::from(params.reference_score) * nominal)).min(1.0) as f32;
             cell.distinctiveness = d;
-            cell.score = cell.texture * d;
+        }
+        let own: Vec<Option<f32>> = cells
+            .iter()
+            .map(|c| (c.covered >= params.min_covered).then_some(c.texture * c.distinctiveness))
+            .collect();
+        let reach = ((params.footprint_m / grid.cell_size().0 - 1.0) / 2.0)
+            .round()
+            .max(0.0) as usize;
+        for &c in &rated {
+            let cell = &mut cells[c];
+            cell.score = grid.mean_around(&own, c, reach);
             cell.class = if cell.score >= params.good_score {
                 CellClass::Good
             } else if cell.score >= params.fair_score {
@@ -625,7 +668,7 @@ mod tests {
         map.georef(Metres(1.0))
     }
 
-    const DIM: usize = 32;
+    const DIM: usize = 64;
 
     fn unit(rng: &mut SmallRng) -> Vec<f32> {
         let d: Vec<f32> = (0..DIM).map(|_| rng.random::<f32>() - 0.5).collect();
@@ -644,29 +687,38 @@ mod tests {
         }
     }
 
-    /// A textured cell of random descriptors at (2, 2); a repeated pattern at (2, 10) whose
-    /// descriptors recur 650 m east at (15, 10); a hole over cells (10..=11, 15..=16);
-    /// everything else imagery without keypoints.
+    /// The cells within one cell of (`col`, `row`): a photo's footprint (150 m) around it.
+    fn block((col, row): (u32, u32)) -> impl Iterator<Item = (u32, u32)> {
+        (row - 1..=row + 1).flat_map(move |r| (col - 1..=col + 1).map(move |c| (c, r)))
+    }
+
+    /// Textured cells of random descriptors around (2, 2) and alone at (17, 3); a repeated
+    /// pattern around (2, 10) whose descriptors recur 650 m east around (15, 10); a hole
+    /// over cells (10..=11, 15..=16); everything else imagery without keypoints.
     fn layer() -> Localizability {
         let georef = georef();
         let mut rng = SmallRng::seed_from_u64(5);
         let mut f = Features::empty(DIM);
-        let distinct: Vec<Vec<f32>> = (0..20).map(|_| unit(&mut rng)).collect();
-        fill(&mut f, (2, 2), 0.2, &distinct);
-        let pattern: Vec<Vec<f32>> = (0..20).map(|_| unit(&mut rng)).collect();
-        fill(&mut f, (2, 10), 0.2, &pattern);
-        let again: Vec<Vec<f32>> = pattern
-            .iter()
-            .map(|d| {
-                let d: Vec<f32> = d
-                    .iter()
-                    .map(|x| x + 0.01 * (rng.random::<f32>() - 0.5))
-                    .collect();
-                let norm = d.iter().map(|x| x * x).sum::<f32>().sqrt();
-                d.iter().map(|x| x / norm).collect()
-            })
-            .collect();
-        fill(&mut f, (15, 10), 0.2, &again);
+        for cell in block((2, 2)).chain([(17, 3)]) {
+            let distinct: Vec<Vec<f32>> = (0..20).map(|_| unit(&mut rng)).collect();
+            fill(&mut f, cell, 0.2, &distinct);
+        }
+        for (here, there) in block((2, 10)).zip(block((15, 10))) {
+            let pattern: Vec<Vec<f32>> = (0..20).map(|_| unit(&mut rng)).collect();
+            fill(&mut f, here, 0.2, &pattern);
+            let again: Vec<Vec<f32>> = pattern
+                .iter()
+                .map(|d| {
+                    let d: Vec<f32> = d
+                        .iter()
+                        .map(|x| x + 0.01 * (rng.random::<f32>() - 0.5))
+                        .collect();
+                    let norm = d.iter().map(|x| x * x).sum::<f32>().sqrt();
+                    d.iter().map(|x| x / norm).collect()
+                })
+                .collect();
+            fill(&mut f, there, 0.2, &again);
+        }
         let mut mask = GrayImage::from_pixel(georef.width, georef.height, image::Luma([255]));
         for y in 750..850 {
             for x in 500..600 {
@@ -711,8 +763,21 @@ mod tests {
     fn distinctive_texture_is_good() {
         let c = cell(&layer(), 2, 2);
         assert_eq!(c.keypoints, 20);
-        assert_eq!((c.texture, c.distinctiveness), (1.0, 1.0));
+        assert_eq!((c.texture, c.distinctiveness, c.score), (1.0, 1.0, 1.0));
         assert_eq!(c.class, CellClass::Good, "{c:?}");
+    }
+
+    #[test]
+    fn a_photo_sees_its_footprint_not_its_cell() {
+        let layer = layer();
+        // Alone in a textureless field: a photo above it sees mostly the field.
+        let alone = cell(&layer, 17, 3);
+        assert_eq!((alone.texture, alone.distinctiveness), (1.0, 1.0));
+        assert!((alone.score - 1.0 / 9.0).abs() < 1e-6, "{alone:?}");
+        assert_eq!(alone.class, CellClass::Poor);
+        // Beside the textured block, a third of the footprint is textured.
+        let beside = cell(&layer, 4, 2);
+        assert!((beside.score - 1.0 / 3.0).abs() < 1e-6, "{beside:?}");
     }
 
     #[test]
@@ -741,11 +806,14 @@ mod tests {
             assert_eq!((c.covered, c.class), (0.0, CellClass::NoImagery));
         }
         assert_eq!(layer.count(CellClass::NoImagery), 4);
-        assert_eq!(layer.count(CellClass::Good), 1);
+        let total: usize = CellClass::ALL.iter().map(|&c| layer.count(c)).sum();
+        assert_eq!(total, 400);
+        // The block's centre and its four edge neighbours (6 of 9 textured cells around them).
+        assert_eq!(layer.count(CellClass::Good), 5);
         assert!(
             layer
                 .to_string()
-                .starts_with("20 x 20 cells of 50.0 m: 1 good, 0 fair, 395 poor, 4 no imagery"),
+                .starts_with("20 x 20 cells of 50.0 m: 5 good, "),
             "{layer}"
         );
     }
@@ -788,7 +856,11 @@ mod tests {
                 ..ok.clone()
             },
             LocalizabilityParams {
-                fair_score: 0.6,
+                fair_score: 0.7,
+                ..ok.clone()
+            },
+            LocalizabilityParams {
+                footprint_m: 20.0,
                 ..ok.clone()
             },
         ] {
