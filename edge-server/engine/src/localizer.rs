@@ -103,8 +103,9 @@ pub struct LocalizerParams {
     pub map_sigma_m: f64,
     /// Factors on the error estimate of a fix in a fair and in a poor cell of the map's
     /// localizability layer (a good cell's, or one without imagery, is unchanged): there
-    /// the inliers come from few or repeated keypoints, so a fix is off by more than its
-    /// residuals say more often (see `localizability`).
+    /// the inliers come from fewer or repeated keypoints, and the residuals understate the
+    /// tail. On the full map's hard sets (seeds 42 and 7, 133 fixes) the 90th-percentile
+    /// error in fair cells was 1.2x, in poor cells 2.0x that in good cells (docs/BENCHMARKS.md).
     pub cell_error_factors: (f64, f64),
     /// Below this many inliers the model is affine: a full homography's perspective terms
     /// would be fitted to noise.
@@ -152,7 +153,7 @@ impl Default for LocalizerParams {
             max_heading_error_deg: 75.0,
             attitude_sigma_deg: 0.5,
             map_sigma_m: 3.0,
-            cell_error_factors: (1.5, 3.0),
+            cell_error_factors: (1.25, 2.0),
             homography_min_inliers: 100,
             // A photo is normalised near its own resolution (a 640x480 one to 0.3-0.6 MP
             // depending on its heading), so this bounds XFeat's memory (roughly 150-250 B per
