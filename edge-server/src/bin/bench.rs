@@ -358,9 +358,14 @@ fn condition_table(title: &str, sims: &[SimPhoto], rows: &[Localized]) {
     }
 }
 
+/// Photos this low see about the footprint a cell's score averages (150 m), higher ones see
+/// beyond it.
+const LOW_AGL_M: f64 = 100.0;
+
 /// The photos by the localizability class of the cell under their true position: photos,
-/// localizable ones fixed within 50 m, their share, the median error and error estimate of
-/// the fixes, wrong fixes; then the correlation of the cell's score with being fixed.
+/// localizable ones fixed within 50 m (all, and those below [`LOW_AGL_M`]), the median error
+/// and error estimate of the fixes, wrong fixes; then the correlation of the cell's score
+/// with being fixed.
 fn localizability_table(
     title: &str,
     layer: &Localizability,
@@ -368,11 +373,13 @@ fn localizability_table(
     rows: &[Localized],
 ) {
     println!("\n## {title}: by the localizability of the cell under the true position");
-    println!("| cell class | photos | localizable | fixed < 50 m | fix rate % | median error m | median estimate m | wrong fixes |");
-    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
+    println!("| cell class | photos | localizable | fixed < 50 m | fix rate % | below {LOW_AGL_M} m AGL: fixed / localizable | median error m | median estimate m | wrong fixes |");
+    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
     let num = |v: Option<f64>, decimals: usize| {
         v.map_or_else(|| "n/a".to_owned(), |x| format!("{x:.decimals$}"))
     };
+    let fixed = |r: &ResultRow| r.error_m().is_some_and(|e| e < 50.0);
+    let low = |s: &SimPhoto| s.true_altitude.0 < LOW_AGL_M;
     for class in CellClass::ALL {
         let picked: Vec<(&SimPhoto, ResultRow)> = sims
             .iter()
@@ -384,12 +391,12 @@ fn localizability_table(
             continue;
         }
         let every: Vec<ResultRow> = picked.iter().map(|(_, r)| r.clone()).collect();
-        let judged: Vec<ResultRow> = picked
-            .iter()
-            .filter(|(s, _)| s.localizable)
-            .map(|(_, r)| r.clone())
-            .collect();
-        let (every_s, judged_s) = (Summary::from_rows(&every), Summary::from_rows(&judged));
+        let judged: Vec<&(&SimPhoto, ResultRow)> =
+            picked.iter().filter(|(s, _)| s.localizable).collect();
+        let localized = judged.iter().filter(|(_, r)| fixed(r)).count();
+        let low_judged: Vec<_> = judged.iter().filter(|(s, _)| low(s)).collect();
+        let low_localized = low_judged.iter().filter(|(_, r)| fixed(r)).count();
+        let summary = Summary::from_rows(&every);
         let estimate = percentile(
             &sorted(
                 every
@@ -399,41 +406,48 @@ fn localizability_table(
             ),
             50.0,
         );
+        let rate = (!judged.is_empty()).then(|| 100.0 * localized as f64 / judged.len() as f64);
         println!(
-            "| {class} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {class} | {} | {} | {localized} | {} | {low_localized} / {} | {} | {} | {} |",
             every.len(),
             judged.len(),
-            judged_s.localized,
-            num(judged_s.localized_pct, 0),
-            num(every_s.median_m, 2),
+            num(rate, 0),
+            low_judged.len(),
+            num(summary.median_m, 2),
             num(estimate, 2),
-            every_s.wrong_fixes,
+            summary.wrong_fixes,
         );
     }
     // Point-biserial correlation (Pearson's r with a 0/1 variable) of the score with a fix
     // within 50 m, over the localizable photos in rated cells.
-    let pairs: Vec<(f64, f64)> = sims
-        .iter()
-        .zip(rows)
-        .filter(|(s, _)| s.localizable)
-        .filter_map(|(s, r)| {
-            let cell = layer
-                .at(s.position)
-                .filter(|c| c.class != CellClass::NoImagery)?;
-            let fixed = r.to_row().error_m().is_some_and(|e| e < 50.0);
-            Some((f64::from(cell.score), f64::from(u8::from(fixed))))
-        })
-        .collect();
-    let n = pairs.len() as f64;
-    let mean = |f: fn(&(f64, f64)) -> f64| pairs.iter().map(f).sum::<f64>() / n;
-    let (mx, my) = (mean(|p| p.0), mean(|p| p.1));
-    let cov: f64 = pairs.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum();
-    let var =
-        |f: fn(&(f64, f64)) -> f64, m: f64| pairs.iter().map(|p| (f(p) - m).powi(2)).sum::<f64>();
-    let r = cov / (var(|p| p.0, mx) * var(|p| p.1, my)).sqrt();
+    let r = |keep: &dyn Fn(&SimPhoto) -> bool| {
+        let pairs: Vec<(f64, f64)> = sims
+            .iter()
+            .zip(rows)
+            .filter(|(s, _)| s.localizable && keep(s))
+            .filter_map(|(s, r)| {
+                let cell = layer
+                    .at(s.position)
+                    .filter(|c| c.class != CellClass::NoImagery)?;
+                Some((
+                    f64::from(cell.score),
+                    f64::from(u8::from(fixed(&r.to_row()))),
+                ))
+            })
+            .collect();
+        let n = pairs.len() as f64;
+        let (mx, my) = (
+            pairs.iter().map(|p| p.0).sum::<f64>() / n,
+            pairs.iter().map(|p| p.1).sum::<f64>() / n,
+        );
+        let cov: f64 = pairs.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum();
+        let vx: f64 = pairs.iter().map(|p| (p.0 - mx).powi(2)).sum();
+        let vy: f64 = pairs.iter().map(|p| (p.1 - my).powi(2)).sum();
+        (cov / (vx * vy).sqrt(), pairs.len())
+    };
+    let ((all, n_all), (below, n_low)) = (r(&|_| true), r(&low));
     println!(
-        "\nr(cell score, fixed < 50 m) = {r:.2} over {} localizable photos in rated cells",
-        pairs.len()
+        "\nr(cell score, fixed < 50 m) = {all:.2} over {n_all} localizable photos in rated cells, {below:.2} over the {n_low} below {LOW_AGL_M} m (NaN: all fixed)"
     );
 }
 
