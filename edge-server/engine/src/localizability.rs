@@ -76,8 +76,9 @@ pub struct LocalizabilityParams {
     pub min_covered: f32,
     /// Side of the square of cells around a cell whose own ratings are averaged into its
     /// score (rounded to an odd number of cells). 150 m: what a photo 100 m above ground
-    /// with an 80 deg lens sees (170 x 125 m). On the full WildNav map's hard set this
-    /// predicted the photos that fail better than the cell alone (AUC 0.73 against 0.63).
+    /// with an 80 deg lens sees (170 x 125 m). On the full WildNav map's hard set it
+    /// predicted the photos that fail better than the cell alone at one seed (AUC 0.73
+    /// against 0.63) and as well at another (0.57, 0.56): docs/BENCHMARKS.md.
     pub footprint_m: f64,
     /// Score from which a cell is good ...
     pub good_score: f32,
