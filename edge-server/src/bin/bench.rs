@@ -2,7 +2,8 @@
 //! position prior, map-cache load time, peak memory, and the same photos in WildNav's
 //! exhaustive per-tile mode (tile features recomputed for every photo) for the speed ratio.
 //! On the hard set (`--set hard`), recall per condition (tilt, unreported field of view,
-//! altitude error, haze, cloud, season, canopy parallax, altitude band).
+//! altitude error, haze, cloud, season, canopy parallax, altitude band). On both, the photos
+//! by the localizability class of the map cell under their true position.
 //!
 //! `cargo run --release -p edge-server --bin bench -- --map ../shared/data/wildnav/map/map.csv`
 
@@ -14,6 +15,7 @@ use wildfix_dataset::summary::{percentile, sorted};
 use wildfix_dataset::{read_photo_metadata, PhotoMeta, ResultRow, Summary};
 use wildfix_engine::batch::{self, BatchOptions, Localized};
 use wildfix_engine::engine::{self, EngineConfig, MatcherKind, MethodKind};
+use wildfix_engine::localizability::{CellClass, Coverage, Localizability};
 use wildfix_engine::localizer::{Localizer, LocalizerParams, PhotoRequest};
 use wildfix_engine::map::{Map, MapSpec, Source, TileSet};
 use wildfix_engine::map_index::{IndexParams, MapIndex};
@@ -356,6 +358,99 @@ fn condition_table(title: &str, sims: &[SimPhoto], rows: &[Localized]) {
     }
 }
 
+/// Photos this low see about the footprint a cell's score averages (150 m), higher ones see
+/// beyond it.
+const LOW_AGL_M: f64 = 100.0;
+
+/// The photos by the localizability class of the cell under their true position: photos,
+/// localizable ones fixed within 50 m (all, and those below [`LOW_AGL_M`]), the median error
+/// and error estimate of the fixes, wrong fixes; then the correlation of the cell's score
+/// with being fixed.
+fn localizability_table(
+    title: &str,
+    layer: &Localizability,
+    sims: &[SimPhoto],
+    rows: &[Localized],
+) {
+    println!("\n## {title}: by the localizability of the cell under the true position");
+    println!("| cell class | photos | localizable | fixed < 50 m | fix rate % | below {LOW_AGL_M} m AGL: fixed / localizable | median error m | median estimate m | wrong fixes |");
+    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
+    let num = |v: Option<f64>, decimals: usize| {
+        v.map_or_else(|| "n/a".to_owned(), |x| format!("{x:.decimals$}"))
+    };
+    let fixed = |r: &ResultRow| r.error_m().is_some_and(|e| e < 50.0);
+    let low = |s: &SimPhoto| s.true_altitude.0 < LOW_AGL_M;
+    for class in CellClass::ALL {
+        let picked: Vec<(&SimPhoto, ResultRow)> = sims
+            .iter()
+            .zip(rows)
+            .filter(|(s, _)| layer.class_at(s.position) == class)
+            .map(|(s, r)| (s, r.to_row()))
+            .collect();
+        if picked.is_empty() {
+            continue;
+        }
+        let every: Vec<ResultRow> = picked.iter().map(|(_, r)| r.clone()).collect();
+        let judged: Vec<&(&SimPhoto, ResultRow)> =
+            picked.iter().filter(|(s, _)| s.localizable).collect();
+        let localized = judged.iter().filter(|(_, r)| fixed(r)).count();
+        let low_judged: Vec<_> = judged.iter().filter(|(s, _)| low(s)).collect();
+        let low_localized = low_judged.iter().filter(|(_, r)| fixed(r)).count();
+        let summary = Summary::from_rows(&every);
+        let estimate = percentile(
+            &sorted(
+                every
+                    .iter()
+                    .filter_map(|r| r.fix())
+                    .map(|f| f.error_estimate.0),
+            ),
+            50.0,
+        );
+        let rate = (!judged.is_empty()).then(|| 100.0 * localized as f64 / judged.len() as f64);
+        println!(
+            "| {class} | {} | {} | {localized} | {} | {low_localized} / {} | {} | {} | {} |",
+            every.len(),
+            judged.len(),
+            num(rate, 0),
+            low_judged.len(),
+            num(summary.median_m, 2),
+            num(estimate, 2),
+            summary.wrong_fixes,
+        );
+    }
+    // Point-biserial correlation (Pearson's r with a 0/1 variable) of the score with a fix
+    // within 50 m, over the localizable photos in rated cells.
+    let r = |keep: &dyn Fn(&SimPhoto) -> bool| {
+        let pairs: Vec<(f64, f64)> = sims
+            .iter()
+            .zip(rows)
+            .filter(|(s, _)| s.localizable && keep(s))
+            .filter_map(|(s, r)| {
+                let cell = layer
+                    .at(s.position)
+                    .filter(|c| c.class != CellClass::NoImagery)?;
+                Some((
+                    f64::from(cell.score),
+                    f64::from(u8::from(fixed(&r.to_row()))),
+                ))
+            })
+            .collect();
+        let n = pairs.len() as f64;
+        let (mx, my) = (
+            pairs.iter().map(|p| p.0).sum::<f64>() / n,
+            pairs.iter().map(|p| p.1).sum::<f64>() / n,
+        );
+        let cov: f64 = pairs.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum();
+        let vx: f64 = pairs.iter().map(|p| (p.0 - mx).powi(2)).sum();
+        let vy: f64 = pairs.iter().map(|p| (p.1 - my).powi(2)).sum();
+        (cov / (vx * vy).sqrt(), pairs.len())
+    };
+    let ((all, n_all), (below, n_low)) = (r(&|_| true), r(&low));
+    println!(
+        "\nr(cell score, fixed < 50 m) = {all:.2} over {n_all} localizable photos in rated cells, {below:.2} over the {n_low} below {LOW_AGL_M} m (NaN: all fixed)"
+    );
+}
+
 /// WildNav's Algorithm 1 cost model: for each photo, extract every tile's features afresh,
 /// match against each tile alone, keep the tile with the most inliers.
 fn exhaustive(
@@ -435,10 +530,23 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .join(", ")
     );
     println!("build-map {build_s:.2} s; cache {cache_mib:.1} MiB loads in {load_ms:.0} ms (ONNX session creation included)");
+    // The rating again on its own, to time it (build-map did it once already).
+    let layer = &index.localizability;
+    let t = Instant::now();
+    Localizability::rate(
+        &index.levels,
+        index.params.keypoints_per_mpx,
+        &Coverage::of_layer(layer),
+        &layer.params,
+    )?;
+    println!(
+        "localizability: {layer}; rated in {:.0} ms",
+        ms(t.elapsed())
+    );
 
     let map = Map::from_csv(&args.map)?;
     for &preset in args.set.presets() {
-        run_set(&args, preset, &map, &localizer, &cache)?;
+        run_set(&args, preset, &map, &localizer, &cache, layer)?;
     }
     if let Some(mib) = peak_rss_mib() {
         println!("\npeak resident memory {mib:.0} MiB");
@@ -455,6 +563,7 @@ fn run_set(
     map: &Map,
     localizer: &Localizer,
     cache: &Path,
+    layer: &Localizability,
 ) -> Result<(), Box<dyn std::error::Error>> {
     let dir = std::env::temp_dir().join(format!(
         "wildfix-bench-sim-{}-{}",
@@ -478,6 +587,7 @@ fn run_set(
     if conditions {
         condition_table(&format!("{preset}: no prior"), &sims, &global);
     }
+    localizability_table(&format!("{preset}: no prior"), layer, &sims, &global);
 
     // A tracker-like prior: centred 20 m off the truth with the given radius.
     let mut with_prior = Vec::new();
@@ -504,6 +614,7 @@ fn run_set(
     if conditions {
         condition_table(&title, &sims, &with_prior);
     }
+    localizability_table(&title, layer, &sims, &with_prior);
 
     if args.methods > 0 {
         let first = &metas[..args.methods.min(metas.len())];
