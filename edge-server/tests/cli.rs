@@ -317,3 +317,74 @@ with rasterio.open(sys.argv[1]) as ds:
         assert!((ring[0].0 - (west + col as f64 * want[0])).abs() < 1e-9);
     }
 }
+
+/// Map and terrain options users get wrong fail before any work, with a message naming the
+/// option.
+#[test]
+fn wrong_map_and_terrain_options_are_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let map = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/sample/map/map.csv");
+    let photos =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/sample/real/photo_metadata.csv");
+    let out = dir.path().join("x");
+    let run = |args: &[&std::ffi::OsStr]| {
+        let o = Command::new(env!("CARGO_BIN_EXE_edge-server"))
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(!o.status.success(), "{args:?} succeeded");
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let os = |s: &'static str| std::ffi::OsStr::new(s);
+    let err = run(&[
+        os("build-map"),
+        os("--map"),
+        map.as_os_str(),
+        os("--bbox"),
+        os("22.5,60.4,22.4"),
+        os("--out"),
+        out.as_os_str(),
+    ]);
+    assert!(err.contains("--bbox is WEST,SOUTH,EAST,NORTH"), "{err}");
+    let err = run(&[
+        os("build-map"),
+        os("--map"),
+        dir.path().join("ortho.jp2").as_os_str(),
+        os("--out"),
+        out.as_os_str(),
+    ]);
+    assert!(err.contains("not a map source"), "{err}");
+    let localize = |extra: &[&std::ffi::OsStr]| {
+        let mut args = vec![
+            os("localize"),
+            os("--map"),
+            map.as_os_str(),
+            os("--photos"),
+            photos.as_os_str(),
+            os("--out"),
+            out.as_os_str(),
+        ];
+        args.extend_from_slice(extra);
+        run(&args)
+    };
+    let err = localize(&[os("--altitude-ref"), os("takeoff")]);
+    assert!(err.contains("needs a terrain model (--dem)"), "{err}");
+    let hgt = dir.path().join("N60E022.hgt");
+    std::fs::write(&hgt, vec![0u8; 1201 * 1201 * 2]).unwrap();
+    let err = localize(&[
+        os("--dem"),
+        hgt.as_os_str(),
+        os("--altitude-ref"),
+        os("takeoff"),
+    ]);
+    assert!(err.contains("need the take-off height"), "{err}");
+    let err = localize(&[
+        os("--dem"),
+        hgt.as_os_str(),
+        os("--altitude-ref"),
+        os("takeoff"),
+        os("--takeoff"),
+        os("10.0,10.0"),
+    ]);
+    assert!(err.contains("off the terrain model"), "{err}");
+}

@@ -241,6 +241,8 @@ pub fn build(
     config: &EngineConfig,
     progress: impl FnMut(usize, usize),
 ) -> Result<Localizer, EngineError> {
+    // Before the index: a wrong terrain option fails at once.
+    let terrain = config.terrain.as_ref().map(TerrainConfig::load).transpose()?;
     let extractor = extractor(config.extractor)?;
     let index = if is_cache(&config.map) {
         MapIndex::load(&config.map.paths[0], extractor.model_id())?
@@ -273,8 +275,8 @@ pub fn build(
         }
     };
     let localizer = Localizer::new(index, method, params);
-    Ok(match &config.terrain {
-        Some(t) => localizer.with_terrain(t.load()?),
+    Ok(match terrain {
+        Some(t) => localizer.with_terrain(t),
         None => localizer,
     })
 }
