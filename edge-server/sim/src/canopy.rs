@@ -170,6 +170,7 @@ mod tests {
     use wildfix_geo::{Attitude, LatLon, Metres};
 
     use super::*;
+    use crate::ground::{Eye, Ground};
     use crate::render::render_view;
     use crate::test_support::{forest_map, heading};
 
@@ -231,10 +232,10 @@ mod tests {
             render_view(
                 &mosaic,
                 c,
+                &Ground::Flat,
                 &camera,
                 &Attitude::nadir(heading(0.0)),
-                Metres(60.0),
-                pos,
+                &Eye::flat(pos, Metres(60.0)),
             )
         };
         let (flat, trees) = (view(None), view(Some(&canopy)));

@@ -1,8 +1,11 @@
 //! What to simulate: [`SimConfig`], its defaults and the range check of every field.
 
+use std::path::PathBuf;
+
 use serde::{Deserialize, Serialize};
 use wildfix_engine::camera::Camera;
 use wildfix_engine::EngineError;
+use wildfix_geo::LatLon;
 
 /// What to simulate. Every field has a default ([`SimConfig::default`]), so a partial
 /// serialized config is enough. Symmetric ranges ("up to x") are drawn uniformly in `[-x, x]`.
@@ -94,6 +97,26 @@ pub struct SimConfig {
     /// point is seen displaced away from the nadir by its height over the altitude times its
     /// distance (relief displacement), as in a real photo.
     pub canopy_height_m: f64,
+    /// Terrain under the flight; `None` (the default): flat ground, the altitudes above it.
+    /// With terrain the altitudes (`altitude_m`, `altitude_range_m`) are above the take-off
+    /// point, the photos are rendered over the terrain's surface, the `Altitude` column is
+    /// above take-off (as a DJI drone reports it) and `True_AGL` holds the height above the
+    /// ground under the drone.
+    pub terrain: Option<SimTerrain>,
+}
+
+/// The terrain of a simulated flight.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimTerrain {
+    /// SRTM `.hgt` or one-band GeoTIFF DEM in any EPSG CRS
+    /// ([`wildfix_engine::terrain::Dem`]); a relative path is relative to the working folder.
+    pub dem: PathBuf,
+    /// Where the drone took off: the altitudes are above the ground there. `None`: at the first
+    /// photo's ground point (the first row's `Latitude`/`Longitude`), which is what
+    /// `localize --takeoff` then needs.
+    #[serde(default)]
+    pub takeoff: Option<LatLon>,
 }
 
 /// A named set of photos: a [`SimConfig`] to start from.
@@ -200,6 +223,7 @@ impl Default for SimConfig {
             cloud: Condition::default(),
             season: Condition::default(),
             canopy_height_m: 0.0,
+            terrain: None,
         }
     }
 }

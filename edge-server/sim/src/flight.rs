@@ -1,14 +1,21 @@
 //! Flight planning: where each photo is taken from (independent random poses or one continuous
 //! track), with its true attitude and altitude and whether it counts as localizable.
+//!
+//! Over terrain the drone flies at its altitude above the take-off point (the configured one,
+//! or the first photo's ground point), so its height above the ground changes with the ground
+//! under it; positions where that height is below [`MIN_AGL_M`] (or the trees' reach) are not
+//! chosen, and footprints are those the rays cast on the terrain.
 
 use rand::rngs::SmallRng;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use wildfix_engine::camera::{Camera, PhotoPx};
 use wildfix_engine::map::Map;
+use wildfix_engine::terrain::Dem;
 use wildfix_engine::EngineError;
 use wildfix_geo::{Attitude, Degrees, EastNorth, Heading, LatLon, Metres};
 
+use crate::ground::{Eye, Ground, Relief};
 use crate::{round2, sym, SimConfig};
 
 /// An on-map photo is placed with its nadir on imagery and at least this share of its
@@ -23,13 +30,19 @@ const MAX_PLACEMENT_ATTEMPTS: usize = 50_000;
 /// Positions tried for a photo at a drawn altitude before taking the best one found: a high
 /// photo's footprint may not fit on the imagery anywhere.
 const BEST_EFFORT_ATTEMPTS: usize = 3_000;
+/// Lowest height above the terrain a drone is placed at, metres.
+const MIN_AGL_M: f64 = 10.0;
+/// The terrain is sampled this many flat footprint reaches (at the highest altitude) around
+/// the map: off-map positions and their footprints lie within it.
+const RELIEF_PAD_REACHES: f64 = 3.0;
 
 /// One planned photo: true pose and whether it counts as localizable.
 pub(crate) struct Shot {
-    /// Drone position relative to the map centre.
-    pub(crate) pos: EastNorth,
     pub(crate) attitude: Attitude,
+    /// Above the take-off point over terrain, else above the (flat) ground.
     pub(crate) altitude: Metres,
+    /// The camera: the point below it, the ground's height there and its height above it.
+    pub(crate) eye: Eye,
     /// True horizontal field of view, degrees.
     pub(crate) hfov_deg: f64,
     pub(crate) localizable: bool,
@@ -45,6 +58,12 @@ enum Want {
 /// Chooses drone positions on the local plane around the map centre.
 pub(crate) struct Planner<'a> {
     map: &'a Map,
+    /// Where the rays land.
+    ground: Ground,
+    /// Ground height of the configured take-off point above mean sea level.
+    takeoff_msl: Option<f64>,
+    /// Lowest height above the terrain a drone may fly at.
+    min_agl: f64,
     /// The camera at `hfov_deg`; each shot's has its own field of view.
     camera: Camera,
     min_localizable_share: f64,
@@ -78,20 +97,88 @@ impl<'a> Planner<'a> {
             ..camera
         };
         let (w, h) = (f64::from(camera.width), f64::from(camera.height));
-        let reach = [(0.0, 0.0), (w, 0.0), (0.0, h), (w, h)]
-            .into_iter()
-            .filter_map(|(x, y)| widest.pixel_to_ground(PhotoPx { x, y }, &tilted, high))
-            .map(|g| g.norm().0)
-            .fold(0.0, f64::max);
+        let reach = |high: Metres| {
+            [(0.0, 0.0), (w, 0.0), (0.0, h), (w, h)]
+                .into_iter()
+                .filter_map(|(x, y)| widest.pixel_to_ground(PhotoPx { x, y }, &tilted, high))
+                .map(|g| g.norm().0)
+                .fold(0.0, f64::max)
+        };
+        let mut reach_m = reach(high);
+        let (mut ground, mut takeoff_msl) = (Ground::Flat, None);
+        if let Some(terrain) = &cfg.terrain {
+            let dem = Dem::open(&terrain.dem)?;
+            let pad = RELIEF_PAD_REACHES * reach_m;
+            let (m_lat, m_lon) = origin.metres_per_degree();
+            let relief = Relief::sample(
+                &dem,
+                corner(south - pad / m_lat, west - pad / m_lon)?,
+                corner(north + pad / m_lat, east + pad / m_lon)?,
+            )?;
+            let (lowest, highest) = (relief.lowest(), relief.highest());
+            if let Some(at) = terrain.takeoff {
+                takeoff_msl = Some(dem.height(at).map(|m| m.0).ok_or_else(|| {
+                    EngineError::Invalid(format!(
+                        "the take-off point {:.6}, {:.6} is off the terrain model {}",
+                        at.lat_deg(),
+                        at.lon_deg(),
+                        terrain.dem.display()
+                    ))
+                })?);
+            }
+            // Over ground lower than the take-off the drone is higher above it.
+            reach_m = reach(Metres(high.0 + (highest - lowest)));
+            ground = Ground::Relief(relief);
+        }
         Ok(Self {
             map,
+            ground,
+            takeoff_msl,
+            min_agl: MIN_AGL_M.max(cfg.canopy_height_m / 0.6),
             camera,
             min_localizable_share: cfg.min_localizable_share,
             origin,
             south_west: origin.offset_to(corner(south, west)?),
             north_east: origin.offset_to(corner(north, east)?),
-            margin: 1.25 * reach,
+            margin: 1.25 * reach_m,
         })
+    }
+
+    /// Where the rays land.
+    pub(crate) fn ground(&self) -> &Ground {
+        &self.ground
+    }
+
+    /// The camera above `pos` at `altitude` (above the take-off, `takeoff_msl`; `None`: this
+    /// photo is taken above the take-off point); `None` off the globe, or over terrain where
+    /// the drone would be lower than `min_agl` above the ground, or where neither the ground
+    /// nor the take-off has a height. Ground without a height (a void in the model) is taken
+    /// at the take-off's height.
+    fn eye(&self, pos: EastNorth, altitude: Metres, takeoff_msl: Option<f64>) -> Option<Eye> {
+        let nadir = self.latlon(pos)?;
+        if matches!(self.ground, Ground::Flat) {
+            return Some(Eye::flat(nadir, altitude));
+        }
+        let (ground_msl, agl) = match (self.ground.height(nadir), takeoff_msl) {
+            (Some(g), Some(t)) => (g, t + altitude.0 - g),
+            (Some(g), None) => (g, altitude.0),
+            (None, Some(t)) => (t, altitude.0),
+            (None, None) => return None,
+        };
+        (agl >= self.min_agl).then(|| Eye {
+            nadir,
+            ground_msl,
+            agl: Metres(round2(agl)),
+        })
+    }
+
+    /// The take-off height once the first photo is placed: the configured one, or the ground
+    /// under the first photo (on flat ground there is none).
+    fn takeoff_after(&self, takeoff_msl: Option<f64>, first: &Eye) -> Option<f64> {
+        match self.ground {
+            Ground::Flat => None,
+            Ground::Relief(_) => takeoff_msl.or(Some(first.ground_msl)),
+        }
     }
 
     pub(crate) fn latlon(&self, p: EastNorth) -> Option<LatLon> {
@@ -107,16 +194,8 @@ impl<'a> Planner<'a> {
     }
 
     /// Whether the point below the drone is on imagery, and the covered share of the footprint.
-    fn coverage(
-        &self,
-        camera: &Camera,
-        pos: EastNorth,
-        attitude: &Attitude,
-        altitude: Metres,
-    ) -> (bool, f64) {
-        let Some(nadir) = self.latlon(pos) else {
-            return (false, 0.0);
-        };
+    fn coverage(&self, camera: &Camera, eye: &Eye, attitude: &Attitude) -> (bool, f64) {
+        let nadir = eye.nadir;
         let (cols, rows) = COVERAGE_GRID;
         let mut covered = 0;
         for r in 0..rows {
@@ -125,9 +204,10 @@ impl<'a> Planner<'a> {
                     x: (f64::from(c) + 0.5) / f64::from(cols) * f64::from(camera.width),
                     y: (f64::from(r) + 0.5) / f64::from(rows) * f64::from(camera.height),
                 };
-                let hit = camera
-                    .pixel_to_ground(px, attitude, altitude)
-                    .and_then(|g| nadir.moved_by(g).ok())
+                let hit = self
+                    .ground
+                    .hit(camera, px, attitude, eye)
+                    .and_then(|(g, _)| nadir.moved_by(g).ok())
                     .is_some_and(|p| self.map.covers(p));
                 covered += usize::from(hit);
             }
@@ -138,40 +218,37 @@ impl<'a> Planner<'a> {
         )
     }
 
-    fn is_localizable(
-        &self,
-        camera: &Camera,
-        pos: EastNorth,
-        attitude: &Attitude,
-        altitude: Metres,
-    ) -> bool {
-        let (nadir, share) = self.coverage(camera, pos, attitude, altitude);
+    fn is_localizable(&self, camera: &Camera, eye: &Eye, attitude: &Attitude) -> bool {
+        let (nadir, share) = self.coverage(camera, eye, attitude);
         nadir && share >= self.min_localizable_share
     }
 
-    /// A random position meeting `want`; `attitude_at` gives the attitude there, or `None` to
-    /// reject the position outright. With `best_effort`, an on-map photo that fits nowhere
-    /// within [`BEST_EFFORT_ATTEMPTS`] gets the position with its nadir on imagery and the
-    /// most of its footprint covered.
+    /// A random position meeting `want` at `altitude` (above `takeoff_msl` over terrain, see
+    /// [`Planner::eye`]); `attitude_at` gives the attitude there, or `None` to reject the
+    /// position outright. With `best_effort`, an on-map photo that fits nowhere within
+    /// [`BEST_EFFORT_ATTEMPTS`] gets the position with its nadir on imagery and the most of its
+    /// footprint covered.
+    #[allow(clippy::too_many_arguments)]
     fn place(
         &self,
         rng: &mut SmallRng,
         want: Want,
         camera: &Camera,
         altitude: Metres,
+        takeoff_msl: Option<f64>,
         best_effort: bool,
         mut attitude_at: impl FnMut(EastNorth) -> Option<Attitude>,
-    ) -> Result<(EastNorth, Attitude), EngineError> {
+    ) -> Result<(EastNorth, Attitude, Eye), EngineError> {
         let m = if want == Want::OffMap {
             self.margin
         } else {
             0.0
         };
-        let mut best: Option<(f64, EastNorth, Attitude)> = None;
+        let mut best: Option<(f64, EastNorth, Attitude, Eye)> = None;
         for attempt in 0..MAX_PLACEMENT_ATTEMPTS {
             if best_effort && attempt >= BEST_EFFORT_ATTEMPTS {
-                if let Some((_, pos, attitude)) = best {
-                    return Ok((pos, attitude));
+                if let Some((_, pos, attitude, eye)) = best {
+                    return Ok((pos, attitude, eye));
                 }
             }
             let pos = EastNorth {
@@ -185,21 +262,25 @@ impl<'a> Planner<'a> {
             let Some(attitude) = attitude_at(pos) else {
                 continue;
             };
-            let (nadir, share) = self.coverage(camera, pos, &attitude, altitude);
+            let Some(eye) = self.eye(pos, altitude, takeoff_msl) else {
+                continue;
+            };
+            let (nadir, share) = self.coverage(camera, &eye, &attitude);
             let ok = match want {
                 Want::OnMap => nadir && share >= MIN_COVERED_ON_MAP,
                 Want::OffMap => !nadir && share <= MAX_COVERED_OFF_MAP,
             };
             if ok {
-                return Ok((pos, attitude));
+                return Ok((pos, attitude, eye));
             }
             if want == Want::OnMap && nadir && best.as_ref().is_none_or(|b| share > b.0) {
-                best = Some((share, pos, attitude));
+                best = Some((share, pos, attitude, eye));
             }
         }
         Err(EngineError::Map(format!(
             "found no drone position with the point below it {} after {MAX_PLACEMENT_ATTEMPTS} tries; the map's \
-             imagery is too small or fragmented for the photo footprint (lower altitude_m or hfov_deg)",
+             imagery is too small or fragmented for the photo footprint (lower altitude_m or hfov_deg), or \
+             the terrain rises too close to the drone (raise altitude_m)",
             match want {
                 Want::OnMap => "on imagery and 70% of the footprint covered",
                 Want::OffMap => "off imagery and at most 20% of the footprint covered",
@@ -228,6 +309,7 @@ impl<'a> Planner<'a> {
         let off_count = (cfg.count as f64 * cfg.out_of_map_fraction).round() as usize;
         let mut off_map: Vec<bool> = (0..cfg.count).map(|i| i < off_count).collect();
         off_map.shuffle(&mut rng);
+        let mut takeoff_msl = self.takeoff_msl;
         off_map
             .into_iter()
             .map(|off| {
@@ -244,16 +326,22 @@ impl<'a> Planner<'a> {
                 let camera = self.camera(hfov_deg);
                 let want = if off { Want::OffMap } else { Want::OnMap };
                 let best_effort = cfg.altitude_range_m.is_some();
-                let (pos, attitude) =
-                    self.place(&mut rng, want, &camera, altitude, best_effort, |_| {
-                        Some(attitude)
-                    })?;
+                let (_, attitude, eye) = self.place(
+                    &mut rng,
+                    want,
+                    &camera,
+                    altitude,
+                    takeoff_msl,
+                    best_effort,
+                    |_| Some(attitude),
+                )?;
+                takeoff_msl = self.takeoff_after(takeoff_msl, &eye);
                 Ok(Shot {
-                    pos,
                     attitude,
                     altitude,
+                    eye,
                     hfov_deg,
-                    localizable: self.is_localizable(&camera, pos, &attitude, altitude),
+                    localizable: self.is_localizable(&camera, &eye, &attitude),
                 })
             })
             .collect()
@@ -267,22 +355,29 @@ impl<'a> Planner<'a> {
         // Legs longer than two steps: every leg gets at least one photo.
         let min_leg = 2.0 * step;
         let nominal = Metres(cfg.altitude_m);
+        let start_yaw = Heading::from_degrees(rng.random_range(0.0..360.0)).unwrap_or_default();
+        let (mut pos, _, start) = self.place(
+            &mut rng,
+            Want::OnMap,
+            &self.camera,
+            nominal,
+            self.takeoff_msl,
+            false,
+            |_| Some(Attitude::nadir(start_yaw)),
+        )?;
+        // The flight starts above its take-off point unless one is configured.
+        let takeoff_msl = self.takeoff_after(self.takeoff_msl, &start);
         let waypoint = |rng: &mut SmallRng, from: EastNorth| {
             let want = if rng.random_bool(cfg.out_of_map_fraction) {
                 Want::OffMap
             } else {
                 Want::OnMap
             };
-            self.place(rng, want, &self.camera, nominal, false, |to| {
+            self.place(rng, want, &self.camera, nominal, takeoff_msl, false, |to| {
                 (distance(from, to) >= min_leg).then(|| Attitude::nadir(bearing(from, to)))
             })
-            .map(|(pos, _)| pos)
+            .map(|(pos, _, _)| pos)
         };
-        let start_yaw = Heading::from_degrees(rng.random_range(0.0..360.0)).unwrap_or_default();
-        let (mut pos, _) =
-            self.place(&mut rng, Want::OnMap, &self.camera, nominal, false, |_| {
-                Some(Attitude::nadir(start_yaw))
-            })?;
         let mut target = waypoint(&mut rng, pos)?;
         let mut altitude_offset = 0.0;
         let mut shots = Vec::with_capacity(cfg.count);
@@ -310,11 +405,23 @@ impl<'a> Planner<'a> {
             altitude_offset = (altitude_offset + sym(&mut rng, j / 4.0)).clamp(-j, j);
             let altitude = Metres(round2(cfg.altitude_m + altitude_offset));
             let hfov_deg = Self::hfov(&mut rng, cfg);
-            let localizable = self.is_localizable(&self.camera(hfov_deg), pos, &attitude, altitude);
+            // Waypoints are high enough above the terrain, the ground between them may not be.
+            let eye = match self.eye(pos, altitude, takeoff_msl) {
+                Some(eye) => eye,
+                None if self.latlon(pos).is_none() => return Err(crate::off_globe(pos)),
+                None => {
+                    return Err(EngineError::Map(format!(
+                        "photo {i} of the track: the terrain rises within {:.0} m of the drone, \
+                         or the model has no height there (raise altitude_m)",
+                        self.min_agl
+                    )))
+                }
+            };
+            let localizable = self.is_localizable(&self.camera(hfov_deg), &eye, &attitude);
             shots.push(Shot {
-                pos,
                 attitude,
                 altitude,
+                eye,
                 hfov_deg,
                 localizable,
             });
@@ -350,9 +457,8 @@ mod tests {
         let planner = Planner::new(&map, &cfg).unwrap();
         assert_eq!(photos.iter().filter(|p| !p.localizable).count(), 4);
         for p in &photos {
-            let pos = planner.origin.offset_to(p.position);
-            let (nadir, share) =
-                planner.coverage(&cfg.camera(), pos, &p.true_attitude(), p.true_altitude);
+            let eye = Eye::flat(p.position, p.true_altitude);
+            let (nadir, share) = planner.coverage(&cfg.camera(), &eye, &p.true_attitude());
             assert_eq!(nadir, map.covers(p.position));
             if p.localizable {
                 assert!(nadir && share >= 0.7, "{p:?}: {share}");
@@ -408,10 +514,10 @@ mod tests {
         assert!(facing >= 30, "{facing} of 39 face the direction of travel");
         let planner = Planner::new(&map, &cfg).unwrap();
         for p in &photos {
-            let pos = planner.origin.offset_to(p.position);
+            let eye = Eye::flat(p.position, p.true_altitude);
             assert_eq!(
                 p.localizable,
-                planner.is_localizable(&cfg.camera(), pos, &p.true_attitude(), p.true_altitude)
+                planner.is_localizable(&cfg.camera(), &eye, &p.true_attitude())
             );
         }
     }
@@ -432,9 +538,8 @@ mod tests {
         for p in &photos {
             let alt = p.true_altitude.0;
             assert!(alt >= 20.0 * (1.0 - jitter) - 0.01 && alt <= 400.0 * (1.0 + jitter) + 0.01);
-            let pos = planner.origin.offset_to(p.position);
-            let (nadir, share) =
-                planner.coverage(&cfg.camera(), pos, &p.true_attitude(), p.true_altitude);
+            let eye = Eye::flat(p.position, p.true_altitude);
+            let (nadir, share) = planner.coverage(&cfg.camera(), &eye, &p.true_attitude());
             assert!(nadir, "on-map photos keep their nadir on imagery");
             assert_eq!(p.localizable, share >= 0.4, "{alt} m: {share}");
         }

@@ -2,8 +2,9 @@
 //! benchmarks.
 //!
 //! Every pixel's ray (true attitude, altitude and field of view) is cast onto flat ground with
-//! [`Camera::pixel_to_ground`](wildfix_engine::camera::Camera::pixel_to_ground) and the map
-//! mosaic is sampled there, or on the tree canopy it meets first (relief displacement). The
+//! [`Camera::pixel_to_ground`](wildfix_engine::camera::Camera::pixel_to_ground), or onto the
+//! surface of a terrain model ([`SimConfig::terrain`]), and the map mosaic is sampled there,
+//! or on the tree canopy it meets first (relief displacement). The
 //! look is then changed the way a real photo differs from satellite imagery of another season
 //! and time (season shift of the vegetation, cloud shadows, haze, thin clouds, brightness,
 //! contrast, gamma, saturation, colour cast, optical blur, sensor noise, JPEG), and the metadata
@@ -13,8 +14,8 @@
 //! [`SimConfig::hard`] the hard one (issue 9).
 //!
 //! One module per job: `config` (what to simulate, [`SimConfig`]), `flight` (where each photo
-//! is taken from), `render` (the view of the map from there, with `terrain` off the imagery and
-//! `canopy` heights for parallax), `appearance` (the photometric changes and weather),
+//! is taken from), `ground` (where a ray meets flat ground or the terrain), `render` (the view
+//! of the map from there, with `terrain` off the imagery and `canopy` heights for parallax), `appearance` (the photometric changes and weather),
 //! `metadata` (the [`METADATA_FILE`] rows); this file ties them together in [`simulate`].
 
 #![warn(missing_docs)]
@@ -23,6 +24,7 @@ mod appearance;
 mod canopy;
 mod config;
 mod flight;
+mod ground;
 mod metadata;
 mod render;
 mod terrain;
@@ -45,7 +47,7 @@ use wildfix_geo::{Attitude, Degrees, EastNorth, Heading, LatLon, Metres};
 
 use crate::appearance::Look;
 use crate::canopy::Canopy;
-pub use crate::config::{Condition, Preset, SimConfig};
+pub use crate::config::{Condition, Preset, SimConfig, SimTerrain};
 use crate::flight::Planner;
 pub use crate::metadata::TRUTH_COLUMNS;
 use crate::render::render_view;
@@ -73,7 +75,8 @@ pub struct SimPhoto {
     pub file: String,
     /// True drone position (the `Latitude`/`Longitude` columns).
     pub position: LatLon,
-    /// Altitude as reported, with its error (`Altitude`).
+    /// Altitude as reported, with its error (`Altitude`): above the take-off point over
+    /// terrain, else above the ground.
     pub reported_altitude: Metres,
     /// True gimbal roll in degrees (`Gimball_Roll`).
     pub gimbal_roll_deg: f64,
@@ -88,8 +91,12 @@ pub struct SimPhoto {
     pub hfov_reported: bool,
     /// True camera heading (`True_Yaw`).
     pub true_yaw: Heading,
-    /// True altitude above ground (`True_Altitude`).
+    /// True altitude, from what `Altitude` is measured from (`True_Altitude`): the take-off
+    /// point over terrain, else the ground.
     pub true_altitude: Metres,
+    /// True height above the ground below the drone (`True_AGL`); the true altitude on flat
+    /// ground.
+    pub true_agl: Metres,
     /// Whether the photo is over imagery and should be localized (`Localizable`).
     pub localizable: bool,
     /// Capture time in seconds from the first photo (`Timestamp_s`).
@@ -132,9 +139,7 @@ pub fn simulate(
         // A generator per photo keeps its look independent of how placement consumed randomness.
         let mut rng =
             SmallRng::seed_from_u64(cfg.seed ^ (i as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-        let position = planner
-            .latlon(shot.pos)
-            .ok_or_else(|| off_globe(shot.pos))?;
+        let (eye, position) = (&shot.eye, shot.eye.nadir);
         let camera = Camera {
             hfov_deg: shot.hfov_deg,
             ..cfg.camera()
@@ -142,13 +147,14 @@ pub fn simulate(
         let view = render_view(
             &mosaic,
             canopy.as_ref(),
+            planner.ground(),
             &camera,
             &shot.attitude,
-            shot.altitude,
-            position,
+            eye,
         );
         let look = Look::draw(&mut rng, cfg);
-        let slant = |x: u32, y: u32| slant_ratio(&camera, &shot.attitude, shot.altitude, x, y);
+        // Haze by the line of sight as over flat ground at the nadir's height: it is a look.
+        let slant = |x: u32, y: u32| slant_ratio(&camera, &shot.attitude, eye.agl, x, y);
         let image = look.apply(&view, cfg.noise_sigma, slant, &mut rng);
         let reported = shot.attitude.yaw.degrees()
             + cfg.heading_bias_deg
@@ -172,10 +178,11 @@ pub fn simulate(
             hfov_reported: cfg.report_hfov,
             true_yaw: shot.attitude.yaw,
             true_altitude: shot.altitude,
+            true_agl: eye.agl,
             localizable: shot.localizable,
             timestamp_s: i as f64 * cfg.interval_s,
             conditions: Conditions {
-                canopy_parallax: round2(cfg.canopy_height_m / shot.altitude.0),
+                canopy_parallax: round2(cfg.canopy_height_m / eye.agl.0),
                 ..look.conditions()
             },
         });
@@ -224,7 +231,7 @@ fn write_jpeg(path: &Path, image: &RgbImage, quality: u8) -> Result<(), EngineEr
     std::io::Write::flush(&mut writer).map_err(|e| EngineError::io(path, e))
 }
 
-fn off_globe(p: EastNorth) -> EngineError {
+pub(crate) fn off_globe(p: EastNorth) -> EngineError {
     EngineError::Map(format!(
         "simulated position {:.0} m east, {:.0} m north of the map centre is not a valid lat/lon",
         p.east.0, p.north.0
@@ -234,7 +241,10 @@ fn off_globe(p: EastNorth) -> EngineError {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::test_support::{small_config, synthetic_map, tmpdir};
+    use crate::test_support::{
+        slope_height, slope_hgt, small_config, synthetic_map, synthetic_map_on_slope, tmpdir,
+        write_hgt,
+    };
 
     #[test]
     fn same_seed_same_output() {
@@ -413,5 +423,112 @@ mod tests {
         assert!(photos
             .iter()
             .any(|p| (p.gimbal_pitch_deg + 90.0).abs() > 8.0));
+    }
+
+    #[test]
+    fn over_terrain_altitudes_are_above_the_take_off_and_the_truth_has_the_height_above_ground() {
+        let dem = slope_hgt("sim-slope-dem");
+        let map = synthetic_map_on_slope("sim-slope");
+        let cfg = SimConfig {
+            count: 12,
+            out_of_map_fraction: 0.25,
+            terrain: Some(SimTerrain {
+                dem: dem.clone(),
+                takeoff: None,
+            }),
+            ..small_config()
+        };
+        let dir = tmpdir("sim-slope-out");
+        let photos = simulate(&map, &cfg, &dir, |_| {}).unwrap();
+        // Taken off below the first photo.
+        let takeoff = slope_height(photos[0].position);
+        assert_eq!(photos[0].true_agl, photos[0].true_altitude);
+        let rows = wildfix_dataset::read_photo_metadata(&dir.join(METADATA_FILE)).unwrap();
+        let mut reader = csv::Reader::from_path(dir.join(METADATA_FILE)).unwrap();
+        let agl_col = reader
+            .headers()
+            .unwrap()
+            .iter()
+            .position(|h| h == "True_AGL")
+            .unwrap();
+        let truth_agl: Vec<f64> = reader
+            .records()
+            .map(|r| r.unwrap()[agl_col].parse().unwrap())
+            .collect();
+        let mut relief_shows = 0;
+        for ((p, row), written) in photos.iter().zip(&rows).zip(truth_agl) {
+            let agl = takeoff + p.true_altitude.0 - slope_height(p.position);
+            assert!((p.true_agl.0 - agl).abs() < 0.01, "{p:?}: {agl} m");
+            assert!((written - p.true_agl.0).abs() < 1e-9);
+            // `Altitude` is above the take-off, with its error.
+            assert_eq!(row.altitude, Some(p.reported_altitude.0));
+            assert!((p.reported_altitude.0 / p.true_altitude.0 - 1.0).abs() <= 0.15 + 1e-3);
+            assert!(p.true_agl.0 >= 10.0);
+            relief_shows += usize::from((p.true_agl.0 - p.true_altitude.0).abs() > 3.0);
+        }
+        assert!(
+            relief_shows >= 4,
+            "{relief_shows} photos off the take-off's height"
+        );
+
+        // A track takes off below its first photo too.
+        let track = SimConfig {
+            track: true,
+            speed_mps: 5.0,
+            ..cfg.clone()
+        };
+        let flown = simulate(&map, &track, &tmpdir("sim-slope-track"), |_| {}).unwrap();
+        let takeoff = slope_height(flown[0].position);
+        for p in &flown {
+            let agl = takeoff + p.true_altitude.0 - slope_height(p.position);
+            assert!((p.true_agl.0 - agl).abs() < 0.01, "{p:?}: {agl} m");
+        }
+
+        // A take-off point off the model is refused; so is an unknown field.
+        let off = SimConfig {
+            terrain: Some(SimTerrain {
+                dem,
+                takeoff: Some(LatLon::new(10.0, 10.0).unwrap()),
+            }),
+            ..cfg.clone()
+        };
+        let err = simulate(&map, &off, &dir, |_| {}).unwrap_err();
+        assert!(err.to_string().contains("take-off point"), "{err}");
+        let json = r#"{"terrain": {"dem": "dem.tif", "takeoff": {"lat": 60.5, "lon": 22.5}}}"#;
+        let parsed: SimConfig = serde_json::from_str(json).unwrap();
+        assert_eq!(
+            parsed.terrain.unwrap().dem,
+            std::path::PathBuf::from("dem.tif")
+        );
+        assert!(serde_json::from_str::<SimConfig>(r#"{"terrain": {"dem": "a", "x": 1}}"#).is_err());
+    }
+
+    #[test]
+    fn level_terrain_renders_as_flat_ground() {
+        let dem = write_hgt("sim-level-dem", |_, _| Some(250));
+        let map = synthetic_map_on_slope("sim-level");
+        let flat = small_config();
+        let level = SimConfig {
+            terrain: Some(SimTerrain {
+                dem,
+                takeoff: Some(LatLon::new(60.5, 22.5).unwrap()),
+            }),
+            ..flat.clone()
+        };
+        let (a, b) = (tmpdir("sim-level-flat"), tmpdir("sim-level-dem-out"));
+        let flat_photos = simulate(&map, &flat, &a, |_| {}).unwrap();
+        let level_photos = simulate(&map, &level, &b, |_| {}).unwrap();
+        assert_eq!(flat_photos, level_photos);
+        for p in &flat_photos {
+            let read = |d: &Path| image::open(d.join(&p.file)).unwrap().to_rgb8();
+            let (x, y) = (read(&a), read(&b));
+            let worst = x
+                .as_raw()
+                .iter()
+                .zip(y.as_raw())
+                .map(|(u, v)| u.abs_diff(*v))
+                .max();
+            assert!(worst <= Some(2), "{}: {worst:?}", p.file);
+        }
     }
 }

@@ -7,12 +7,14 @@ use wildfix_dataset::{DatasetError, MetadataWriter, PhotoMeta, METADATA_FILE};
 
 use crate::SimPhoto;
 
-/// The truth columns after the dataset's: the true heading, height and field of view, whether
-/// the photo can be localized at all, and the conditions it had ([`crate::Conditions`]).
-/// The engine never reads them.
-pub const TRUTH_COLUMNS: [&str; 8] = [
+/// The truth columns after the dataset's: the true heading, altitude (from what `Altitude` is
+/// measured from), height above the ground below the drone and field of view, whether the
+/// photo can be localized at all, and the conditions it had ([`crate::Conditions`]). The
+/// engine never reads them.
+pub const TRUTH_COLUMNS: [&str; 9] = [
     "True_Yaw",
     "True_Altitude",
+    "True_AGL",
     "Localizable",
     "True_Hfov_Deg",
     "Haze",
@@ -28,6 +30,7 @@ pub(crate) fn write_metadata(out_dir: &Path, photos: &[SimPhoto]) -> Result<(), 
         let truth = [
             format!("{:+.2}", signed(p.true_yaw.degrees())),
             format!("{:.2}", p.true_altitude.0),
+            format!("{:.2}", p.true_agl.0),
             p.localizable.to_string(),
             format!("{:.2}", p.hfov_deg),
             format!("{:.2}", p.conditions.haze),

@@ -1,5 +1,5 @@
-//! Perspective rendering: the view a camera above flat ground (with tree canopy, when asked)
-//! has of the map mosaic.
+//! Perspective rendering: the view a camera above flat ground or terrain (with tree canopy,
+//! when asked) has of the map mosaic.
 
 use std::num::NonZeroUsize;
 
@@ -7,17 +7,18 @@ use image::RgbImage;
 use wildfix_engine::camera::{Camera, PhotoPx};
 use wildfix_engine::map::{MapPx, Mosaic};
 use wildfix_geo::Attitude;
-use wildfix_geo::{EastNorth, LatLon, Metres};
+use wildfix_geo::EastNorth;
 
 use crate::canopy::Canopy;
+use crate::ground::{Eye, Ground};
 
 /// Most sub-samples per photo pixel along each axis.
 const MAX_SUPERSAMPLING: u32 = 4;
 /// Colour of rays that miss the ground (only with strong tilt and a wide field of view).
 const SKY: [f32; 3] = [196.0, 208.0, 222.0];
 
-/// The photo a camera at `position`, `altitude` above flat ground, sees of the mosaic, without
-/// photometric changes. Ground off the imagery is drawn as a synthetic forest/field texture
+/// The photo the camera `eye` sees of the mosaic on `ground` (each ray ends where it meets
+/// the terrain, see [`Ground::hit`]), without photometric changes. Ground off the imagery is drawn as a synthetic forest/field texture
 /// (fixed, so views of it are repeatable) and rays above the horizon as sky. With a `canopy`,
 /// each ray shows the canopy top it meets, nearer the nadir than the ground it would meet.
 /// When a photo pixel spans more than a mosaic pixel, it averages up to 4x4 sub-samples
@@ -25,22 +26,24 @@ const SKY: [f32; 3] = [196.0, 208.0, 222.0];
 pub(crate) fn render_view(
     mosaic: &Mosaic,
     canopy: Option<&Canopy>,
+    ground: &Ground,
     camera: &Camera,
     attitude: &Attitude,
-    altitude: Metres,
-    position: LatLon,
+    eye: &Eye,
 ) -> RgbImage {
     let (w, h) = (camera.width, camera.height);
     let mut image = RgbImage::new(w, h);
     if w == 0 || h == 0 {
         return image;
     }
-    let n = supersampling(mosaic, camera, attitude, altitude);
+    let n = supersampling(mosaic, ground, camera, attitude, eye);
     let threads = std::thread::available_parallelism().map_or(1, NonZeroUsize::get);
     let rows_per_chunk = (h as usize).div_ceil(threads);
     let row_len = w as usize * 3;
+    let position = eye.nadir;
     let nadir = mosaic.georef.to_px(position);
-    let seen = |ground: MapPx| canopy.map_or(ground, |c| c.seen(nadir, ground, altitude.0));
+    // Trees are displaced by their height over the camera's above the ground the ray meets.
+    let seen = |at: MapPx, above: f64| canopy.map_or(at, |c| c.seen(nadir, at, above));
     std::thread::scope(|scope| {
         for (chunk_index, chunk) in image.chunks_mut(rows_per_chunk * row_len).enumerate() {
             scope.spawn(move || {
@@ -54,11 +57,13 @@ pub(crate) fn render_view(
                                     x: x as f64 + (f64::from(sx) + 0.5) / f64::from(n),
                                     y: y + (f64::from(sy) + 0.5) / f64::from(n),
                                 };
-                                let colour = camera
-                                    .pixel_to_ground(px, attitude, altitude)
-                                    .and_then(|g| position.moved_by(g).ok())
-                                    .map_or(SKY, |p| {
-                                        ground_colour(mosaic, seen(mosaic.georef.to_px(p)))
+                                let colour = ground
+                                    .hit(camera, px, attitude, eye)
+                                    .and_then(|(g, above)| {
+                                        Some((position.moved_by(g).ok()?, above.0))
+                                    })
+                                    .map_or(SKY, |(p, above)| {
+                                        ground_colour(mosaic, seen(mosaic.georef.to_px(p), above))
                                     });
                                 for (a, c) in acc.iter_mut().zip(colour) {
                                     *a += c;
@@ -79,7 +84,13 @@ pub(crate) fn render_view(
 
 /// Sub-samples per axis so that they are no farther apart on the ground than a mosaic pixel,
 /// judged at the image corners and centre where the pixel footprint is largest.
-fn supersampling(mosaic: &Mosaic, camera: &Camera, attitude: &Attitude, altitude: Metres) -> u32 {
+fn supersampling(
+    mosaic: &Mosaic,
+    ground: &Ground,
+    camera: &Camera,
+    attitude: &Attitude,
+    eye: &Eye,
+) -> u32 {
     let (w, h) = (f64::from(camera.width), f64::from(camera.height));
     let mut widest = 0f64;
     for (x, y) in [
@@ -89,18 +100,14 @@ fn supersampling(mosaic: &Mosaic, camera: &Camera, attitude: &Attitude, altitude
         (w - 0.5, h - 0.5),
         (w / 2.0, h / 2.0),
     ] {
-        let ground = |dx: f64, dy: f64| {
-            camera.pixel_to_ground(
-                PhotoPx {
-                    x: x + dx,
-                    y: y + dy,
-                },
-                attitude,
-                altitude,
-            )
+        let hit = |dx: f64, dy: f64| {
+            let px = PhotoPx {
+                x: x + dx,
+                y: y + dy,
+            };
+            ground.hit(camera, px, attitude, eye).map(|(g, _)| g)
         };
-        let (Some(a), Some(b), Some(c)) = (ground(0.0, 0.0), ground(1.0, 0.0), ground(0.0, 1.0))
-        else {
+        let (Some(a), Some(b), Some(c)) = (hit(0.0, 0.0), hit(1.0, 0.0), hit(0.0, 1.0)) else {
             // Horizon in view: ground near it is arbitrarily coarse.
             return MAX_SUPERSAMPLING;
         };
@@ -160,6 +167,7 @@ mod tests {
     use wildfix_geo::{EastNorth, LatLon, Metres};
 
     use super::render_view;
+    use crate::ground::{Eye, Ground};
     use crate::test_support::{heading, synthetic_map};
 
     #[test]
@@ -175,10 +183,10 @@ mod tests {
         let view = render_view(
             &mosaic,
             None,
+            &Ground::Flat,
             &camera,
             &Attitude::nadir(heading(0.0)),
-            alt,
-            pos,
+            &Eye::flat(pos, alt),
         );
         // Tile a's red is its pixel column and green its row: compare each photo pixel with the
         // tile pixel under it, computed here from first principles (north up, east right).
@@ -215,10 +223,10 @@ mod tests {
             render_view(
                 &mosaic,
                 None,
+                &Ground::Flat,
                 &camera,
                 &Attitude::nadir(heading(deg)),
-                alt,
-                pos,
+                &Eye::flat(pos, alt),
             )
         };
         let (north, east) = (view(0.0), view(90.0));

@@ -415,6 +415,21 @@ impl SimulateArgs {
             photos.len(),
             out.display()
         );
+        if let Some(terrain) = &cfg.terrain {
+            // Altitudes are above the take-off: localize needs the terrain and where that was.
+            let takeoff = terrain
+                .takeoff
+                .or_else(|| photos.first().map(|p| p.position));
+            if let Some(t) = takeoff {
+                println!(
+                    "altitudes are above the take-off: localize with --dem {} --altitude-ref \
+                     takeoff --takeoff {:.7},{:.7}",
+                    terrain.dem.display(),
+                    t.lat_deg(),
+                    t.lon_deg()
+                );
+            }
+        }
         Ok(())
     }
 }
