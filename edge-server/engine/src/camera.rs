@@ -23,6 +23,25 @@ pub struct PhotoPx {
     pub y: f64,
 }
 
+/// The ground's rise per metre eastwards and northwards: rays are cast onto the plane through
+/// the point below the camera with this slope (terrain under the photo; level without a
+/// terrain model).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct GroundSlope {
+    /// Metres up per metre east.
+    pub east: f64,
+    /// Metres up per metre north.
+    pub north: f64,
+}
+
+impl GroundSlope {
+    /// Level ground.
+    pub const LEVEL: Self = Self {
+        east: 0.0,
+        north: 0.0,
+    };
+}
+
 /// Intrinsics of an ideal pinhole camera with the principal point at the image centre.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Camera {
@@ -107,6 +126,21 @@ impl Camera {
     /// `camera_to_world · (u - cx, v - cy, f)`, scaled to meet the ground. The flipped north
     /// makes it a pixel frame like the map's.
     pub fn ground_homography(&self, attitude: &Attitude, altitude: f64) -> Homography {
+        self.ground_homography_on(attitude, altitude, GroundSlope::LEVEL)
+    }
+
+    /// [`Camera::ground_homography`] onto ground rising by `slope` from the point below the
+    /// camera, in horizontal coordinates (a map's): the ray `r` meets the plane
+    /// `z = -altitude + slope · (x, y)` at `altitude / (slope · (r.x, r.y) - r.z)` times `r`,
+    /// so only the homography's last row changes. Over sloped ground a level plane's view
+    /// differs from the map by perspective (the uphill side nearer, larger), which an affine
+    /// model cannot take out: the nadir comes out ~0.24 x slope x altitude off downhill.
+    pub fn ground_homography_on(
+        &self,
+        attitude: &Attitude,
+        altitude: f64,
+        slope: GroundSlope,
+    ) -> Homography {
         let intrinsics = Matrix3::new(
             1.0,
             0.0,
@@ -118,8 +152,18 @@ impl Camera {
             0.0,
             self.focal_px(),
         );
-        // (east, north) = altitude · (ray.x, ray.y) / -ray.z.
-        let to_ground = Matrix3::new(altitude, 0.0, 0.0, 0.0, -altitude, 0.0, 0.0, 0.0, -1.0);
+        // (east, north) = altitude · (ray.x, ray.y) / (slope · (ray.x, ray.y) - ray.z).
+        let to_ground = Matrix3::new(
+            altitude,
+            0.0,
+            0.0,
+            0.0,
+            -altitude,
+            0.0,
+            slope.east,
+            slope.north,
+            -1.0,
+        );
         Homography::new(to_ground * camera_to_world(attitude).matrix() * intrinsics)
     }
 
@@ -167,6 +211,7 @@ impl Camera {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Point2;
     use wildfix_geo::{Degrees, Heading};
 
     const CAM: Camera = Camera {
@@ -244,6 +289,38 @@ mod tests {
         assert!(CAM
             .focal_from_plane(&CAM.ground_homography(&att(10.0, -90.0, 0.0), 100.0))
             .is_none());
+    }
+
+    #[test]
+    fn sloped_ground_homography_ends_rays_on_the_plane() {
+        let a = att(237.0, -80.0, 4.0);
+        let slope = GroundSlope {
+            east: 0.08,
+            north: -0.03,
+        };
+        let h = 120.0;
+        let to_ground = CAM.ground_homography_on(&a, h, slope);
+        assert_eq!(
+            CAM.ground_homography(&a, h).matrix(),
+            CAM.ground_homography_on(&a, h, GroundSlope::LEVEL).matrix()
+        );
+        for (x, y) in [(10.0, 20.0), (400.0, 300.0), (790.0, 590.0), (700.0, 50.0)] {
+            let g = to_ground.apply(Point2::new(x, y)).unwrap();
+            let (east, north) = (g.x, -g.y);
+            // On the plane, and on the pixel's ray: flat ground as far below gives the same point.
+            let drop = h - (slope.east * east + slope.north * north);
+            let flat = CAM
+                .pixel_to_ground(PhotoPx { x, y }, &a, Metres(drop))
+                .unwrap();
+            assert!(
+                (flat.east.0 - east).abs() < 1e-6 && (flat.north.0 - north).abs() < 1e-6,
+                "({x}, {y}): {flat:?} vs ({east}, {north})"
+            );
+        }
+        // The point below stays the origin.
+        let n = CAM.nadir_pixel(&a, Metres(h)).unwrap();
+        let o = to_ground.apply(Point2::new(n.x, n.y)).unwrap();
+        assert!(o.x.abs() < 1e-6 && o.y.abs() < 1e-6);
     }
 
     #[test]

@@ -11,6 +11,7 @@ use std::time::Instant;
 
 use nalgebra::Point2;
 
+use crate::camera::GroundSlope;
 use crate::geometry::{
     ransac_homography, refit_affine, shape_at, Homography, HomographyFit, HomographyShape,
     PointPair, RansacParams, PERSPECTIVE_REFERENCE_PX,
@@ -23,7 +24,7 @@ use crate::terrain::{AltitudeRef, Dem};
 use crate::EngineError;
 use wildfix_dataset::exif::exif_hfov_deg;
 use wildfix_dataset::PhotoMeta;
-use wildfix_geo::{Fix, Heading, LatLon, Metres, Prior};
+use wildfix_geo::{EastNorth, Fix, Heading, LatLon, Metres, Prior};
 
 /// What the localizer is told about a photo: its pixels and the drone's own estimates.
 /// There is deliberately no ground truth in here.
@@ -220,12 +221,52 @@ impl Terrain {
             AltitudeRef::Ground => altitude,
         }
     }
+
+    /// The slope of the ground around `at`: a plane fitted to the model's heights on a 3 x 3
+    /// grid `spacing` apart, so it is the footprint's slope rather than a post's. Level where
+    /// fewer than three heights (or only collinear ones) are known.
+    fn slope_at(&self, at: LatLon, spacing: f64) -> GroundSlope {
+        // Normal equations of h = c + east * x + north * y.
+        let (mut ata, mut atb) = (
+            nalgebra::Matrix3::<f64>::zeros(),
+            nalgebra::Vector3::zeros(),
+        );
+        for i in -1..=1 {
+            for j in -1..=1 {
+                let (x, y) = (f64::from(i) * spacing, f64::from(j) * spacing);
+                let offset = EastNorth {
+                    east: Metres(x),
+                    north: Metres(y),
+                };
+                let Some(h) = at.moved_by(offset).ok().and_then(|p| self.dem.height(p)) else {
+                    continue;
+                };
+                let row = nalgebra::Vector3::new(1.0, x, y);
+                ata += row * row.transpose();
+                atb += row * h.0;
+            }
+        }
+        ata.try_inverse()
+            .map(|inv| inv * atb)
+            .filter(|v| v[1].is_finite() && v[2].is_finite())
+            .map_or(GroundSlope::LEVEL, |v| GroundSlope {
+                east: v[1],
+                north: v[2],
+            })
+    }
 }
 
 /// A fix whose ground height differs from the one assumed by more than this share of the
 /// altitude is localized again with the height under the fix (the photo's scale changes by
 /// as much).
 const TERRAIN_RESETTLE: f64 = 0.02;
+/// A fix on ground whose slope differs from the one assumed by more than this (rise per metre,
+/// ~1 deg) is localized again too: an affine model's nadir moves by ~0.24 x the difference x
+/// the altitude (see [`Camera::ground_homography_on`](crate::camera::Camera::ground_homography_on)).
+const TERRAIN_RESETTLE_SLOPE: f64 = 0.02;
+/// Grid spacing of the slope fit around a photo, as a share of its height above the ground:
+/// about half its footprint's half-width (a 70-80 deg field of view).
+const TERRAIN_SLOPE_SPACING: f64 = 0.4;
 /// Radius of the second pass's search around the first fix.
 const TERRAIN_RESETTLE_RADIUS_M: f64 = 100.0;
 /// Lowest height above the terrain a request may resolve to.
@@ -247,6 +288,8 @@ struct Photo {
     geom: PhotoGeometry,
     known: Known,
     level: usize,
+    /// The ground's slope under the photo (level without a terrain model).
+    slope: GroundSlope,
 }
 
 impl Photo {
@@ -316,11 +359,11 @@ impl Localizer {
             .as_ref()
             .filter(|t| t.reference != AltitudeRef::Ground)
         else {
-            return self.run(req, times);
+            return self.run(req, GroundSlope::LEVEL, times);
         };
         let guess = req.prior.map_or_else(|| self.map_centre(), |p| p.centre);
-        let first = self.above_ground(terrain, req, guess)?;
-        let fix = self.run(&first, times)?;
+        let (first, slope) = self.above_ground(terrain, req, guess)?;
+        let fix = self.run(&first, slope, times)?;
         let (Some(assumed), Some(there)) = (
             self.ground_at(terrain, guess),
             terrain.dem.height(fix.position),
@@ -328,16 +371,21 @@ impl Localizer {
             return Ok(fix);
         };
         let agl = first.altitude.unwrap_or(0.0);
-        if (there.0 - assumed.0).abs() <= TERRAIN_RESETTLE * agl {
+        let slope_there = terrain.slope_at(fix.position, TERRAIN_SLOPE_SPACING * agl);
+        let slope_change = (slope_there.east - slope.east).hypot(slope_there.north - slope.north);
+        if (there.0 - assumed.0).abs() <= TERRAIN_RESETTLE * agl
+            && slope_change <= TERRAIN_RESETTLE_SLOPE
+        {
             return Ok(fix);
         }
-        let mut second = self.above_ground(terrain, req, fix.position)?.into_owned();
+        let (second, slope) = self.above_ground(terrain, req, fix.position)?;
+        let mut second = second.into_owned();
         second.prior = Some(Prior {
             centre: fix.position,
             radius: Metres(TERRAIN_RESETTLE_RADIUS_M.max(3.0 * fix.error_estimate.0)),
         });
         // The first fix passed every check; keep it if the better-scaled pass finds nothing.
-        Ok(self.run(&second, times).unwrap_or(fix))
+        Ok(self.run(&second, slope, times).unwrap_or(fix))
     }
 
     fn map_centre(&self) -> LatLon {
@@ -357,15 +405,22 @@ impl Localizer {
             .or_else(|| terrain.dem.height(self.map_centre()))
     }
 
-    /// The request with its altitude above the terrain at `at` (see [`Localizer::ground_at`]).
+    /// The request with its altitude above the terrain at `at` (see [`Localizer::ground_at`]),
+    /// and the ground's slope there.
     fn above_ground<'r>(
         &self,
         terrain: &Terrain,
         req: &'r PhotoRequest,
         at: LatLon,
-    ) -> Result<Cow<'r, PhotoRequest>, NoFixReason> {
+    ) -> Result<(Cow<'r, PhotoRequest>, GroundSlope), NoFixReason> {
         let Some(altitude) = req.altitude else {
-            return Ok(Cow::Borrowed(req));
+            return Ok((Cow::Borrowed(req), GroundSlope::LEVEL));
+        };
+        // Where the model has a height: `at`, or else the map's centre.
+        let at = if terrain.dem.height(at).is_some() {
+            at
+        } else {
+            self.map_centre()
         };
         let ground = self.ground_at(terrain, at).ok_or_else(|| {
             NoFixReason::InvalidMetadata(
@@ -379,17 +434,24 @@ impl Localizer {
                 terrain.reference, ground.0
             )));
         }
-        Ok(Cow::Owned(PhotoRequest {
+        let request = PhotoRequest {
             altitude: Some(agl),
             ..req.clone()
-        }))
+        };
+        let slope = terrain.slope_at(at, TERRAIN_SLOPE_SPACING * agl);
+        Ok((Cow::Owned(request), slope))
     }
 
     /// Decode, pyramid level, search over headings and scales, distinctiveness, local
     /// refinement, then the verdict.
-    fn run(&self, req: &PhotoRequest, times: &mut StageTimes) -> Result<Fix, NoFixReason> {
+    fn run(
+        &self,
+        req: &PhotoRequest,
+        slope: GroundSlope,
+        times: &mut StageTimes,
+    ) -> Result<Fix, NoFixReason> {
         let t = Instant::now();
-        let photo = self.read(req)?;
+        let photo = self.read(req, slope)?;
         times.decode += t.elapsed();
 
         // How far the photo reaches on the ground from its centre, in level pixels.
@@ -472,7 +534,7 @@ impl Localizer {
 
     /// The photo's size from its header, its checked geometry, the pyramid level that suits
     /// its ground resolution, then its pixels decoded at the size that level needs.
-    fn read(&self, req: &PhotoRequest) -> Result<Photo, NoFixReason> {
+    fn read(&self, req: &PhotoRequest, slope: GroundSlope) -> Result<Photo, NoFixReason> {
         let size = photo::probe_size(&req.bytes).map_err(NoFixReason::UnreadableImage)?;
         let given_hfov = req.hfov_deg.or_else(|| exif_hfov_deg(&req.bytes));
         let hfov = given_hfov.unwrap_or(self.params.default_hfov_deg);
@@ -504,6 +566,7 @@ impl Localizer {
             geom,
             known,
             level,
+            slope,
         })
     }
 
@@ -535,17 +598,18 @@ impl Localizer {
     }
 
     /// The normalisation of `photo` at `heading`, `factor` times the scale its altitude and
-    /// field of view predict, at its level.
+    /// field of view predict, at its level, onto the ground's slope under it.
     fn warp(&self, photo: &Photo, heading: Heading, factor: f64) -> Warp {
         let attitude = wildfix_geo::Attitude {
             yaw: heading,
             ..photo.geom.attitude
         };
         let gsd = self.index.levels[photo.level].gsd().0;
-        Warp::new(
+        Warp::on_slope(
             &photo.geom.camera,
             &attitude,
             photo.geom.altitude.0 * factor / gsd,
+            photo.slope,
         )
     }
 

@@ -7,7 +7,7 @@ use std::io::Cursor;
 use image::{imageops, DynamicImage, GrayImage, ImageReader, Limits, RgbImage};
 use nalgebra::{Matrix3, Point2, Vector3};
 
-use crate::camera::{camera_to_world, Camera, PhotoPx};
+use crate::camera::{camera_to_world, Camera, GroundSlope, PhotoPx};
 use crate::geometry::Homography;
 use wildfix_geo::{Attitude, Degrees, Heading, Metres};
 
@@ -176,6 +176,17 @@ impl Warp {
     /// the image top) onto flat ground seen from straight above, `altitude_px` normalised
     /// pixels high: the altitude divided by the normalised ground sampling distance.
     pub fn new(camera: &Camera, attitude: &Attitude, altitude_px: f64) -> Self {
+        Self::on_slope(camera, attitude, altitude_px, GroundSlope::LEVEL)
+    }
+
+    /// [`Warp::new`] onto ground rising by `slope` from the point below the camera (a terrain
+    /// model's), so that the canvas is the map's view of it and an affine model fits.
+    pub fn on_slope(
+        camera: &Camera,
+        attitude: &Attitude,
+        altitude_px: f64,
+        slope: GroundSlope,
+    ) -> Self {
         let nadir = Attitude {
             pitch: Degrees(-90.0),
             roll: Degrees(0.0),
@@ -186,7 +197,7 @@ impl Warp {
         } else {
             (nadir, false)
         };
-        let to_ground = camera.ground_homography(&attitude, altitude_px);
+        let to_ground = camera.ground_homography_on(&attitude, altitude_px, slope);
         // The canvas is the bounding box of the photo's corners on the ground.
         let (w, h) = (f64::from(camera.width), f64::from(camera.height));
         let corners = [(0.0, 0.0), (w, 0.0), (0.0, h), (w, h)]
