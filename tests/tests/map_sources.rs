@@ -3,6 +3,8 @@
 //! and UTM 34N with a rotation term, a COG with overviews, an MBTiles file and an XYZ folder.
 //! The same pixel gives the same lat/lon as GDAL within 1 cm, holes stay holes, localization on
 //! each source gives the fixes of `map.csv` within 0.5 m, and bad sources are clear errors.
+//! A flight simulated over GDAL's sloped DEM is fixed as well as one over flat ground when the
+//! engine is given the DEM, and worse without it.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -11,14 +13,14 @@ use std::sync::OnceLock;
 use serde_json::Value;
 use tests::{repo_root, sample_map};
 use wildfix_dataset::read_photo_metadata;
-use wildfix_engine::batch::{self, BatchOptions};
-use wildfix_engine::engine::{self, EngineConfig};
+use wildfix_engine::batch::{self, BatchOptions, Localized};
+use wildfix_engine::engine::{self, EngineConfig, TakeOff, TerrainConfig};
 use wildfix_engine::map::crs::Crs;
 use wildfix_engine::map::{GeoTiffSource, Map, MapSpec, Source, TileStore, WebTileSource};
 use wildfix_engine::map_index::MapIndex;
-use wildfix_engine::terrain::Dem;
+use wildfix_engine::terrain::{AltitudeRef, Dem};
 use wildfix_geo::{LatLon, Metres};
-use wildfix_sim::{simulate, SimConfig, METADATA_FILE};
+use wildfix_sim::{simulate, SimConfig, SimTerrain, METADATA_FILE};
 
 /// The fixtures, made once per test binary by GDAL.
 fn fixtures() -> &'static (PathBuf, Value) {
@@ -319,4 +321,131 @@ fn terrain_models_give_gdals_heights_and_voids() {
             ll(p)
         );
     }
+}
+
+/// Photos fixed, and their mean error against the truth.
+fn fixed_and_mae(rows: &[Localized]) -> (usize, f64) {
+    let errors: Vec<f64> = rows
+        .iter()
+        .filter_map(|r| {
+            Some(
+                r.outcome
+                    .result
+                    .as_ref()
+                    .ok()?
+                    .position
+                    .haversine(r.truth?)
+                    .0,
+            )
+        })
+        .collect();
+    let mae = errors.iter().sum::<f64>() / errors.len().max(1) as f64;
+    (errors.len(), mae)
+}
+
+#[test]
+fn a_flight_over_sloped_terrain_is_fixed_as_over_flat_ground_with_the_dem_and_worse_without() {
+    let (dir, reference) = fixtures();
+    wildfix_engine::onnx::init_runtime().expect("scripts/setup-onnxruntime.sh installs it");
+    let dem = dir.join("dem_slope.tif");
+    // Take-off 450 m west of the imagery, 8.5 m above sea level; the ground under the imagery
+    // rises eastwards from 40 m to ~98 m, so 150-180 m above take-off is 60-150 m above it
+    // (this seed: 82-129 m, the altitude above take-off 1.36-2.05x that).
+    let r = &reference["dem_slope"];
+    let (e0, n0) = (r["E0"].as_f64().unwrap(), r["N0"].as_f64().unwrap());
+    let takeoff = Crs::from_epsg(32634)
+        .unwrap()
+        .to_latlon(e0 - 450.0, n0 + 150.0)
+        .unwrap();
+    let flat = SimConfig {
+        count: 12,
+        seed: 5,
+        altitude_range_m: Some((150.0, 180.0)),
+        // A barometer's error above take-off, small against the relief.
+        altitude_error_frac: 0.05,
+        out_of_map_fraction: 0.0,
+        ..SimConfig::default()
+    };
+    let sloped = SimConfig {
+        terrain: Some(SimTerrain {
+            dem: dem.clone(),
+            takeoff: Some(takeoff),
+        }),
+        ..flat.clone()
+    };
+    let tmp = Path::new(env!("CARGO_TARGET_TMPDIR"));
+    let csv_map = Map::from_csv(&sample_map()).unwrap();
+    let run = |cfg: &SimConfig, name: &str| {
+        let out = tmp.join(name);
+        let photos = simulate(&csv_map, cfg, &out, |_| {}).unwrap();
+        (
+            photos,
+            read_photo_metadata(&out.join(METADATA_FILE)).unwrap(),
+            out,
+        )
+    };
+    let (sloped_photos, sloped_metas, sloped_dir) = run(&sloped, "terrain-sloped");
+    let (_, flat_metas, flat_dir) = run(&flat, "terrain-flat");
+    let agl: Vec<f64> = sloped_photos.iter().map(|p| p.true_agl.0).collect();
+    let (lo, hi) = agl
+        .iter()
+        .fold((f64::MAX, 0f64), |(a, b), &h| (a.min(h), b.max(h)));
+    eprintln!("heights above ground {lo:.0}-{hi:.0} m");
+    assert!(hi > 1.4 * lo, "heights above ground {lo:.0}-{hi:.0} m");
+
+    let plain = engine::build(
+        &EngineConfig::for_map(MapSpec::path(sample_map())),
+        |_, _| {},
+    )
+    .unwrap();
+    let with_dem = engine::build(
+        &EngineConfig {
+            terrain: Some(TerrainConfig {
+                dem,
+                reference: AltitudeRef::TakeOff,
+                takeoff: Some(TakeOff::At(takeoff)),
+            }),
+            ..EngineConfig::for_map(MapSpec::path(sample_map()))
+        },
+        |_, _| {},
+    )
+    .unwrap();
+    let localize = |localizer, metas: &[_], images: &Path| {
+        batch::run(localizer, metas, images, BatchOptions::default(), |_| {})
+    };
+    let on_flat = localize(&plain, &flat_metas, &flat_dir);
+    let dem_rows = localize(&with_dem, &sloped_metas, &sloped_dir);
+    let blind = localize(&plain, &sloped_metas, &sloped_dir);
+    let (flat_fixed, flat_mae) = fixed_and_mae(&on_flat);
+    let (dem_fixed, dem_mae) = fixed_and_mae(&dem_rows);
+    let (blind_fixed, blind_mae) = fixed_and_mae(&blind);
+    eprintln!(
+        "flat ground: {flat_fixed}/12 fixed, MAE {flat_mae:.2} m; sloped with the DEM: \
+         {dem_fixed}/12, MAE {dem_mae:.2} m; sloped without: {blind_fixed}/12, MAE {blind_mae:.2} m"
+    );
+    // Measured (2-core VM): flat 11/12, MAE 0.25 m; with the DEM 11/12, 0.33 m; without it
+    // 9/12, 1.06 m. Bounds with room for another machine's numerics.
+    assert!(
+        dem_fixed + 1 >= flat_fixed && dem_mae <= 1.5 * flat_mae + 0.5,
+        "with the DEM {dem_fixed} fixed, MAE {dem_mae:.2} m; flat {flat_fixed}, {flat_mae:.2} m"
+    );
+    // Without the DEM, a photo whose altitude above take-off is 1.8x its height above the
+    // ground looks 1.8x too large for its altitude: past the scale check (0.6), never a fix.
+    let high_side: Vec<usize> = (0..sloped_photos.len())
+        .filter(|&i| sloped_photos[i].reported_altitude.0 >= 1.8 * agl[i])
+        .collect();
+    let fixed = |rows: &[Localized], i: usize| rows[i].outcome.result.is_ok();
+    let dem_high = high_side.iter().filter(|&&i| fixed(&dem_rows, i)).count();
+    assert!(
+        high_side.len() >= 3 && dem_high + 1 >= high_side.len(),
+        "high side {high_side:?}: {dem_high} fixed with the DEM"
+    );
+    assert!(
+        high_side.iter().all(|&i| !fixed(&blind, i)),
+        "without the DEM a photo of {high_side:?} is fixed"
+    );
+    assert!(
+        blind_fixed < dem_fixed,
+        "without the DEM {blind_fixed} fixed, with it {dem_fixed}"
+    );
 }
