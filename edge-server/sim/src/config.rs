@@ -28,7 +28,8 @@ pub struct SimConfig {
     /// Whether the true field of view is written as `Hfov_Deg`, which the engine reads. When
     /// false the engine must do without it; the truth is in `True_Hfov_Deg` either way.
     pub report_hfov: bool,
-    /// Nominal flight altitude above ground in metres.
+    /// Nominal flight altitude above ground in metres (above the take-off point with
+    /// `terrain`).
     pub altitude_m: f64,
     /// When set, each photo's nominal altitude is drawn log-uniformly (as many photos per
     /// doubling of height) from `[min, max]` metres instead of `altitude_m`, and
