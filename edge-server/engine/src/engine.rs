@@ -242,7 +242,11 @@ pub fn build(
     progress: impl FnMut(usize, usize),
 ) -> Result<Localizer, EngineError> {
     // Before the index: a wrong terrain option fails at once.
-    let terrain = config.terrain.as_ref().map(TerrainConfig::load).transpose()?;
+    let terrain = config
+        .terrain
+        .as_ref()
+        .map(TerrainConfig::load)
+        .transpose()?;
     let extractor = extractor(config.extractor)?;
     let index = if is_cache(&config.map) {
         MapIndex::load(&config.map.paths[0], extractor.model_id())?
