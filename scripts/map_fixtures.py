@@ -52,6 +52,8 @@ Outputs (all under OUT_DIR):
   unknown_crs.tif            bad: georeferenced in a user-defined transverse Mercator without
                              any EPSG code (ds.crs.to_epsg() is None). Also has reference points.
   empty.mbtiles              bad: 0 bytes.
+  huge_sparse.tif            bad: a valid 60000x60000 px UTM header with no tiles written (a few
+                             hundred kB that would decode to 10 GB): refused before decoding.
   mixed_xyz/{17,18}/...      bad: an XYZ folder holding tiles of zoom 17 AND 18.
   reference.json             what the Rust tests compare against: per GeoTIFF size, EPSG, the 6
                              GDAL geotransform coefficients, overviews, hole encoding, TIFF
@@ -491,6 +493,14 @@ def main():
 
     # ---- empty.mbtiles
     (out / "empty.mbtiles").write_bytes(b"")
+
+    # ---- huge_sparse.tif: a valid 60000 x 60000 px header (3 km at 5 cm) with no tiles written
+    # (GDAL's SPARSE_OK): a few hundred kB that would decode to 10 GB
+    with rasterio.open(out / "huge_sparse.tif", "w", driver="GTiff", width=60000, height=60000,
+                       count=3, dtype="uint8", crs="EPSG:32634",
+                       transform=Affine(0.05, 0.0, 580000.0, 0.0, -0.05, 6697000.0),
+                       tiled=True, compress="DEFLATE", SPARSE_OK=True):
+        pass
 
     # ---- GeoTIFF reference entries (+ imagery alignment self-checks)
     ref["geotiffs"] = {}

@@ -170,6 +170,13 @@ fn bad_sources_are_clear_errors() {
             "{file}: the error names the file: {err}"
         );
     }
+    // A raster far larger than a level may decode is refused before any pixel is read.
+    let map = Map::open(&MapSpec::path(dir.join("huge_sparse.tif"))).unwrap();
+    let err = map.mosaic(Metres(2.8), |_| {}).unwrap_err().to_string();
+    assert!(
+        err.contains("60000x60000 px") && err.contains("overviews"),
+        "{err}"
+    );
     // A zoom the cache does not have, and a box with no tiles.
     let spec = MapSpec {
         zoom: Some(12),
