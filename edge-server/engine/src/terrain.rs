@@ -50,7 +50,8 @@ pub struct Dem {
     georef: RasterGeoref,
     inverse: GeoTransform,
     crs: Crs,
-    posts: Vec<Option<f32>>,
+    /// Heights, rows from the north; NaN at voids.
+    posts: Vec<f32>,
 }
 
 impl std::fmt::Debug for Dem {
@@ -111,7 +112,10 @@ impl Dem {
             (v.floor() as usize).min(h.saturating_sub(2)),
         );
         let (fx, fy) = (u - c0 as f64, v - r0 as f64);
-        let at = |c: usize, r: usize| self.posts.get(r * w + c).copied().flatten().map(f64::from);
+        let at = |c: usize, r: usize| {
+            let z = *self.posts.get(r * w + c)?;
+            z.is_finite().then_some(f64::from(z))
+        };
         let (c1, r1) = ((c0 + 1).min(w - 1), (r0 + 1).min(h - 1));
         let z = (1.0 - fx) * (1.0 - fy) * at(c0, r0)?
             + fx * (1.0 - fy) * at(c1, r0)?
@@ -122,7 +126,7 @@ impl Dem {
 }
 
 /// An SRTM tile: big-endian i16 rows from the north, the corner named by the file.
-fn read_hgt(path: &Path) -> Result<(RasterGeoref, Vec<Option<f32>>), EngineError> {
+fn read_hgt(path: &Path) -> Result<(RasterGeoref, Vec<f32>), EngineError> {
     let bad = |why: String| EngineError::Map(format!("{}: {why}", path.display()));
     let name = path
         .file_stem()
@@ -179,7 +183,11 @@ fn read_hgt(path: &Path) -> Result<(RasterGeoref, Vec<Option<f32>>), EngineError
         .chunks_exact(2)
         .map(|b| {
             let v = i16::from_be_bytes([b[0], b[1]]);
-            (v != HGT_VOID).then_some(f32::from(v))
+            if v == HGT_VOID {
+                f32::NAN
+            } else {
+                f32::from(v)
+            }
         })
         .collect();
     Ok((georef, posts))

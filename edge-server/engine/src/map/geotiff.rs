@@ -198,9 +198,9 @@ impl GeoTiffSource {
 }
 
 impl GeoTiffSource {
-    /// The first band of the full-resolution image as numbers (a terrain model), `None` where
+    /// The first band of the full-resolution image as numbers (a terrain model), NaN where
     /// it holds the no-data value; at most `max_pixels`.
-    pub(crate) fn read_band(&self, max_pixels: u64) -> Result<Vec<Option<f32>>, EngineError> {
+    pub(crate) fn read_band(&self, max_pixels: u64) -> Result<Vec<f32>, EngineError> {
         let bad = |why: String| EngineError::Map(format!("{}: {why}", self.path.display()));
         let (w, h) = (self.georef.width, self.georef.height);
         if u64::from(w) * u64::from(h) > max_pixels {
@@ -216,23 +216,30 @@ impl GeoTiffSource {
             ColorType::Multiband { num_samples, .. } => usize::from(num_samples),
             other => return Err(bad(format!("{other:?}: a terrain model has one band"))),
         };
-        let values: Vec<f64> = match decoder.read_image().map_err(tiff_err)? {
-            DecodingResult::U8(v) => v.into_iter().map(f64::from).collect(),
-            DecodingResult::U16(v) => v.into_iter().map(f64::from).collect(),
-            DecodingResult::I16(v) => v.into_iter().map(f64::from).collect(),
-            DecodingResult::I32(v) => v.into_iter().map(f64::from).collect(),
-            DecodingResult::F32(v) => v.into_iter().map(f64::from).collect(),
-            DecodingResult::F64(v) => v,
-            _ => return Err(bad("unsupported sample type for a terrain model".into())),
+        let band = |values: Vec<f32>| -> Vec<f32> {
+            values
+                .into_iter()
+                .step_by(channels)
+                .map(|v| {
+                    let void = self.nodata.is_some_and(|nd| f64::from(v) == nd);
+                    if void || !v.is_finite() {
+                        f32::NAN
+                    } else {
+                        v
+                    }
+                })
+                .collect()
         };
-        Ok(values
-            .into_iter()
-            .step_by(channels)
-            .map(|v| {
-                let void = !v.is_finite() || self.nodata.is_some_and(|nd| v == nd);
-                (!void).then_some(v as f32)
-            })
-            .collect())
+        // f32 holds every 8/16-bit height exactly, and 32-bit ones to a few mm at 10 km.
+        Ok(band(match decoder.read_image().map_err(tiff_err)? {
+            DecodingResult::U8(v) => v.into_iter().map(f32::from).collect(),
+            DecodingResult::U16(v) => v.into_iter().map(f32::from).collect(),
+            DecodingResult::I16(v) => v.into_iter().map(f32::from).collect(),
+            DecodingResult::I32(v) => v.into_iter().map(|x| x as f32).collect(),
+            DecodingResult::F32(v) => v,
+            DecodingResult::F64(v) => v.into_iter().map(|x| x as f32).collect(),
+            _ => return Err(bad("unsupported sample type for a terrain model".into())),
+        }))
     }
 }
 
@@ -378,21 +385,27 @@ fn to_rgba(
             ))
         }
     };
-    // Samples as 8-bit, and which are no data (before scaling, as GDAL compares them).
-    let (samples, is_nodata): (Vec<u8>, Vec<bool>) = match data {
-        DecodingResult::U8(v) => {
-            let nd = |s: &u8| nodata == Some(f64::from(*s));
-            (v.clone(), v.iter().map(nd).collect())
-        }
-        DecodingResult::U16(v) => {
-            let nd = |s: &u16| nodata == Some(f64::from(*s));
-            (
-                v.iter().map(|&s| (s >> 8) as u8).collect(),
-                v.iter().map(nd).collect(),
-            )
-        }
-        _ => return Err("only 8- and 16-bit unsigned imagery is supported".into()),
-    };
+    match data {
+        DecodingResult::U8(v) => fill(width, height, &v, channels, alpha, nodata, |s| s),
+        DecodingResult::U16(v) => fill(width, height, &v, channels, alpha, nodata, |s| {
+            (s >> 8) as u8
+        }),
+        _ => Err("only 8- and 16-bit unsigned imagery is supported".into()),
+    }
+}
+
+/// The pixels of interleaved `samples` of `channels` each (the last one alpha when `alpha`),
+/// scaled to 8 bits by `to8`; a pixel whose colour samples all equal `nodata` (compared before
+/// scaling, as GDAL does) is transparent.
+fn fill<T: Copy + Into<f64>>(
+    width: u32,
+    height: u32,
+    samples: &[T],
+    channels: usize,
+    alpha: bool,
+    nodata: Option<f64>,
+    to8: impl Fn(T) -> u8,
+) -> Result<RgbaImage, String> {
     let n = width as usize * height as usize;
     if samples.len() < n * channels {
         return Err(format!(
@@ -402,19 +415,17 @@ fn to_rgba(
     }
     let colour_channels = if channels >= 3 { 3 } else { 1 };
     let mut image = RgbaImage::new(width, height);
-    for (i, px) in image.pixels_mut().enumerate() {
-        let s = &samples[i * channels..(i + 1) * channels];
-        let nd = &is_nodata[i * channels..i * channels + colour_channels];
+    for (px, s) in image.pixels_mut().zip(samples.chunks_exact(channels)) {
         let rgb = if colour_channels == 3 {
-            [s[0], s[1], s[2]]
+            [to8(s[0]), to8(s[1]), to8(s[2])]
         } else {
-            [s[0]; 3]
+            [to8(s[0]); 3]
         };
-        let a = if alpha { s[channels - 1] } else { 255 };
-        let a = if nodata.is_some() && nd.iter().all(|&b| b) {
-            0
-        } else {
-            a
+        let void = nodata.is_some_and(|nd| s[..colour_channels].iter().all(|&v| v.into() == nd));
+        let a = match (void, alpha) {
+            (true, _) => 0,
+            (false, true) => to8(s[channels - 1]),
+            (false, false) => 255,
         };
         *px = Rgba([rgb[0], rgb[1], rgb[2], a]);
     }

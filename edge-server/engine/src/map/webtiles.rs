@@ -120,6 +120,16 @@ impl WebTileSource {
                 first.height()
             )));
         }
+        // In u64: the block of a wide range at a deep zoom overflows u32 pixels.
+        let side = |a: u32, b: u32| u64::from(b - a + 1) * u64::from(first.width());
+        let pixels = side(range[0], range[1]) * side(range[2], range[3]);
+        if pixels > MAX_TILE_PIXELS {
+            return Err(bad(format!(
+                "{} MP of tiles at zoom {zoom}: more than {} MP; use a lower --zoom or a --bbox",
+                pixels / 1_000_000,
+                MAX_TILE_PIXELS / 1_000_000
+            )));
+        }
         let mut source = Self {
             store,
             zoom,
@@ -128,14 +138,6 @@ impl WebTileSource {
             tile_px: first.width(),
             footprint: Vec::new(),
         };
-        let pixels = u64::from(source.georef().width) * u64::from(source.georef().height);
-        if pixels > MAX_TILE_PIXELS {
-            return Err(bad(format!(
-                "{} MP of tiles at zoom {zoom}: more than {} MP; use a lower --zoom or a --bbox",
-                pixels / 1_000_000,
-                MAX_TILE_PIXELS / 1_000_000
-            )));
-        }
         let crs = Crs::from_epsg(WEB_MERCATOR)?;
         source.footprint = source.georef().footprint(&crs)?;
         Ok(source)
@@ -250,6 +252,9 @@ fn folder_tiles(dir: &Path) -> Result<TilesByZoom, String> {
             for (y, file) in numbered(&xdir)? {
                 let ext = file.extension().and_then(|e| e.to_str()).unwrap_or("");
                 if TILE_EXTENSIONS.iter().any(|t| ext.eq_ignore_ascii_case(t)) {
+                    if x >= 1 << z || y >= 1 << z {
+                        return Err(format!("tile {z}/{x}/{y} is outside the tile scheme"));
+                    }
                     tiles.push((x, y));
                 }
             }
@@ -399,5 +404,16 @@ mod tests {
         std::fs::write(&empty, b"").unwrap();
         let err = WebTileSource::open(TileStore::MbTiles(empty), None, None).unwrap_err();
         assert!(err.to_string().contains("not an MBTiles file"), "{err}");
+    }
+
+    #[test]
+    fn tile_numbers_beyond_the_zoom_are_refused() {
+        let d = std::env::temp_dir().join(format!("wildfix-tiles-far-{}", std::process::id()));
+        std::fs::create_dir_all(d.join("3/4000000000")).unwrap();
+        RgbaImage::new(256, 256)
+            .save(d.join("3/4000000000/1.png"))
+            .unwrap();
+        let err = WebTileSource::open(TileStore::Folder(d), None, None).unwrap_err();
+        assert!(err.to_string().contains("outside the tile scheme"), "{err}");
     }
 }
