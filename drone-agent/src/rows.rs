@@ -246,6 +246,7 @@ mod tests {
         let fix = Fix {
             drone_id: wildfix_protocol::DroneId::new("d1").unwrap(),
             seq: 3,
+            worker_id: wildfix_protocol::WorkerId::new("w1").unwrap(),
             status,
             latency: LatencyBreakdown::default(),
         };

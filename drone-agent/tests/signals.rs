@@ -82,6 +82,7 @@ fn fake_edge(endpoint: &str, delay: Duration) -> (zenoh::Session, Arc<Mutex<Vec<
                 let fix = Fix {
                     drone_id: frame.drone_id,
                     seq: frame.seq,
+                    worker_id: WorkerId::new("w1").expect("id"),
                     status: FixStatus::NoFix {
                         code: NoFixCode::TooFewInliers,
                         reason: FAKE_REASON.into(),

@@ -8,7 +8,7 @@ use wildfix_engine::{NoFixReason, Outcome};
 use wildfix_geo::EastNorth;
 use wildfix_protocol::{
     Degrees, DropReason, Fix, FixStatus, Frame, LatencyBreakdown, NoFixCode, Position, Velocity,
-    MAX_REASON_BYTES,
+    WorkerId, MAX_REASON_BYTES,
 };
 
 /// The engine request for a decoded (hence validated) frame, to be answered by `deadline`.
@@ -112,10 +112,16 @@ pub fn latency(queued: Duration, outcome: Option<&Outcome>, total: Duration) -> 
 }
 
 /// The answer for a frame that was not processed.
-pub fn dropped(frame: &Frame, reason: DropReason, latency: LatencyBreakdown) -> Fix {
+pub fn dropped(
+    frame: &Frame,
+    worker: &WorkerId,
+    reason: DropReason,
+    latency: LatencyBreakdown,
+) -> Fix {
     Fix {
         drone_id: frame.drone_id.clone(),
         seq: frame.seq,
+        worker_id: worker.clone(),
         status: FixStatus::Dropped { reason },
         latency,
     }

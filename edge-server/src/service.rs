@@ -26,7 +26,7 @@ use wildfix_engine::localizer::Localizer;
 use wildfix_engine::tracking::{Tracker, TrackerParams};
 use wildfix_protocol::{
     decode_assignment, decode_frame, encode, keys, DroneClock, DroneId, DropReason, EdgeStatus,
-    Fix, FixStatus, Frame, GeoBox, LatencyPercentiles, NoFixCode, MAX_FRAME_BYTES,
+    Fix, FixStatus, Frame, GeoBox, LatencyPercentiles, NoFixCode, WorkerId, MAX_FRAME_BYTES,
     MAX_LISTED_DRONES,
 };
 use zenoh::liveliness::LivelinessToken;
@@ -103,6 +103,8 @@ fn percentile_ms(sorted_ms: &[f64], p: f64) -> f32 {
 
 /// State the threads share.
 struct Shared {
+    /// This worker, named in every answer.
+    worker_id: WorkerId,
     localizer: Arc<Localizer>,
     session: Session,
     stale_after: Duration,
@@ -174,6 +176,7 @@ impl EdgeServer {
             .wait()
             .map_err(zenoh("cannot declare the liveliness token"))?;
         let shared = Arc::new(Shared {
+            worker_id: config.worker_id.clone(),
             localizer,
             session,
             stale_after: config.stale_after(),
@@ -426,7 +429,7 @@ fn dispatch(shared: &Shared, queryables: Vec<Queryable<()>>, queries: &Receiver<
     shared.queue.close();
     while let Ok(query) = queries.try_recv() {
         if let Some(frame) = checked_frame(&query) {
-            let fix = shutting_down(&frame, Instant::now());
+            let fix = shutting_down(shared, &frame, Instant::now());
             answer(shared, &query, &fix);
         }
     }
@@ -492,6 +495,7 @@ fn admit(shared: &Shared, query: Query) {
     if let Some(reason) = refusal {
         let fix = convert::dropped(
             &frame,
+            &shared.worker_id,
             reason,
             convert::latency(Duration::ZERO, None, received.elapsed()),
         );
@@ -510,6 +514,7 @@ fn admit(shared: &Shared, query: Query) {
     };
     let fix = convert::dropped(
         &refused.frame,
+        &shared.worker_id,
         DropReason::QueueFull,
         convert::latency(refused.received.elapsed(), None, refused.received.elapsed()),
     );
@@ -522,10 +527,11 @@ fn age(frame: &Frame, received: Instant) -> Duration {
     received.elapsed() + Duration::from_micros(u64::from(frame.age_at_send_us))
 }
 
-fn shutting_down(frame: &Frame, received: Instant) -> Fix {
+fn shutting_down(shared: &Shared, frame: &Frame, received: Instant) -> Fix {
     Fix {
         drone_id: frame.drone_id.clone(),
         seq: frame.seq,
+        worker_id: shared.worker_id.clone(),
         status: FixStatus::NoFix {
             code: NoFixCode::Internal,
             reason: "edge shutting down".into(),
@@ -594,12 +600,13 @@ fn watch(shared: &Shared, key: &str, limit: Duration, stop: &Receiver<()>) {
 fn process(shared: &Shared, frame: Frame, received: Instant) -> Fix {
     let queued = received.elapsed();
     if shared.stopping.load(Ordering::SeqCst) {
-        return shutting_down(&frame, received);
+        return shutting_down(shared, &frame, received);
     }
     let age = age(&frame, received);
     if age > shared.stale_after {
         return convert::dropped(
             &frame,
+            &shared.worker_id,
             DropReason::Stale,
             convert::latency(queued, None, received.elapsed()),
         );
@@ -640,6 +647,7 @@ fn process(shared: &Shared, frame: Frame, received: Instant) -> Fix {
     Fix {
         drone_id,
         seq,
+        worker_id: shared.worker_id.clone(),
         status,
         latency: convert::latency(queued, outcome.as_ref(), total),
     }

@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{check_f32, check_f64, check_text, ProtocolError};
 use wildfix_geo::{Degrees, Heading, LatLon, Metres};
 
-use crate::DroneId;
+use crate::{DroneId, WorkerId};
 
 /// Longest accepted free-text reason, in bytes.
 pub const MAX_REASON_BYTES: usize = 256;
@@ -19,6 +19,8 @@ pub struct Fix {
     pub drone_id: DroneId,
     /// The frame's sequence number.
     pub seq: u64,
+    /// The edge worker that answered: an operator's view colours and counts by it.
+    pub worker_id: WorkerId,
     /// What came of it. Position data lives only in [`FixStatus::Fix`], so a
     /// fix always has a position and a no-fix never does.
     pub status: FixStatus,
@@ -195,6 +197,7 @@ pub(crate) mod tests {
         Fix {
             drone_id: DroneId::new("m30t-07").unwrap(),
             seq: 42,
+            worker_id: WorkerId::new("edge-a1").unwrap(),
             status: FixStatus::Fix(Position {
                 point: LatLon::new(47.397_123_4, 8.545_678_9).unwrap(),
                 horizontal_error: Metres(3.2),

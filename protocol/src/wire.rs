@@ -24,7 +24,8 @@ use crate::{Assignment, EdgeStatus, Fix, FleetReport, Frame, ProtocolError};
 /// v3: `Frame::age_at_send_us`, `EdgeStatus::clocks`, `DropReason::OverRate`.
 /// v4: `Attitude::yaw` optional (no sigma sentinel); positions decode range-checked.
 /// v5: `NoFixCode::Deadline`.
-pub const PROTOCOL_VERSION: u16 = 5;
+/// v6: `Fix::worker_id`.
+pub const PROTOCOL_VERSION: u16 = 6;
 /// First two bytes of every message.
 pub const MAGIC: [u8; 2] = *b"WF";
 /// Length of the envelope before the postcard body.
@@ -291,7 +292,7 @@ mod tests {
     #[test]
     fn envelope_layout() {
         let bytes = encode(&sample_status()).unwrap();
-        assert_eq!(&bytes[..HEADER_LEN], &[b'W', b'F', 0, 5, 3]);
+        assert_eq!(&bytes[..HEADER_LEN], &[b'W', b'F', 0, 6, 3]);
         let frame = sample_frame();
         let bytes = encode(&frame).unwrap();
         assert_eq!(bytes[4], MessageKind::Frame as u8);
@@ -357,7 +358,7 @@ mod tests {
         );
         assert_eq!(
             err.to_string(),
-            "protocol version mismatch: got v1, this side speaks v5"
+            "protocol version mismatch: got v1, this side speaks v6"
         );
     }
 
@@ -555,6 +556,7 @@ mod proptests {
         fn valid_fix()(
             drone_id in drone_id(),
             seq in any::<u64>(),
+            worker in "[A-Za-z0-9_-]{1,32}",
             point in geo(),
             err in 0.0..1e6f64,
             heading in 0.0..=360.0f64,
@@ -566,6 +568,7 @@ mod proptests {
             Fix {
                 drone_id,
                 seq,
+                worker_id: crate::WorkerId::new(worker).unwrap(),
                 status: FixStatus::Fix(Position {
                     point,
                     horizontal_error: Metres(err),

@@ -417,6 +417,7 @@ mod tests {
         Fix {
             drone_id: d(drone),
             seq: 0,
+            worker_id: w("w1"),
             status: FixStatus::Fix(Position {
                 point: LatLon::new(lat, 22.5).unwrap(),
                 horizontal_error: Metres(2.0),
