@@ -12,6 +12,8 @@
 //!   operators' fleet report.
 //! - [`site`]: a secured site's router: its zenohd configuration (mutual TLS, per-drone and
 //!   per-worker access control) written or run in-process.
+//! - [`operator`]: the operator's view: follows a site over Zenoh, serves a live web map,
+//!   GeoJSON and Prometheus metrics.
 //! - [`heap`]: the C allocator tuned so a long-running worker's memory stays flat.
 //! - [`demo`]: an edge and a drone agent in one process over loopback.
 //!
@@ -31,6 +33,7 @@ pub mod demo;
 mod error;
 mod fair_queue;
 pub mod heap;
+pub mod operator;
 pub mod service;
 pub mod site;
 

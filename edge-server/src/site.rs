@@ -34,7 +34,7 @@ pub struct Roster {
     pub workers: Vec<WorkerId>,
     /// Coordinators (normally one): watch the fleet, publish assignments, answer the fleet query.
     pub coordinators: Vec<String>,
-    /// Operators' consoles: read fixes and query the fleet report.
+    /// Operators' consoles: read fixes and worker status, query the fleet report.
     pub operators: Vec<String>,
 }
 
@@ -227,12 +227,12 @@ fn grants(principal: Principal<'_>) -> Vec<Grant> {
         }
         Principal::Operator(_) => {
             let fleet = vec![keys::FLEET.to_owned()];
-            let fixes = vec![keys::ALL_FIXES.to_owned()];
+            let watched = vec![keys::ALL_FIXES.to_owned(), keys::ALL_EDGE_STATUS.to_owned()];
             vec![
                 grant("fleet", "query the fleet report", Ingress, &["query"], fleet.clone()),
                 grant("fleet-reply", "receive it", Egress, &["reply", "declare_queryable"], fleet),
-                grant("subscribe", "subscribe to every fix", Ingress, &["declare_subscriber"], fixes.clone()),
-                grant("receive", "receive them", Egress, &["put"], fixes),
+                grant("subscribe", "subscribe to every fix and worker status (the web view)", Ingress, &["declare_subscriber"], watched.clone()),
+                grant("receive", "receive them", Egress, &["put"], watched),
             ]
         }
     }

@@ -116,18 +116,53 @@ fn localize_writes_the_tracks_users_open() {
         .iter()
         .any(|f| f["geometry"]["type"] == "LineString"));
 
-    // KML and GPX hold the same two positions (checked as text: both are plain XML).
-    let kml = std::fs::read_to_string(out("track.kml")).unwrap();
-    let gpx = std::fs::read_to_string(out("track.gpx")).unwrap();
-    assert!(
-        kml.starts_with("<?xml") && kml.contains("<kml xmlns=\"http://www.opengis.net/kml/2.2\">")
-    );
-    assert!(gpx.contains("<gpx version=\"1.1\""));
-    for p in &points {
-        let lon = p["geometry"]["coordinates"][0].as_f64().unwrap();
-        let lat = p["geometry"]["coordinates"][1].as_f64().unwrap();
-        assert!(kml.contains(&format!("<coordinates>{lon:.7},{lat:.7},0</coordinates>")));
-        assert!(gpx.contains(&format!("<trkpt lat=\"{lat:.7}\" lon=\"{lon:.7}\">")));
+    // KML and GPX, read with the georust parsers, hold the same two positions in order.
+    let want: Vec<(f64, f64)> = points
+        .iter()
+        .map(|p| {
+            let c = &p["geometry"]["coordinates"];
+            (c[0].as_f64().unwrap(), c[1].as_f64().unwrap())
+        })
+        .collect();
+    let kml: kml::Kml = std::fs::read_to_string(out("track.kml"))
+        .unwrap()
+        .parse()
+        .expect("KML parses");
+    let mut placemarks = Vec::new();
+    kml_points(&kml, &mut placemarks);
+    let close = |got: &[(f64, f64)]| {
+        got.len() == want.len()
+            && got
+                .iter()
+                .zip(&want)
+                .all(|(a, b)| (a.0 - b.0).abs() < 1e-6 && (a.1 - b.1).abs() < 1e-6)
+    };
+    assert!(close(&placemarks), "KML {placemarks:?} vs {want:?}");
+    let gpx = gpx::read(std::fs::File::open(out("track.gpx")).unwrap()).expect("GPX parses");
+    assert_eq!(gpx.version, gpx::GpxVersion::Gpx11);
+    let trkpts: Vec<(f64, f64)> = gpx
+        .tracks
+        .iter()
+        .flat_map(|t| &t.segments)
+        .flat_map(|s| &s.points)
+        .map(|w| (w.point().x(), w.point().y()))
+        .collect();
+    assert!(close(&trkpts), "GPX {trkpts:?} vs {want:?}");
+}
+
+/// The (lon, lat) of every Placemark Point in a KML tree, in document order.
+fn kml_points(node: &kml::Kml, out: &mut Vec<(f64, f64)>) {
+    match node {
+        kml::Kml::KmlDocument(d) => d.elements.iter().for_each(|e| kml_points(e, out)),
+        kml::Kml::Document { elements, .. } | kml::Kml::Folder { elements, .. } => {
+            elements.iter().for_each(|e| kml_points(e, out))
+        }
+        kml::Kml::Placemark(p) => {
+            if let Some(kml::types::Geometry::Point(pt)) = &p.geometry {
+                out.push((pt.coord.x, pt.coord.y));
+            }
+        }
+        _ => {}
     }
 }
 
@@ -387,4 +422,103 @@ fn wrong_map_and_terrain_options_are_clear_errors() {
         os("10.0,10.0"),
     ]);
     assert!(err.contains("off the terrain model"), "{err}");
+}
+
+/// One HTTP/1.1 GET on `port`: the status line and the body.
+fn http_get(port: u16, path: &str) -> std::io::Result<(String, Vec<u8>)> {
+    use std::io::Write;
+    let mut stream = std::net::TcpStream::connect(("127.0.0.1", port))?;
+    write!(
+        stream,
+        "GET {path} HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n"
+    )?;
+    let mut response = Vec::new();
+    stream.read_to_end(&mut response)?;
+    let split = response
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .ok_or_else(|| std::io::Error::other("no HTTP head"))?;
+    let head = String::from_utf8_lossy(&response[..split]).into_owned();
+    Ok((head, response[split + 4..].to_vec()))
+}
+
+#[test]
+fn web_serves_the_page_before_the_site_is_up_and_stops_on_sigterm() {
+    let dir = tempfile::tempdir().unwrap();
+    let notify = dir.path().join("notify.sock");
+    let socket = UnixDatagram::bind(&notify).unwrap();
+    let map = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/sample/map/map.csv");
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    // A router that is not there: the page is served all the same, the site joined later.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_edge-server"))
+        .args(["web", "--mode", "client", "--connect", "tcp/127.0.0.1:9"])
+        .args(["--listen", &format!("127.0.0.1:{port}"), "--map"])
+        .arg(&map)
+        .env("NOTIFY_SOCKET", &notify)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let ready = next_state(&socket, Duration::from_secs(120));
+    assert!(ready.contains("READY=1"), "{ready:?}");
+
+    let (head, page) = http_get(port, "/").unwrap();
+    assert!(head.starts_with("HTTP/1.1 200"), "{head}");
+    let page = String::from_utf8(page).unwrap();
+    assert!(page.contains("/vendor/leaflet/leaflet.js") && page.contains("/app.js"));
+    for asset in [
+        "/vendor/leaflet/leaflet.js",
+        "/vendor/leaflet/LICENSE",
+        "/app.js",
+    ] {
+        let (head, body) = http_get(port, asset).unwrap();
+        assert!(
+            head.starts_with("HTTP/1.1 200") && !body.is_empty(),
+            "{asset}: {head}"
+        );
+    }
+    let (_, info) = http_get(port, "/api/map").unwrap();
+    let info: serde_json::Value = serde_json::from_slice(&info).unwrap();
+    let [[south, west], [north, east]] =
+        [0, 1].map(|i| [0, 1].map(|j| info["bounds"][i][j].as_f64().expect("bounds")));
+    assert!(
+        south < north && west < east && (60.3..60.5).contains(&south),
+        "{info}"
+    );
+    // The zoom-17 tile holding the map's centre is imagery; one far away is not there.
+    let (lat, lon) = ((south + north) / 2.0, (west + east) / 2.0);
+    let n = 2f64.powi(17);
+    let x = ((lon + 180.0) / 360.0 * n) as u32;
+    let r = lat.to_radians();
+    let y = ((1.0 - (r.tan() + 1.0 / r.cos()).ln() / std::f64::consts::PI) / 2.0 * n) as u32;
+    let (head, png) = http_get(port, &format!("/tiles/17/{x}/{y}.png")).unwrap();
+    assert!(head.contains("image/png"), "{head}");
+    assert_eq!(
+        image::load_from_memory(&png)
+            .unwrap()
+            .to_rgba8()
+            .dimensions(),
+        (256, 256)
+    );
+    let (head, _) = http_get(port, "/tiles/17/0/0.png").unwrap();
+    assert!(head.starts_with("HTTP/1.1 404"), "{head}");
+    let (head, _) = http_get(port, "/tiles/99/0/0.png").unwrap();
+    assert!(head.starts_with("HTTP/1.1 4"), "{head}");
+    // Nothing seen yet: an empty collection, no samples.
+    let (_, fleet) = http_get(port, "/api/fleet.geojson").unwrap();
+    let fleet: serde_json::Value = serde_json::from_slice(&fleet).unwrap();
+    assert_eq!(fleet["features"], serde_json::json!([]));
+    let (head, metrics) = http_get(port, "/metrics").unwrap();
+    assert!(head.contains("openmetrics-text"), "{head}");
+    assert!(String::from_utf8(metrics).unwrap().ends_with("# EOF\n"));
+
+    // SAFETY: kill(2) on the child's pid, which we own and have not waited for yet.
+    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGTERM) }, 0);
+    let stopping = next_state(&socket, Duration::from_secs(30));
+    assert!(stopping.contains("STOPPING=1"), "{stopping:?}");
+    assert!(child.wait().unwrap().success());
 }

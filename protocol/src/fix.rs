@@ -128,6 +128,36 @@ pub struct LatencyBreakdown {
     pub total_us: u64,
 }
 
+impl NoFixCode {
+    /// Stable snake_case name (metric labels, JSON), the same in every version.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::TooFewInliers => "too_few_inliers",
+            Self::LowConfidence => "low_confidence",
+            Self::OutsideMap => "outside_map",
+            Self::BadAttitude => "bad_attitude",
+            Self::BadImage => "bad_image",
+            Self::Implausible => "implausible",
+            Self::Internal => "internal",
+            Self::Deadline => "deadline",
+        }
+    }
+}
+
+impl DropReason {
+    /// Stable snake_case name (metric labels, JSON), the same in every version.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Stale => "stale",
+            Self::QueueFull => "queue_full",
+            Self::Malformed => "malformed",
+            Self::EdgeUnavailable => "edge_unavailable",
+            Self::Timeout => "timeout",
+            Self::OverRate => "over_rate",
+        }
+    }
+}
+
 impl Fix {
     /// The position, if this is a fix.
     pub fn position(&self) -> Option<&Position> {

@@ -4,6 +4,7 @@
 //! - [`worker`]: the edge worker (`serve`).
 //! - [`swarm`]: the swarm coordinator and its operator console (`coordinate`, `fleet`).
 //! - [`site`]: the secured site's router (`router`, `site-config`).
+//! - [`web`]: the operator's live web map, GeoJSON and metrics (`web`).
 //!
 //! Shared by several: [`choice`] (engine choices with their help), [`progress`] (terminal
 //! progress bars), [`signal`] (readiness to systemd, waiting for Ctrl-C or SIGTERM).
@@ -19,6 +20,7 @@ mod signal;
 mod site;
 mod swarm;
 mod tools;
+mod web;
 mod worker;
 
 /// The whole command line.
@@ -56,6 +58,9 @@ pub enum Command {
     Coordinate(swarm::CoordinateArgs),
     /// Print the fleet as the coordinator sees it: drones, their worker, last fix, worker load.
     Fleet(swarm::FleetArgs),
+    /// Serve the operator's live web map of the site, its GeoJSON and Prometheus metrics,
+    /// until Ctrl-C.
+    Web(web::WebArgs),
     /// Run a Zenoh router until Ctrl-C from a zenohd-format JSON5 file (the one `zenohd -c`
     /// takes, e.g. from `site-config`).
     Router(site::RouterArgs),
@@ -75,6 +80,7 @@ impl Command {
             Self::Demo(args) => args.run(),
             Self::Coordinate(args) => args.run(),
             Self::Fleet(args) => args.run(),
+            Self::Web(args) => args.run(),
             Self::Router(args) => args.run(),
             Self::SiteConfig(args) => args.run(),
         }

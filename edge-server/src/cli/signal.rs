@@ -1,4 +1,4 @@
-//! The long-running subcommands' life (`serve`, `coordinate`, `router`): telling systemd when
+//! The long-running subcommands' life (`serve`, `coordinate`, `router`, `web`): telling systemd when
 //! they are up, and waiting for the operator's stop.
 
 use sd_notify::NotifyState;

@@ -14,26 +14,24 @@ use wildfix_net::{Mode, ZenohOptions};
 
 use super::signal::ready_until_stopped;
 
-/// How a coordinator or operator console joins the site.
+/// How a coordinator or operator console joins the site (`web` adds no Zenoh `--listen`:
+/// there it is the HTTP address).
 #[derive(Args)]
-pub struct SessionArgs {
+pub struct JoinArgs {
     /// JSON5 session options (mode, listen, connect, TLS); the options below override it.
     #[arg(long)]
     session: Option<PathBuf>,
     /// Endpoint(s) to connect to, e.g. the site router tls/10.0.0.2:7447.
     #[arg(long)]
     connect: Vec<String>,
-    /// Endpoint(s) to listen on.
-    #[arg(long)]
-    listen: Vec<String>,
     /// Zenoh role: peer, client or router.
     #[arg(long)]
     mode: Option<Mode>,
 }
 
-impl SessionArgs {
+impl JoinArgs {
     /// The session options: the `--session` file (or the defaults), the options on top.
-    fn options(self) -> Result<ZenohOptions, ServiceError> {
+    pub fn options(self, listen: Vec<String>) -> Result<ZenohOptions, ServiceError> {
         let mut options = match &self.session {
             Some(path) => config::load_session(path)?,
             None => ZenohOptions::default(),
@@ -41,11 +39,27 @@ impl SessionArgs {
         if !self.connect.is_empty() {
             options.connect = self.connect;
         }
-        if !self.listen.is_empty() {
-            options.listen = self.listen;
+        if !listen.is_empty() {
+            options.listen = listen;
         }
         options.mode = self.mode.unwrap_or(options.mode);
         Ok(options)
+    }
+}
+
+/// [`JoinArgs`] and Zenoh endpoints to listen on.
+#[derive(Args)]
+pub struct SessionArgs {
+    #[command(flatten)]
+    join: JoinArgs,
+    /// Endpoint(s) to listen on.
+    #[arg(long)]
+    listen: Vec<String>,
+}
+
+impl SessionArgs {
+    fn options(self) -> Result<ZenohOptions, ServiceError> {
+        self.join.options(self.listen)
     }
 }
 

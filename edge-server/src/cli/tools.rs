@@ -76,7 +76,7 @@ pub struct MapArgs {
 }
 
 impl MapArgs {
-    fn spec(&self) -> Result<MapSpec, EngineError> {
+    pub(super) fn spec(&self) -> Result<MapSpec, EngineError> {
         let bbox = match self.bbox.as_deref() {
             None => None,
             Some(&[w, s, e, n]) if w < e && s < n => {

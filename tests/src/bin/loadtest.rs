@@ -1,7 +1,7 @@
 //! Multi-drone load test with fault injection:
 //! `cargo run --release -p tests --bin loadtest -- --drones N --workers M --rate R --seconds S
 //! [--faults kill-worker@10,restart-router@20,kill-coordinator@30,flood@5,rogue@8]
-//! [--repeat-faults SECONDS]`.
+//! [--repeat-faults SECONDS] [--router ENDPOINT]`.
 //!
 //! Progress goes to stdout; the last line is one JSON object with the figures (see
 //! `tests::load::LoadReport`). Exits non-zero if any frame went unanswered.
@@ -50,6 +50,10 @@ struct Cli {
     /// Scratch folder (default target/loadtest).
     #[arg(long)]
     work_dir: Option<PathBuf>,
+    /// Endpoint of the site's router, so a console (`edge-server web`, `fleet`) can join the
+    /// run (default: a free loopback port).
+    #[arg(long)]
+    router: Option<String>,
 }
 
 /// The child roles (started by the load test itself).
@@ -125,6 +129,7 @@ fn main() -> ExitCode {
         repeat_faults_s: cli.repeat_faults,
         split_map: cli.split_map,
         work_dir: cli.work_dir.unwrap_or_else(load::default_work_dir),
+        router: cli.router,
     };
     match load::run(&config) {
         Ok(report) => {

@@ -70,6 +70,9 @@ pub struct LoadConfig {
     pub split_map: bool,
     /// Scratch folder (map cache, simulated flights).
     pub work_dir: PathBuf,
+    /// The router's endpoint, for an operator console to join the run; `None`: a free
+    /// loopback port.
+    pub router: Option<String>,
 }
 
 /// The figures of a run; `to_json` is the loadtest's last line.
@@ -244,7 +247,10 @@ pub fn run(config: &LoadConfig) -> Result<LoadReport, BoxError> {
         config.rate_hz
     );
     let (caches, flights) = prepare(config)?;
-    let router_ep = free_loopback_endpoint()?;
+    let router_ep = match &config.router {
+        Some(endpoint) => endpoint.clone(),
+        None => free_loopback_endpoint()?,
+    };
     let router = Proc::spawn(
         "router",
         vec!["router".into(), "--listen".into(), router_ep.clone()],

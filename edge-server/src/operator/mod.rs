@@ -1,0 +1,184 @@
+//! The operator's view of a site: follows it over Zenoh as an operator (every published
+//! answer, every worker status, the coordinator's fleet report when there is one) and serves
+//! a live web map, the fleet as GeoJSON and Prometheus metrics (`edge-server web`).
+//!
+//! - [`picture`]: what is known of each drone and worker, bounded.
+//! - [`metrics`]: the Prometheus counters, histograms and gauges.
+//! - [`basemap`]: the map's imagery as XYZ tiles.
+//! - [`http`]: the axum routes and the server-sent events.
+
+pub mod basemap;
+pub mod http;
+pub mod metrics;
+pub mod picture;
+
+use std::sync::mpsc;
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use parking_lot::Mutex;
+use tokio::sync::broadcast;
+use wildfix_geo::UnixMicros;
+use wildfix_protocol::{decode_fix, decode_status, keys};
+use zenoh::pubsub::Subscriber;
+use zenoh::sample::Sample;
+use zenoh::{Session, Wait};
+
+use crate::coordinator;
+use crate::ServiceError;
+use basemap::Basemap;
+use metrics::Metrics;
+use picture::{Event, Picture};
+
+/// How often the coordinator is asked for the fleet report (its grants), and how long an
+/// answer is waited for; with no coordinator on the site the view works without grants.
+const FLEET_PERIOD: Duration = Duration::from_secs(2);
+const FLEET_TIMEOUT: Duration = Duration::from_millis(1500);
+/// Events buffered per page; a page further behind gets a fresh snapshot instead.
+const EVENT_BUFFER: usize = 1024;
+
+/// What the web server reads: the picture, the metrics, the basemap and the event feed.
+pub struct View {
+    picture: Mutex<Picture>,
+    metrics: Metrics,
+    basemap: Basemap,
+    events: broadcast::Sender<Event>,
+}
+
+impl View {
+    /// A view over `basemap`, with nothing seen yet.
+    pub fn new(basemap: Basemap) -> Arc<Self> {
+        Arc::new(Self {
+            picture: Mutex::new(Picture::default()),
+            metrics: Metrics::default(),
+            basemap,
+            events: broadcast::channel(EVENT_BUFFER).0,
+        })
+    }
+
+    /// Takes in one published answer.
+    fn answer(&self, bytes: &[u8]) {
+        let fix = match decode_fix(bytes) {
+            Ok(fix) => fix,
+            Err(e) => {
+                tracing::warn!("ignored answer: {e}");
+                return;
+            }
+        };
+        // Sent under the picture's lock: pages get the changes in the order the picture took
+        // them, and a snapshot never also arrives as an event (see `subscribe`).
+        let mut picture = self.picture.lock();
+        if let Some(event) = picture.answer(&fix, UnixMicros::now()) {
+            self.metrics.answer(&fix);
+            // No page listening is not an error.
+            let _ = self.events.send(event);
+        }
+    }
+
+    /// Takes in one worker status.
+    fn status(&self, bytes: &[u8]) {
+        match decode_status(bytes) {
+            Ok(status) => {
+                self.metrics.status(&status);
+                self.picture.lock().status(status, UnixMicros::now());
+            }
+            Err(e) => tracing::warn!("ignored worker status: {e}"),
+        }
+    }
+
+    /// The current snapshot and a receiver of every event after it (taken under one lock,
+    /// so a page misses nothing and sees nothing twice).
+    pub fn subscribe(&self) -> (Event, broadcast::Receiver<Event>) {
+        let picture = self.picture.lock();
+        (picture.snapshot(UnixMicros::now()), self.events.subscribe())
+    }
+
+    /// The side panel's figures now.
+    pub fn panel(&self) -> Event {
+        self.picture.lock().panel(UnixMicros::now())
+    }
+
+    /// The fleet as an RFC 7946 FeatureCollection.
+    pub fn geojson(&self) -> serde_json::Value {
+        self.picture.lock().geojson(UnixMicros::now())
+    }
+
+    /// The metrics as OpenMetrics text.
+    pub fn metrics(&self) -> String {
+        self.metrics.render()
+    }
+
+    /// The basemap.
+    pub fn basemap(&self) -> &Basemap {
+        &self.basemap
+    }
+}
+
+/// The Zenoh side of the view: its subscriptions and the fleet poller, until dropped.
+pub struct Follower {
+    session: Session,
+    _subscribers: Vec<Subscriber<()>>,
+    stop: Option<mpsc::Sender<()>>,
+    poller: Option<JoinHandle<()>>,
+}
+
+impl Follower {
+    /// Subscribes `view` to the site's answers and worker status on `session`, and asks the
+    /// coordinator for its fleet report every two seconds.
+    pub fn start(session: Session, view: Arc<View>) -> Result<Self, ServiceError> {
+        let subscribe = |key: &'static str, what, take: fn(&View, &[u8])| {
+            let view = view.clone();
+            session
+                .declare_subscriber(key)
+                .callback(move |s: Sample| take(&view, &s.payload().to_bytes()))
+                .wait()
+                .map_err(|source| ServiceError::Zenoh { what, source })
+        };
+        let subscribers = vec![
+            subscribe(keys::ALL_FIXES, "cannot subscribe to answers", View::answer)?,
+            subscribe(
+                keys::ALL_EDGE_STATUS,
+                "cannot subscribe to worker status",
+                View::status,
+            )?,
+        ];
+        let (stop, stopped) = mpsc::channel::<()>();
+        let poll_session = session.clone();
+        let poller = std::thread::Builder::new()
+            .name("fleet-poll".into())
+            .spawn(move || loop {
+                match coordinator::fetch_fleet(&poll_session, FLEET_TIMEOUT) {
+                    Ok(report) => view.picture.lock().fleet(&report, UnixMicros::now()),
+                    Err(e) => tracing::debug!("no fleet report: {e}"),
+                }
+                if !matches!(
+                    stopped.recv_timeout(FLEET_PERIOD),
+                    Err(mpsc::RecvTimeoutError::Timeout)
+                ) {
+                    break;
+                }
+            })
+            .map_err(|e| ServiceError::Config(format!("cannot start a thread: {e}")))?;
+        Ok(Self {
+            session,
+            _subscribers: subscribers,
+            stop: Some(stop),
+            poller: Some(poller),
+        })
+    }
+}
+
+impl Drop for Follower {
+    fn drop(&mut self) {
+        self.stop.take();
+        if let Some(poller) = self.poller.take() {
+            if poller.join().is_err() {
+                tracing::error!("the fleet poller panicked");
+            }
+        }
+        if let Err(e) = self.session.close().wait() {
+            tracing::warn!("session not closed cleanly: {e}");
+        }
+    }
+}
