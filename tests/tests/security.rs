@@ -500,14 +500,18 @@ fn a_worker_cannot_assign_or_speak_for_another_worker() {
     assert!(got.iter().all(|p| p == b"real assignment"), "{got:?}");
 
     let statuses = subscribe(&coord, keys::ALL_EDGE_STATUS);
+    // The operator's web view follows worker status too.
+    let watched = subscribe(&op, keys::ALL_EDGE_STATUS);
     let other = keys::edge_status(&WorkerId::new("w2").expect("id"));
     let own = keys::edge_status(&WorkerId::new(WORKER).expect("id"));
-    let got = race(
-        &statuses,
-        (&worker, &other, b"status as w2"),
-        (&worker, &own, b"own status"),
-    );
-    assert!(got.iter().all(|p| p == b"own status"), "{got:?}");
+    for sub in [&statuses, &watched] {
+        let got = race(
+            sub,
+            (&worker, &other, b"status as w2"),
+            (&worker, &own, b"own status"),
+        );
+        assert!(got.iter().all(|p| p == b"own status"), "{got:?}");
+    }
 }
 
 #[test]
