@@ -28,6 +28,9 @@ use wildfix_sim::{simulate, Preset, SimConfig, SimPhoto, METADATA_FILE};
 
 #[derive(Parser)]
 struct Args {
+    /// Log lines as `text` or `json` (one object per line).
+    #[arg(long, default_value_t)]
+    log_format: wildfix_net::LogFormat,
     /// Map to benchmark on.
     #[arg(long, default_value = "data/sample/map/map.csv")]
     map: PathBuf,
@@ -498,6 +501,7 @@ fn exhaustive(
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args = Args::parse();
+    wildfix_net::init_logging(args.log_format);
     wildfix_engine::onnx::init_runtime()?;
     let extractor = engine::extractor(Default::default())?;
     let t = Instant::now();

@@ -19,6 +19,9 @@ use wildfix_protocol::WorkerId;
 struct Cli {
     #[command(subcommand)]
     node: Option<NodeCommand>,
+    /// Log lines (of this process and the site's) as `text` or `json`.
+    #[arg(long, global = true, default_value_t)]
+    log_format: wildfix_net::LogFormat,
     /// Simulated drones.
     #[arg(long, default_value_t = 8)]
     drones: usize,
@@ -89,8 +92,9 @@ enum Role {
 }
 
 fn main() -> ExitCode {
-    wildfix_net::init_logging(wildfix_net::LogFormat::Text);
     let cli = Cli::parse();
+    wildfix_net::init_logging(cli.log_format);
+    load::log_children_as(cli.log_format);
     if let Some(NodeCommand::Node { role }) = cli.node {
         let node = match role {
             Role::Router { listen } => Node::Router { listen },

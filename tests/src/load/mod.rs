@@ -35,7 +35,7 @@ use zenoh::{Session, Wait};
 use crate::{sample_map, wait_tokens};
 use faults::AssignmentLog;
 pub use faults::{Fault, ScheduledFault};
-pub use nodes::{run_node, Node};
+pub use nodes::{log_children_as, run_node, Node};
 use nodes::{Proc, Site};
 
 /// A fix further than this from the truth counts as wrong (the thesis' threshold).

@@ -3,13 +3,13 @@
 use std::io::Read;
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use wildfix_edge::config::ServiceConfig;
 use wildfix_edge::coordinator::{Coordinator, CoordinatorConfig};
 use wildfix_edge::service::EdgeServer;
 use wildfix_engine::engine::{self, EngineConfig};
-use wildfix_net::{Mode, ZenohOptions};
+use wildfix_net::{LogFormat, Mode, ZenohOptions};
 use wildfix_protocol::WorkerId;
 
 use super::BoxError;
@@ -95,10 +95,19 @@ pub(super) struct Proc {
     child: Child,
 }
 
+/// The log format the site's processes are started with (the loadtest's own).
+static LOG_FORMAT: OnceLock<LogFormat> = OnceLock::new();
+
+/// Starts the site's processes logging in `format` (once; later calls change nothing).
+pub fn log_children_as(format: LogFormat) {
+    let _ = LOG_FORMAT.set(format);
+}
+
 impl Proc {
     pub(super) fn spawn(name: &str, args: Vec<String>) -> Result<Self, BoxError> {
+        let format = LOG_FORMAT.get().copied().unwrap_or_default();
         let child = Command::new(std::env::current_exe()?)
-            .arg("node")
+            .args(["node", "--log-format", format.as_str()])
             .args(&args)
             .stdin(Stdio::piped())
             .stdout(Stdio::null())
