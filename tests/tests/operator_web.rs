@@ -85,7 +85,11 @@ fn live_map_follows_a_three_drone_load_run() {
         (number(&tab, markers) == DRONES as f64).then_some(())
     })
     .unwrap_or_else(|| panic!("{} drone markers, want {DRONES}", number(&tab, markers)));
-    let tracks = "[...document.querySelectorAll('path.wf-track')].filter(p => (p.getAttribute('d') || '').length > 0).length";
+    // A drawn line has segments (Leaflet draws an empty one as "M0 0").
+    let tracks = "[...document.querySelectorAll('path.wf-track')].filter(p => (p.getAttribute('d') || '').includes('L')).length";
+    // A frame no map can place: its no-fix appears on the page with the engine's reason
+    // (sent while the run is on, so the site is still up).
+    let reason = send_probe(&endpoint);
     let first = "document.querySelector('path.wf-drone-d000').getAttribute('d')";
     let before = string(&tab, first);
     // A marker moves when its drone's next fix arrives.
@@ -110,8 +114,6 @@ fn live_map_follows_a_three_drone_load_run() {
         ) >= 1.0
     );
 
-    // A frame no map can place: its no-fix appears on the page with the engine's reason.
-    let reason = send_probe(&endpoint);
     let listed = format!(
         "[...document.querySelectorAll('#nofixes li[data-drone=\"{PROBE}\"]')].map(li => li.textContent).join('|')"
     );
@@ -125,12 +127,19 @@ fn live_map_follows_a_three_drone_load_run() {
     std::fs::write(out_dir.join("operator.png"), &png).expect("write screenshot");
 
     let summary = load.finish();
-    // The last answers are in before the figures are read.
-    std::thread::sleep(Duration::from_secs(2));
+    // The last answers may still be on their way.
+    let mut checked = Err(String::new());
+    for _ in 0..50 {
+        checked = check_metrics(&get(addr, "/metrics"), &summary);
+        if checked.is_ok() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    checked.unwrap_or_else(|e| panic!("{e}"));
     drop(follower);
 
     check_geojson(&get(addr, "/api/fleet.geojson"));
-    check_metrics(&get(addr, "/metrics"), &summary);
     std::fs::write(
         out_dir.join("fleet.geojson"),
         get(addr, "/api/fleet.geojson"),
@@ -195,7 +204,7 @@ fn signed_area(ring: &[Vec<f64>]) -> f64 {
 /// `/metrics` parses as Prometheus text and its counters of the load run's drones match the
 /// run's JSON summary. Frames a drone gave up on (its timeout) may still have been answered
 /// and counted by the edge: those are the only slack.
-fn check_metrics(text: &str, summary: &Value) {
+fn check_metrics(text: &str, summary: &Value) -> Result<(), String> {
     let lines = text.lines().map(|l| Ok(l.to_owned()));
     let scrape = prometheus_parse::Scrape::parse(lines).expect("Prometheus text parses");
     let mut totals: BTreeMap<String, f64> = BTreeMap::new();
@@ -217,35 +226,39 @@ fn check_metrics(text: &str, summary: &Value) {
     let got = |k: &str| totals.get(k).copied().unwrap_or(0.0);
     let slack = n("link_no_fix");
     let within = |name: &str, got: f64, low: f64| {
-        assert!(
-            (low..=low + slack).contains(&got),
-            "{name}: {got} not in [{low}, {}]; summary {summary}; metrics:\n{text}",
-            low + slack
-        );
+        if (low..=low + slack).contains(&got) {
+            Ok(())
+        } else {
+            Err(format!(
+                "{name}: {got} not in [{low}, {}]; summary {summary}; metrics:\n{text}",
+                low + slack
+            ))
+        }
     };
     within(
         "wildfix_frames_total",
         got("wildfix_frames_total"),
         n("frames_sent") - slack,
-    );
+    )?;
     within(
         "wildfix_fixes_total",
         got("wildfix_fixes_total"),
         n("fixes"),
-    );
+    )?;
     within(
         "wildfix_drops_total",
         got("wildfix_drops_total"),
         n("edge_dropped"),
-    );
+    )?;
     within(
         "wildfix_no_fixes_total",
         got("wildfix_no_fixes_total") + slack,
         n("no_fix"),
-    );
+    )?;
     assert!(n("fixes") >= 1.0, "{summary}");
     assert!(text.contains("wildfix_engine_seconds_bucket{"), "{text}");
     assert!(text.contains("wildfix_queue_depth{worker="), "{text}");
+    Ok(())
 }
 
 /// The loadtest child and its stdout.
@@ -265,7 +278,7 @@ impl LoadRun {
                 "--rate",
                 "1",
             ])
-            .args(["--seconds", "30", "--router", endpoint, "--work-dir"])
+            .args(["--seconds", "45", "--router", endpoint, "--work-dir"])
             .arg(work)
             .stdout(Stdio::piped())
             .spawn()

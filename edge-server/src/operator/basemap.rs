@@ -54,6 +54,16 @@ impl Basemap {
         self.bounds
     }
 
+    /// The first zoom whose tiles are at least as fine as the finest level at the map's
+    /// centre: deeper tiles would only enlarge it.
+    pub fn native_zoom(&self) -> u8 {
+        let (nw, se) = self.bounds;
+        let centre = ((nw.lat_deg() + se.lat_deg()) / 2.0).to_radians();
+        let finest = self.levels[0].georef.gsd().0;
+        let zoom = (ZOOM0_GSD_M * centre.cos() / finest).log2().ceil();
+        zoom.clamp(0.0, f64::from(MAX_ZOOM)) as u8
+    }
+
     /// Tile `z/x/y` as PNG (transparent where there is no imagery); `None` for a tile
     /// outside the imagery or the zoom range.
     pub fn tile(&self, z: u8, x: u32, y: u32) -> Option<Vec<u8>> {
@@ -142,5 +152,7 @@ mod tests {
         assert!(basemap.tile(z, 0, 0).is_none(), "far away");
         assert!(basemap.tile(MAX_ZOOM + 1, 0, 0).is_none());
         assert!(basemap.tile(3, 8, 0).is_none(), "x beyond the zoom");
+        // 0.25 m/px at 60.4 deg N: zoom 19 (0.15 m/px) is the first at least as fine.
+        assert_eq!(basemap.native_zoom(), 19);
     }
 }

@@ -22,9 +22,9 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use axum::{Json, Router};
 use serde_json::json;
+use tokio::sync::broadcast::error::RecvError;
 use tokio::sync::Semaphore;
-use tokio_stream::wrappers::errors::BroadcastStreamRecvError;
-use tokio_stream::wrappers::{BroadcastStream, IntervalStream};
+use tokio_stream::wrappers::ReceiverStream;
 use tokio_stream::StreamExt;
 
 use super::picture::Event;
@@ -34,10 +34,18 @@ use super::View;
 pub const MAX_PAGES: usize = 64;
 /// How often the side panel's figures (ages, worker load) are pushed.
 const PANEL_PERIOD: Duration = Duration::from_secs(1);
+/// Events queued for one page's connection; beyond, its forwarder falls behind the broadcast.
+const PAGE_BUFFER: usize = 64;
+/// Tiles rendered at once; more requests get 503 (the page's tile layer retries on scroll).
+const TILE_RENDERS: usize = 4;
 
 struct App {
     view: Arc<View>,
     pages: Arc<Semaphore>,
+    /// Snapshots and GeoJSON being built (each walks every track under the picture's lock).
+    heavy: Semaphore,
+    /// Tiles being rendered (each a few ms of CPU off the async threads).
+    tiles: Arc<Semaphore>,
 }
 
 /// The routes over `view`.
@@ -45,6 +53,8 @@ pub fn router(view: Arc<View>) -> Router {
     let app = Arc::new(App {
         view,
         pages: Arc::new(Semaphore::new(MAX_PAGES)),
+        heavy: Semaphore::new(2),
+        tiles: Arc::new(Semaphore::new(TILE_RENDERS)),
     });
     Router::new()
         .route("/", get(|| asset("text/html; charset=utf-8", INDEX)))
@@ -85,8 +95,15 @@ async fn tile(State(app): State<Arc<App>>, Path((z, x, y)): Path<(u8, u32, Strin
     let Some(y) = y.strip_suffix(".png").and_then(|y| y.parse::<u32>().ok()) else {
         return StatusCode::NOT_FOUND.into_response();
     };
+    let Ok(permit) = app.tiles.clone().try_acquire_owned() else {
+        return busy("busy, retry");
+    };
     let view = app.view.clone();
-    match tokio::task::spawn_blocking(move || view.basemap().tile(z, x, y)).await {
+    let render = move || {
+        let _rendering = permit;
+        view.basemap().tile(z, x, y)
+    };
+    match tokio::task::spawn_blocking(render).await {
         Ok(Some(png)) => (
             [
                 (header::CONTENT_TYPE, "image/png"),
@@ -104,39 +121,62 @@ async fn tile(State(app): State<Arc<App>>, Path((z, x, y)): Path<(u8, u32, Strin
     }
 }
 
-/// The imagery's bounds, `[[south, west], [north, east]]` as Leaflet takes them.
+/// The imagery's bounds, `[[south, west], [north, east]]` as Leaflet takes them, and the
+/// deepest zoom with imagery of its own (Leaflet enlarges it beyond).
 async fn map_info(State(app): State<Arc<App>>) -> Json<serde_json::Value> {
-    let (nw, se) = app.view.basemap().bounds();
+    let basemap = app.view.basemap();
+    let (nw, se) = basemap.bounds();
     Json(json!({
         "bounds": [[se.lat_deg(), nw.lon_deg()], [nw.lat_deg(), se.lon_deg()]],
         "max_zoom": super::basemap::MAX_ZOOM,
+        "native_zoom": basemap.native_zoom(),
     }))
 }
 
 /// The event feed of one page: the snapshot, then every change and the panel each second.
+/// One task per page forwards them; a page that reads too slowly makes it fall behind the
+/// broadcast, and it starts over from a fresh snapshot (whose event number tells the page
+/// which of the events after it are already in).
 async fn events(State(app): State<Arc<App>>) -> Response {
     let Ok(permit) = app.pages.clone().try_acquire_owned() else {
-        return (StatusCode::SERVICE_UNAVAILABLE, "too many pages following").into_response();
+        return busy("too many pages following");
     };
-    let (snapshot, receiver) = app.view.subscribe();
+    let Ok(_building) = app.heavy.try_acquire() else {
+        return busy("busy, retry");
+    };
+    let (snapshot, mut changes) = app.view.subscribe();
+    let (tx, rx) = tokio::sync::mpsc::channel::<Event>(PAGE_BUFFER);
     let view = app.view.clone();
-    let changes = BroadcastStream::new(receiver).map(move |change| match change {
-        Ok(event) => event,
-        // This page fell behind: it starts over from the picture as it is now.
-        Err(BroadcastStreamRecvError::Lagged(_)) => view.subscribe().0,
+    tokio::spawn(async move {
+        let _page = permit;
+        let mut panel = tokio::time::interval(PANEL_PERIOD);
+        panel.tick().await;
+        let mut next = snapshot;
+        // Ends when the page goes (its receiver dropped) or the view does.
+        while tx.send(next).await.is_ok() {
+            next = tokio::select! {
+                change = changes.recv() => match change {
+                    Ok(event) => event,
+                    Err(RecvError::Lagged(_)) => {
+                        let (snapshot, fresh) = view.subscribe();
+                        changes = fresh;
+                        snapshot
+                    }
+                    Err(RecvError::Closed) => return,
+                },
+                _ = panel.tick() => view.panel(),
+            };
+        }
     });
-    let view = app.view.clone();
-    let panel = IntervalStream::new(tokio::time::interval(PANEL_PERIOD)).map(move |_| view.panel());
-    let stream = tokio_stream::once(snapshot)
-        .chain(changes.merge(panel))
-        .map(move |event| {
-            // The permit lives as long as the page's stream.
-            let _held = &permit;
-            Ok::<_, Infallible>(sse(&event))
-        });
+    let stream = ReceiverStream::new(rx).map(|event| Ok::<_, Infallible>(sse(&event)));
     Sse::new(stream)
         .keep_alive(KeepAlive::default())
         .into_response()
+}
+
+/// 503 with a reason: the client may retry.
+fn busy(why: &'static str) -> Response {
+    (StatusCode::SERVICE_UNAVAILABLE, why).into_response()
 }
 
 /// One SSE message named by the event's `type`.
@@ -146,6 +186,9 @@ fn sse(event: &Event) -> SseEvent {
 }
 
 async fn geojson(State(app): State<Arc<App>>) -> Response {
+    let Ok(_building) = app.heavy.try_acquire() else {
+        return busy("busy, retry");
+    };
     (
         [(header::CONTENT_TYPE, "application/geo+json")],
         app.view.geojson().to_string(),

@@ -10,7 +10,7 @@ use prometheus_client::metrics::gauge::Gauge;
 use prometheus_client::metrics::histogram::{exponential_buckets, Histogram};
 use prometheus_client::registry::Registry;
 use std::sync::atomic::AtomicU64;
-use wildfix_protocol::{EdgeStatus, Fix, FixStatus};
+use wildfix_protocol::{EdgeStatus, Fix, FixStatus, WorkerId};
 
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
 struct FrameLabels {
@@ -30,6 +30,11 @@ struct WorkerLabels {
     worker: String,
 }
 
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct WhyLabels {
+    why: &'static str,
+}
+
 type GaugeF = Gauge<f64, AtomicU64>;
 type Seconds = Family<WorkerLabels, Histogram, fn() -> Histogram>;
 
@@ -45,6 +50,7 @@ pub struct Metrics {
     queue_depth: Family<WorkerLabels, GaugeF>,
     frames_per_s: Family<WorkerLabels, GaugeF>,
     capacity_fps: Family<WorkerLabels, GaugeF>,
+    rejected: Family<WhyLabels, Counter>,
 }
 
 /// 5 ms to about 20 s: an engine search on a busy CPU takes up to seconds.
@@ -107,7 +113,14 @@ impl Default for Metrics {
             "worker_capacity_fps",
             "Frames per second the worker can process, as it reports",
         );
+        let rejected = Family::<WhyLabels, Counter>::default();
+        registry.register(
+            "rejected_messages",
+            "Answers and statuses the view did not take in (undecodable, published on another's key, beyond its drone or worker bound)",
+            rejected.clone(),
+        );
         Self {
+            rejected,
             registry,
             frames,
             fixes,
@@ -173,6 +186,21 @@ impl Metrics {
         self.capacity_fps
             .get_or_create(&worker)
             .set(f64::from(status.capacity_fps));
+    }
+
+    /// Removes a forgotten worker's gauges (its counters stay: they are totals).
+    pub fn forget(&self, worker: &WorkerId) {
+        let worker = WorkerLabels {
+            worker: worker.as_str().to_owned(),
+        };
+        for family in [&self.queue_depth, &self.frames_per_s, &self.capacity_fps] {
+            family.remove(&worker);
+        }
+    }
+
+    /// Counts a message not taken in; how many so far for that reason.
+    pub fn reject(&self, why: &'static str) -> u64 {
+        self.rejected.get_or_create(&WhyLabels { why }).inc() + 1
     }
 
     /// The OpenMetrics text exposition (Prometheus scrapes it as is).

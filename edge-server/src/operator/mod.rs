@@ -29,7 +29,7 @@ use crate::coordinator;
 use crate::ServiceError;
 use basemap::Basemap;
 use metrics::Metrics;
-use picture::{Event, Picture};
+use picture::{Event, Ignored, Picture};
 
 /// How often the coordinator is asked for the fleet report (its grants), and how long an
 /// answer is waited for; with no coordinator on the site the view works without grants.
@@ -57,33 +57,63 @@ impl View {
         })
     }
 
-    /// Takes in one published answer.
-    fn answer(&self, bytes: &[u8]) {
+    /// Takes in one published answer (on `key`, which must name its drone).
+    fn answer(&self, key: &str, bytes: &[u8]) {
         let fix = match decode_fix(bytes) {
             Ok(fix) => fix,
-            Err(e) => {
-                tracing::warn!("ignored answer: {e}");
-                return;
-            }
+            Err(e) => return self.reject("undecodable", &format!("answer on {key}: {e}")),
         };
+        if !keys::parse_uav_key(key).is_ok_and(|(drone, _)| drone == fix.drone_id) {
+            return self.reject(
+                "key_mismatch",
+                &format!("answer of {} on {key}", fix.drone_id),
+            );
+        }
         // Sent under the picture's lock: pages get the changes in the order the picture took
-        // them, and a snapshot never also arrives as an event (see `subscribe`).
+        // them, and a snapshot's event number tells a page which events it already holds.
         let mut picture = self.picture.lock();
-        if let Some(event) = picture.answer(&fix, UnixMicros::now()) {
-            self.metrics.answer(&fix);
-            // No page listening is not an error.
-            let _ = self.events.send(event);
+        match picture.answer(&fix, UnixMicros::now()) {
+            Ok(event) => {
+                self.metrics.answer(&fix);
+                // No page listening is not an error.
+                let _ = self.events.send(event);
+            }
+            Err(why) => {
+                drop(picture);
+                self.reject(ignored(why), &format!("answer of {}", fix.drone_id));
+            }
         }
     }
 
-    /// Takes in one worker status.
-    fn status(&self, bytes: &[u8]) {
-        match decode_status(bytes) {
-            Ok(status) => {
+    /// Takes in one worker status (on `key`, which must name its worker).
+    fn status(&self, key: &str, bytes: &[u8]) {
+        let status = match decode_status(bytes) {
+            Ok(status) => status,
+            Err(e) => return self.reject("undecodable", &format!("status on {key}: {e}")),
+        };
+        if !keys::parse_edge_key(key).is_ok_and(|(worker, _)| worker == status.worker_id) {
+            let what = format!("status of {} on {key}", status.worker_id);
+            return self.reject("key_mismatch", &what);
+        }
+        let worker = status.worker_id.clone();
+        let taken = self
+            .picture
+            .lock()
+            .status(status.clone(), UnixMicros::now());
+        match taken {
+            Ok(forgotten) => {
                 self.metrics.status(&status);
-                self.picture.lock().status(status, UnixMicros::now());
+                forgotten.iter().for_each(|w| self.metrics.forget(w));
             }
-            Err(e) => tracing::warn!("ignored worker status: {e}"),
+            Err(why) => self.reject(ignored(why), &format!("status of {worker}")),
+        }
+    }
+
+    /// Counts a message not taken in; logs the first few and then every thousandth.
+    fn reject(&self, why: &'static str, what: &str) {
+        let n = self.metrics.reject(why);
+        if n <= 10 || n % 1000 == 0 {
+            tracing::warn!("ignored {what}: {why} ({n} ignored so far)");
         }
     }
 
@@ -127,11 +157,13 @@ impl Follower {
     /// Subscribes `view` to the site's answers and worker status on `session`, and asks the
     /// coordinator for its fleet report every two seconds.
     pub fn start(session: Session, view: Arc<View>) -> Result<Self, ServiceError> {
-        let subscribe = |key: &'static str, what, take: fn(&View, &[u8])| {
+        let subscribe = |key: &'static str, what, take: fn(&View, &str, &[u8])| {
             let view = view.clone();
             session
                 .declare_subscriber(key)
-                .callback(move |s: Sample| take(&view, &s.payload().to_bytes()))
+                .callback(move |s: Sample| {
+                    take(&view, s.key_expr().as_str(), &s.payload().to_bytes())
+                })
                 .wait()
                 .map_err(|source| ServiceError::Zenoh { what, source })
         };
@@ -143,6 +175,7 @@ impl Follower {
                 View::status,
             )?,
         ];
+        view.picture.lock().joined();
         let (stop, stopped) = mpsc::channel::<()>();
         let poll_session = session.clone();
         let poller = std::thread::Builder::new()
@@ -180,5 +213,13 @@ impl Drop for Follower {
         if let Err(e) = self.session.close().wait() {
             tracing::warn!("session not closed cleanly: {e}");
         }
+    }
+}
+
+/// The metric label of why a message was not taken in.
+fn ignored(why: Ignored) -> &'static str {
+    match why {
+        Ignored::TooManyDrones => "too_many_drones",
+        Ignored::TooManyWorkers => "too_many_workers",
     }
 }

@@ -4,7 +4,7 @@
 //! a site's publishers decide how many drones and workers there are, not how much memory
 //! the view takes.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
 use serde::Serialize;
 use serde_json::{json, Value};
@@ -14,8 +14,13 @@ use wildfix_protocol::{
     MAX_LISTED_WORKERS,
 };
 
-/// Fixes kept per track: an hour at 1 Hz (older points drop off the start).
+/// Fixes kept per track: an hour at 1 Hz (older points drop off the start)...
 pub const MAX_TRACK_POINTS: usize = 3600;
+/// ...and over all tracks together (beyond it the longest tracks give up their oldest), so a
+/// page's snapshot and the GeoJSON stay a few MB whatever the fleet.
+pub const MAX_POINTS: usize = 100_000;
+/// A drone not heard of this long makes way for a new one once the view is full.
+const DRONE_FORGOTTEN_MS: u64 = 600_000;
 /// Recent no-fixes kept per drone, for the map's markers and their reasons.
 pub const MAX_NO_FIX_MARKS: usize = 50;
 /// A worker silent this long (its status is sent every second) is forgotten.
@@ -83,34 +88,60 @@ struct WorkerView {
 pub struct Picture {
     drones: BTreeMap<DroneId, DroneView>,
     workers: BTreeMap<WorkerId, WorkerView>,
+    /// Fixes held over all tracks.
+    points: usize,
+    /// Workers named in answers (bounded like `workers`: metric labels come from them).
+    answering: BTreeSet<WorkerId>,
     /// When the coordinator last answered a fleet query.
     fleet_at_us: Option<u64>,
+    /// Number of the last event: a page ignores events its snapshot already holds.
+    events: u64,
+    /// Whether the view has joined the site.
+    joined: bool,
+}
+
+/// Why an answer or a status was not taken in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ignored {
+    /// The view already follows [`MAX_LISTED_DRONES`] drones, all heard of recently.
+    TooManyDrones,
+    /// The view already knows [`MAX_LISTED_WORKERS`] workers.
+    TooManyWorkers,
 }
 
 /// What changed with one answer, as the page's event.
 pub type Event = Value;
 
 impl Picture {
-    /// Records one answer; the event to push to pages, or `None` when it was ignored (a
-    /// new drone beyond [`MAX_LISTED_DRONES`]).
-    pub fn answer(&mut self, fix: &Fix, now: UnixMicros) -> Option<Event> {
-        if !self.drones.contains_key(&fix.drone_id) && self.drones.len() >= MAX_LISTED_DRONES {
-            return None;
-        }
+    /// Records one answer; the event to push to pages.
+    pub fn answer(&mut self, fix: &Fix, now: UnixMicros) -> Result<Event, Ignored> {
         let t_ms = now.0 / 1000;
+        if !self.drones.contains_key(&fix.drone_id) && self.drones.len() >= MAX_LISTED_DRONES {
+            let points = &mut self.points;
+            self.drones.retain(|_, d| {
+                let keep = t_ms.saturating_sub(d.last_answer_ms) < DRONE_FORGOTTEN_MS;
+                if !keep {
+                    *points -= d.track.len();
+                }
+                keep
+            });
+            if self.drones.len() >= MAX_LISTED_DRONES {
+                return Err(Ignored::TooManyDrones);
+            }
+        }
+        if !self.answering.contains(&fix.worker_id) {
+            if self.answering.len() >= MAX_LISTED_WORKERS {
+                return Err(Ignored::TooManyWorkers);
+            }
+            self.answering.insert(fix.worker_id.clone());
+        }
+        self.events += 1;
+        let n = self.events;
         let drone = self.drones.entry(fix.drone_id.clone()).or_default();
         drone.worker = Some(fix.worker_id.clone());
         drone.last_answer_ms = t_ms;
         let (id, worker) = (fix.drone_id.as_str(), fix.worker_id.as_str());
-        let mark = |code, reason: String, dropped| NoFixMark {
-            seq: fix.seq,
-            code,
-            reason,
-            dropped,
-            at: drone.last_fix().map(|p| (p.lat, p.lon)),
-            t_ms,
-        };
-        let event = match &fix.status {
+        let (code, reason, dropped) = match &fix.status {
             FixStatus::Fix(p) => {
                 let point = TrackPoint {
                     seq: fix.seq,
@@ -119,37 +150,69 @@ impl Picture {
                     error_m: p.horizontal_error.0,
                     t_ms,
                 };
-                push_bounded(&mut drone.track, point, MAX_TRACK_POINTS);
-                json!({"type": "fix", "drone": id, "worker": worker, "fix": point})
+                if drone.track.len() == MAX_TRACK_POINTS {
+                    drone.track.pop_front();
+                } else {
+                    self.points += 1;
+                }
+                drone.track.push_back(point);
+                let event =
+                    json!({"type": "fix", "n": n, "drone": id, "worker": worker, "fix": point});
+                self.trim_points();
+                return Ok(event);
             }
-            FixStatus::NoFix { code, reason } => {
-                let m = mark(code.as_str(), reason.clone(), false);
-                let event = json!({"type": "nofix", "drone": id, "worker": worker, "mark": m});
-                push_bounded(&mut drone.no_fixes, m, MAX_NO_FIX_MARKS);
-                event
-            }
-            FixStatus::Dropped { reason } => {
-                let m = mark(
-                    reason.as_str(),
-                    format!("dropped: {}", reason.as_str()),
-                    true,
-                );
-                let event = json!({"type": "nofix", "drone": id, "worker": worker, "mark": m});
-                push_bounded(&mut drone.no_fixes, m, MAX_NO_FIX_MARKS);
-                event
-            }
+            FixStatus::NoFix { code, reason } => (code.as_str(), reason.clone(), false),
+            FixStatus::Dropped { reason } => (
+                reason.as_str(),
+                format!("dropped: {}", reason.as_str()),
+                true,
+            ),
         };
-        Some(event)
+        let mark = NoFixMark {
+            seq: fix.seq,
+            code,
+            reason,
+            dropped,
+            at: drone.last_fix().map(|p| (p.lat, p.lon)),
+            t_ms,
+        };
+        let event = json!({"type": "nofix", "n": n, "drone": id, "worker": worker, "mark": mark});
+        if drone.no_fixes.len() == MAX_NO_FIX_MARKS {
+            drone.no_fixes.pop_front();
+        }
+        drone.no_fixes.push_back(mark);
+        Ok(event)
     }
 
-    /// Records a worker's status (a new worker beyond [`MAX_LISTED_WORKERS`] is ignored, and
-    /// workers silent for a minute are forgotten).
-    pub fn status(&mut self, status: EdgeStatus, now: UnixMicros) {
-        self.workers
-            .retain(|_, w| now.0.saturating_sub(w.at_us) < WORKER_FORGOTTEN_US);
+    /// Drops the oldest fixes of the longest tracks while all tracks hold more than
+    /// [`MAX_POINTS`].
+    fn trim_points(&mut self) {
+        while self.points > MAX_POINTS {
+            let Some(longest) = self.drones.values_mut().max_by_key(|d| d.track.len()) else {
+                return;
+            };
+            longest.track.pop_front();
+            self.points -= 1;
+        }
+    }
+
+    /// Records a worker's status; the workers forgotten meanwhile (silent for a minute).
+    pub fn status(
+        &mut self,
+        status: EdgeStatus,
+        now: UnixMicros,
+    ) -> Result<Vec<WorkerId>, Ignored> {
+        let mut forgotten = Vec::new();
+        self.workers.retain(|id, w| {
+            let keep = now.0.saturating_sub(w.at_us) < WORKER_FORGOTTEN_US;
+            if !keep {
+                forgotten.push(id.clone());
+            }
+            keep
+        });
         if !self.workers.contains_key(&status.worker_id) && self.workers.len() >= MAX_LISTED_WORKERS
         {
-            return;
+            return Err(Ignored::TooManyWorkers);
         }
         self.workers.insert(
             status.worker_id.clone(),
@@ -158,6 +221,12 @@ impl Picture {
                 at_us: now.0,
             },
         );
+        Ok(forgotten)
+    }
+
+    /// Records that the view has joined the site (the page says so).
+    pub fn joined(&mut self) {
+        self.joined = true;
     }
 
     /// Records the coordinator's fleet report: each known drone's grant.
@@ -198,7 +267,6 @@ impl Picture {
                     "worker": d.worker.as_ref().map(WorkerId::as_str),
                     "granted_hz": d.granted_hz,
                     "fix_age_s": d.last_fix().map(|p| age_s(p.t_ms * 1000)),
-                    "answer_age_s": age_s(d.last_answer_ms * 1000),
                 })
             })
             .collect();
@@ -207,6 +275,7 @@ impl Picture {
             "workers": workers,
             "drones": drones,
             "coordinator_age_s": self.fleet_at_us.map(age_s),
+            "joined": self.joined,
         })
     }
 
@@ -224,7 +293,7 @@ impl Picture {
                 })
             })
             .collect();
-        json!({"type": "state", "drones": drones, "panel": self.panel(now)})
+        json!({"type": "state", "n": self.events, "drones": drones, "panel": self.panel(now)})
     }
 
     /// RFC 7946 FeatureCollection: a Point per drone at its last fix (drone, worker,
@@ -260,14 +329,6 @@ impl Picture {
         }
         json!({"type": "FeatureCollection", "features": features})
     }
-}
-
-/// Appends, dropping the oldest beyond `bound`.
-fn push_bounded<T>(queue: &mut VecDeque<T>, item: T, bound: usize) {
-    if queue.len() == bound {
-        queue.pop_front();
-    }
-    queue.push_back(item);
 }
 
 /// GeoJSON positions to 7 decimals (1 cm), as RFC 7946 recommends not carrying more.
@@ -308,7 +369,8 @@ mod tests {
         let now = UnixMicros(1_000_000_000);
         let e = p.answer(&answer("d1", 1, fixed(60.4, 22.4)), now).unwrap();
         assert_eq!(e["type"], "fix");
-        p.answer(&answer("d1", 2, fixed(60.401, 22.401)), now);
+        p.answer(&answer("d1", 2, fixed(60.401, 22.401)), now)
+            .unwrap();
         let e = p
             .answer(
                 &answer(
@@ -357,12 +419,9 @@ mod tests {
         let mut p = Picture::default();
         let now = UnixMicros(1);
         for seq in 0..(MAX_TRACK_POINTS as u64 + 10) {
-            p.answer(&answer("d1", seq, fixed(60.4, 22.4)), now);
+            p.answer(&answer("d1", seq, fixed(60.4, 22.4)), now)
+                .unwrap();
         }
-        for i in 0..MAX_LISTED_DRONES + 5 {
-            p.answer(&answer(&format!("x{i}"), 0, fixed(60.4, 22.4)), now);
-        }
-        assert_eq!(p.drones.len(), MAX_LISTED_DRONES);
         assert_eq!(
             p.drones[&DroneId::new("d1").unwrap()].track.len(),
             MAX_TRACK_POINTS
@@ -372,5 +431,25 @@ mod tests {
             10,
             "the oldest dropped"
         );
+        for i in 0..MAX_LISTED_DRONES + 5 {
+            for seq in 0..300 {
+                let _ = p.answer(&answer(&format!("x{i}"), seq, fixed(60.4, 22.4)), now);
+            }
+        }
+        assert_eq!(p.drones.len(), MAX_LISTED_DRONES);
+        assert_eq!(
+            p.answer(&answer("late", 0, fixed(60.4, 22.4)), now),
+            Err(Ignored::TooManyDrones)
+        );
+        let held: usize = p.drones.values().map(|d| d.track.len()).sum();
+        assert_eq!(held, MAX_POINTS);
+        assert_eq!(p.points, MAX_POINTS);
+        // Drones silent for ten minutes make way.
+        let later = UnixMicros(now.0 + DRONE_FORGOTTEN_MS * 1000);
+        assert!(p
+            .answer(&answer("late", 0, fixed(60.4, 22.4)), later)
+            .is_ok());
+        assert_eq!(p.drones.len(), 1);
+        assert_eq!(p.points, 1);
     }
 }
