@@ -60,6 +60,7 @@ fn live_map_follows_a_three_drone_load_run() {
     })
     .expect("the load run's router never came up");
     let follower = Follower::start(session, view).expect("follow the site");
+    load.start_flying();
 
     let browser = Browser::new(
         LaunchOptions::default_builder()
@@ -278,8 +279,10 @@ impl LoadRun {
                 "--rate",
                 "1",
             ])
-            .args(["--seconds", "45", "--router", endpoint, "--work-dir"])
+            .args(["--seconds", "45", "--router", endpoint, "--wait-for-start"])
+            .arg("--work-dir")
             .arg(work)
+            .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .spawn()
             .expect("loadtest starts");
@@ -294,6 +297,20 @@ impl LoadRun {
             }
         });
         Self { child, lines }
+    }
+
+    /// Starts the flight once the site is up. The view's subscriptions reach the router
+    /// within milliseconds of their declaration; a second's margin lets every worker's first
+    /// answer find them.
+    fn start_flying(&mut self) {
+        let up = self
+            .lines
+            .iter()
+            .any(|line| line.starts_with("waiting for a line on stdin"));
+        assert!(up, "the load run ended before its site was up");
+        std::thread::sleep(Duration::from_secs(1));
+        let mut stdin = self.child.stdin.take().expect("stdin");
+        writeln!(stdin, "go").expect("start the flight");
     }
 
     /// Waits for the run's end; its JSON summary.

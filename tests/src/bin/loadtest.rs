@@ -1,7 +1,7 @@
 //! Multi-drone load test with fault injection:
 //! `cargo run --release -p tests --bin loadtest -- --drones N --workers M --rate R --seconds S
 //! [--faults kill-worker@10,restart-router@20,kill-coordinator@30,flood@5,rogue@8]
-//! [--repeat-faults SECONDS] [--router ENDPOINT]`.
+//! [--repeat-faults SECONDS] [--router ENDPOINT] [--wait-for-start]`.
 //!
 //! Progress goes to stdout; the last line is one JSON object with the figures (see
 //! `tests::load::LoadReport`). Exits non-zero if any frame went unanswered.
@@ -57,6 +57,9 @@ struct Cli {
     /// run (default: a free loopback port).
     #[arg(long)]
     router: Option<String>,
+    /// Fly only once a line arrives on stdin, e.g. when a console has joined the site.
+    #[arg(long)]
+    wait_for_start: bool,
 }
 
 /// The child roles (started by the load test itself).
@@ -134,6 +137,7 @@ fn main() -> ExitCode {
         split_map: cli.split_map,
         work_dir: cli.work_dir.unwrap_or_else(load::default_work_dir),
         router: cli.router,
+        wait_for_start: cli.wait_for_start,
     };
     match load::run(&config) {
         Ok(report) => {

@@ -73,6 +73,9 @@ pub struct LoadConfig {
     /// The router's endpoint, for an operator console to join the run; `None`: a free
     /// loopback port.
     pub router: Option<String>,
+    /// Fly only once a line arrives on stdin (when a console that must see every frame has
+    /// joined the site).
+    pub wait_for_start: bool,
 }
 
 /// The figures of a run; `to_json` is the loadtest's last line.
@@ -308,6 +311,11 @@ pub fn run(config: &LoadConfig) -> Result<LoadReport, BoxError> {
         "site up: router {router_ep}, {} workers x {} engine threads, coordinator; flying {} drones at {} Hz for {:.0} s",
         config.workers, config.engine_threads, config.drones, config.rate_hz, config.seconds
     );
+    if config.wait_for_start {
+        println!("waiting for a line on stdin to start flying");
+        // End of input starts it too.
+        std::io::stdin().read_line(&mut String::new())?;
+    }
 
     let done = Arc::new(AtomicU64::new(0));
     let fixes = Arc::new(AtomicU64::new(0));
