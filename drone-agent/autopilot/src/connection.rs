@@ -15,8 +15,9 @@ use parking_lot::Mutex;
 
 use super::dialect::MavMessage;
 use super::modes::{companion_heartbeat, Target};
-use super::telemetry::{from_autopilot, Heartbeat, Telemetry};
+use super::telemetry::{from_autopilot, CameraPose, Heartbeat, History, Telemetry};
 use super::AutopilotError;
+use wildfix_geo::UnixMicros;
 
 /// Our MAVLink identity: the vehicle's system id with the onboard-computer component id, as
 /// a companion computer on the drone is addressed.
@@ -92,6 +93,8 @@ type Connection = mavlink::Connection<MavMessage>;
 pub struct FcLink {
     connection: Arc<Connection>,
     telemetry: Arc<Mutex<Telemetry>>,
+    /// The recent attitude, altitude and gimbal samples, for photos' capture times.
+    history: Arc<Mutex<History>>,
     /// When the last `LOCAL_POSITION_NED` came: the offboard loop must not steer by an old one.
     position_at: Arc<Mutex<Option<Instant>>>,
     /// The autopilot's system id, learnt from its heartbeat (1 until then).
@@ -122,6 +125,7 @@ impl FcLink {
             source,
         })?);
         let telemetry = Arc::new(Mutex::new(Telemetry::default()));
+        let history = Arc::new(Mutex::new(History::default()));
         let position_at = Arc::new(Mutex::new(None));
         let target = Arc::new(Mutex::new(Target {
             system: 1,
@@ -131,6 +135,7 @@ impl FcLink {
         let receiver = {
             let shared = Received {
                 telemetry: telemetry.clone(),
+                history: history.clone(),
                 position_at: position_at.clone(),
                 target: target.clone(),
             };
@@ -153,6 +158,7 @@ impl FcLink {
         Ok(Self {
             connection,
             telemetry,
+            history,
             position_at,
             target,
             stop,
@@ -177,6 +183,12 @@ impl FcLink {
     /// The latest telemetry.
     pub fn telemetry(&self) -> Telemetry {
         *self.telemetry.lock()
+    }
+
+    /// The camera's pose at `at` (a photo's capture time), from the telemetry around it;
+    /// the fields with no sample within [`crate::telemetry::NEAR`] of it are `None`.
+    pub fn camera_at(&self, at: UnixMicros) -> CameraPose {
+        self.history.lock().at(at.0).camera()
     }
 
     /// How long ago the last `LOCAL_POSITION_NED` arrived, if one did.
@@ -219,6 +231,7 @@ impl Drop for FcLink {
 /// What the receive thread updates.
 struct Received {
     telemetry: Arc<Mutex<Telemetry>>,
+    history: Arc<Mutex<History>>,
     position_at: Arc<Mutex<Option<Instant>>>,
     target: Arc<Mutex<Target>>,
 }
@@ -243,7 +256,11 @@ fn receive(connection: &Connection, shared: &Received, stop: &AtomicBool) {
                     }
                     _ => {}
                 }
-                shared.telemetry.lock().apply(&msg);
+                let at = UnixMicros::now();
+                let mut telemetry = shared.telemetry.lock();
+                if let Some(stream) = telemetry.apply(&msg) {
+                    shared.history.lock().record(at.0, stream, &telemetry);
+                }
             }
             Err(MessageReadError::Io(e))
                 if matches!(
