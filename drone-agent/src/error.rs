@@ -26,6 +26,9 @@ pub enum AgentError {
         /// Why.
         reason: String,
     },
+    /// A live camera cannot be opened or read.
+    #[error("camera {0}")]
+    Camera(String),
     /// An option is out of range.
     #[error("invalid option: {0}")]
     Invalid(String),

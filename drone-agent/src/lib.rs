@@ -7,8 +7,9 @@
 //! as exactly one row ([`rows`]: the protocol's answer, written in `wildfix-dataset`'s results
 //! CSV columns), whether it got a fix, a no-fix, was dropped or never reached an edge; the
 //! Zenoh session comes from `wildfix-net`. With the
-//! `autopilot` feature (on by default), [`live`] flies with the flight controller's telemetry
-//! and forwards fixes to it through `wildfix-autopilot`, which also flies the binary's
+//! `autopilot` feature (on by default), [`live`] flies a live [`camera`] (RTSP, V4L2 with the
+//! `v4l2` feature, a folder) with the flight controller's telemetry at each frame's capture
+//! time and forwards fixes to it through `wildfix-autopilot`, which also flies the binary's
 //! offboard missions. [`stop`] ends a run cleanly on SIGINT/SIGTERM.
 //!
 //! The agent carries no matcher: it depends on the protocol, geo, dataset and net crates (and
@@ -17,6 +18,8 @@
 
 #![warn(missing_docs)]
 
+#[cfg(feature = "autopilot")]
+pub mod camera;
 mod error;
 pub mod link;
 #[cfg(feature = "autopilot")]

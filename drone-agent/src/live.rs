@@ -1,64 +1,50 @@
-//! Live flight (`drone-agent fly`): the folder the camera writes into is watched for new
-//! photos; each one's capture time comes from its EXIF, its attitude and height from the
-//! autopilot's telemetry when it is sent, and the fix of a frame goes to the autopilot
-//! stamped with that capture time, so the forwarder's maximum fix age holds from the shutter.
+//! Live flight (`drone-agent fly`): frames from a [`crate::camera`] (an RTSP stream, a V4L2
+//! device, a folder the camera writes into), each with its capture time on this computer's
+//! clock; its attitude, gimbal angles and height are the autopilot's at that time (its
+//! telemetry history, interpolated), and its fix goes to the autopilot stamped with that
+//! capture time, so the forwarder's maximum fix age holds from the shutter.
 //!
-//! A photo is sent only when it is fresh (taken within the maximum photo age of now, by this
-//! computer's clock) and was not sent before in this run; every other photo is a row with the
-//! reason. The flight runs through the agent's pacing loop ([`crate::pace`]), as a replay
-//! does: at each slot of the capture rate the newest fresh photo is taken (the others seen
-//! with it are skipped) and queued for the edge; the folder is looked at again shortly while
-//! there is none.
+//! A frame is sent only when it is fresh (taken within the maximum photo age of now); every
+//! photo a folder camera passes over is a row with the reason. The flight runs through the
+//! agent's pacing loop ([`crate::pace`]), as a replay does: at each slot of the capture rate
+//! (or the coordinator's grant) the camera's newest frame is taken and queued for the edge;
+//! the camera is asked again shortly while it has none.
 //!
 //! [`forward_fix`] hands a frame's fix to the flight controller, live or replayed.
 
-use std::collections::hash_map::DefaultHasher;
-use std::collections::HashSet;
-use std::hash::{Hash, Hasher};
-use std::path::PathBuf;
 use std::time::Duration;
 
-use parking_lot::Mutex;
-
+use crate::camera::{Camera, Shot};
 use crate::link::EdgeLink;
 use crate::pace::{self, Next, Pending, Steps};
 use crate::prepare::build_frame;
 use crate::replay::{Pacing, ReplayConfig};
 use crate::rows::FrameRow;
-use crate::source::{Capture, FolderWatch};
 use crate::AgentError;
 use wildfix_autopilot::connection::FcLink;
 use wildfix_autopilot::forward::Forwarder;
 use wildfix_autopilot::gps_input::TimedFix;
 use wildfix_autopilot::telemetry::CameraPose;
-use wildfix_dataset::exif::exif_capture_time_us;
 use wildfix_dataset::PhotoMeta;
 use wildfix_geo::{Heading, UnixMicros};
 
-/// Where live photos come from and which are fresh enough.
+/// Which frames are fresh enough, and how long to fly.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LiveConfig {
-    /// The folder the camera writes its JPEGs into.
-    pub folder: PathBuf,
-    /// Photos taken longer ago than this, or further in the future, are not sent.
+    /// Frames taken longer ago than this, or further in the future, are not sent.
     pub max_photo_age: Duration,
     /// Stop after this long; `None`: until [`ReplayConfig::stop`].
     pub duration: Option<Duration>,
 }
 
-/// A fresh photo waiting for its slot.
-struct Candidate {
-    capture: Capture,
-    taken_us: u64,
-    hash: u64,
-}
-
-/// Flies live until stopped or `live.duration` has passed: one row per photo seen, in order.
+/// Flies live with `camera` until stopped or `live.duration` has passed: one row per frame
+/// taken (and per photo a folder camera passed over), in order.
 ///
 /// # Errors
-/// [`AgentError::Invalid`] for a bad configuration, lockstep pacing or a zero photo age;
-/// [`AgentError::Io`] when the folder cannot be listed. Link problems end up in the rows.
+/// [`AgentError::Invalid`] for a bad configuration, lockstep pacing or a zero photo age; the
+/// camera's error when it cannot be read any more. Link problems end up in the rows.
 pub fn fly(
+    camera: &mut dyn Camera,
     live: &LiveConfig,
     config: &ReplayConfig,
     fc: &FcLink,
@@ -68,77 +54,50 @@ pub fn fly(
     config.validate()?;
     if config.pacing == Pacing::Lockstep {
         return Err(AgentError::Invalid(
-            "fly watches its folder at the capture rate: give a rate > 0".into(),
+            "fly takes frames at the capture rate: give a rate > 0".into(),
         ));
     }
     if live.max_photo_age.is_zero() {
         return Err(AgentError::Invalid("maximum photo age must be > 0".into()));
     }
     let max_age_us = live.max_photo_age.as_micros() as u64;
-    let mut watch = FolderWatch::new(&live.folder);
-    // Filled by the sender, read by the capture loop.
-    let sent: Mutex<HashSet<u64>> = Mutex::default();
     let mut seq = 0u64;
+    let mut next_seq = || {
+        seq += 1;
+        seq - 1
+    };
     let capture = |rows: &mut dyn FnMut(FrameRow)| {
-        let mut newest: Option<Pending<Candidate>> = None;
-        for path in watch.changed()? {
-            let Some((filename, bytes)) = watch.read(&path) else {
-                continue;
-            };
-            let hash = {
-                let mut h = DefaultHasher::new();
-                bytes.hash(&mut h);
-                h.finish()
-            };
-            let taken_us = exif_capture_time_us(&bytes);
-            let capture = Capture::dji(filename, bytes);
-            let this = seq;
-            seq += 1;
-            let refused = if sent.lock().contains(&hash) {
-                Err("not sent: this photo was already sent in this run".to_owned())
-            } else {
-                taken_us
-                    .ok_or_else(|| "not sent: no EXIF capture time (DateTimeOriginal)".to_owned())
-            }
-            .and_then(|taken_us| {
-                freshness(taken_us, UnixMicros::now().0, max_age_us).map(|()| taken_us)
-            });
-            let taken_us = match refused {
-                Ok(taken_us) => taken_us,
-                Err(why) => {
-                    let (name, truth) = (&capture.meta.filename, capture.meta.truth);
-                    rows(FrameRow::not_sent(this, name, truth, why));
-                    continue;
-                }
-            };
-            let new = Pending {
-                seq: this,
-                filename: capture.meta.filename.clone(),
-                truth: capture.meta.truth,
-                item: Candidate {
-                    capture,
-                    taken_us,
-                    hash,
-                },
-            };
-            // The newest photo is captured at this slot; the other one becomes a row.
-            let (kept, older) = match newest.take() {
-                Some(old) if old.item.taken_us > new.item.taken_us => (old, Some(new)),
-                old => (new, old),
-            };
-            newest = Some(kept);
-            if let Some(older) = older {
-                rows(older.not_sent("skipped: a newer photo came first".into()));
+        let grab = camera.grab()?;
+        for passed in grab.passed {
+            rows(FrameRow::not_sent(
+                next_seq(),
+                &passed.filename,
+                passed.truth,
+                passed.why,
+            ));
+        }
+        let Some(shot) = grab.newest else {
+            return Ok(Next::NotYet);
+        };
+        let p = Pending {
+            seq: next_seq(),
+            filename: shot.capture.meta.filename.clone(),
+            truth: shot.capture.meta.truth,
+            item: shot,
+        };
+        match freshness(p.item.taken.0, UnixMicros::now().0, max_age_us) {
+            Ok(()) => Ok(Next::Photo(p)),
+            Err(why) => {
+                rows(p.not_sent(why));
+                Ok(Next::NotYet)
             }
         }
-        Ok(newest.map_or(Next::NotYet, Next::Photo))
     };
-    let send = |link: &mut EdgeLink, c: Pending<Candidate>| {
-        send(link, config, fc, forwarder, c, max_age_us, &sent)
-    };
+    let send =
+        |link: &mut EdgeLink, p: Pending<Shot>| send(link, config, fc, forwarder, p, max_age_us);
     let steps = Steps {
         capture,
-        // Built when sent, with the attitude of that moment.
+        // Built when sent, with the telemetry around the capture time.
         prepare: Ok,
         send,
     };
@@ -163,31 +122,30 @@ fn freshness(taken_us: u64, now_us: u64, max_age_us: u64) -> Result<(), String> 
     }
 }
 
-/// Sends a waiting photo (if still fresh) with the autopilot's attitude; its fix, if any, to
-/// the autopilot.
+/// Sends a waiting frame (if still fresh) with the autopilot's pose at its capture time; its
+/// fix, if any, to the autopilot.
 fn send(
     link: &mut EdgeLink,
     config: &ReplayConfig,
     fc: &FcLink,
     forwarder: &Forwarder,
-    p: Pending<Candidate>,
+    p: Pending<Shot>,
     max_age_us: u64,
-    sent: &Mutex<HashSet<u64>>,
 ) -> FrameRow {
-    let Candidate {
+    let Shot {
         capture: mut live,
-        taken_us,
-        hash,
+        taken,
     } = p.item;
-    if let Err(why) = freshness(taken_us, UnixMicros::now().0, max_age_us) {
+    if let Err(why) = freshness(taken.0, UnixMicros::now().0, max_age_us) {
         return FrameRow::not_sent(p.seq, &p.filename, p.truth, why);
     }
-    apply_camera(fc.telemetry().camera(), &mut live.meta);
-    match build_frame(&live, &config.drone_id, p.seq, taken_us, config.max_bytes) {
+    apply_camera(fc.camera_at(taken), &mut live.meta);
+    match build_frame(&live, &config.drone_id, p.seq, taken.0, config.max_bytes) {
         Ok(mut frame) => {
-            sent.lock().insert(hash);
             let row = FrameRow {
-                captured_at_us: Some(taken_us),
+                captured_at_us: Some(taken.0),
+                attitude: Some(frame.attitude),
+                altitude: Some(frame.altitude),
                 ..FrameRow::from_exchange(p.seq, &p.filename, p.truth, &link.send(&mut frame))
             };
             forward_fix(forwarder, &row);
@@ -197,7 +155,9 @@ fn send(
     }
 }
 
-/// Overwrites what the autopilot knows of the camera; the rest stays as the photo said.
+/// Overwrites what the autopilot knew of the camera at the capture time; the rest stays as
+/// the photo said (a stream frame says nothing: a field with no telemetry near its capture
+/// time is left out, never filled with a stale value).
 fn apply_camera(camera: CameraPose, meta: &mut PhotoMeta) {
     meta.altitude = camera.altitude.map(|a| a.0).or(meta.altitude);
     meta.gimbal_pitch = camera.pitch.map(|d| d.0).or(meta.gimbal_pitch);

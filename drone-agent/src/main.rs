@@ -10,7 +10,14 @@ use clap::Parser;
 mod cli;
 
 fn main() -> ExitCode {
-    let cli = cli::Cli::parse();
+    let args = match cli::config::with_file(std::env::args_os().collect()) {
+        Ok(args) => args,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let cli = cli::Cli::parse_from(args);
     wildfix_net::init_logging(cli.log_format);
     match cli.command.run() {
         Ok(()) => ExitCode::SUCCESS,

@@ -21,6 +21,8 @@ pub const COMPASS_SIGMA_DEG: f64 = 15.0;
 const MIN_SIDE_PX: u32 = 240;
 /// JPEG qualities tried at each size, best first.
 const QUALITIES: [u8; 4] = [85, 75, 65, 55];
+/// The quality a decoded camera frame is first encoded at (then fitted as any photo).
+pub(crate) const FIRST_QUALITY: u8 = QUALITIES[0];
 /// Size reduction between two attempts.
 const SHRINK: f64 = 0.8;
 
@@ -96,7 +98,7 @@ fn within_limits(width: u32, height: u32) -> bool {
         && u64::from(width) * u64::from(height) <= MAX_IMAGE_PIXELS
 }
 
-fn encode_jpeg(image: &GrayImage, quality: u8) -> Result<Vec<u8>, String> {
+pub(crate) fn encode_jpeg(image: &GrayImage, quality: u8) -> Result<Vec<u8>, String> {
     let mut out = Cursor::new(Vec::new());
     JpegEncoder::new_with_quality(&mut out, quality)
         .encode_image(&DynamicImage::ImageLuma8(image.clone()))

@@ -149,6 +149,8 @@ where
         let exchange = link.send(&mut p.item);
         FrameRow {
             captured_at_us: Some(p.item.capture_time_us),
+            attitude: Some(p.item.attitude),
+            altitude: Some(p.item.altitude),
             ..FrameRow::from_exchange(p.seq, &p.filename, p.truth, &exchange)
         }
     };

@@ -7,7 +7,9 @@ use std::time::Duration;
 
 use wildfix_dataset::{ResultRow, ResultsWriter, Summary};
 use wildfix_geo::{LatLon, UnixMicros};
-use wildfix_protocol::{DropReason, FixStatus, LatencyBreakdown, NoFixCode, Position};
+use wildfix_protocol::{
+    Altitude, Attitude, DropReason, FixStatus, LatencyBreakdown, NoFixCode, Position,
+};
 
 use crate::link::{Answer, Exchange};
 use crate::AgentError;
@@ -53,6 +55,11 @@ pub struct FrameRow {
     /// When the frame was captured, microseconds since the Unix epoch, when known: the time
     /// a position fix is valid for.
     pub captured_at_us: Option<u64>,
+    /// The camera attitude the frame was sent with (live: the autopilot's at its capture
+    /// time); `None` when not sent or not known here.
+    pub attitude: Option<Attitude>,
+    /// The altitude the frame was sent with, likewise.
+    pub altitude: Option<Altitude>,
 }
 
 impl FrameRow {
@@ -114,6 +121,8 @@ impl FrameRow {
             server,
             sent_at_us,
             captured_at_us: None,
+            attitude: None,
+            altitude: None,
         }
     }
 

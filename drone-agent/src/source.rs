@@ -1,10 +1,8 @@
 //! Where the agent's camera frames come from: when replaying a flight, a WildNav dataset
 //! (`photo_metadata.csv` + images) or a folder of DJI JPEGs with their EXIF and XMP, as
-//! [`Photos`] read one at a time; when flying live, a [`FolderWatch`] on the camera's folder.
+//! [`Photos`] read one at a time. Live cameras are [`crate::camera`]s.
 
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::time::SystemTime;
 
 use wildfix_dataset::exif::{dji_metadata, exif_hfov_deg};
 use wildfix_dataset::{listed_path, read_photo_metadata, DatasetError, PathPolicy, PhotoMeta};
@@ -161,21 +159,21 @@ pub fn open_dji_folder(dir: &Path) -> Result<Photos, AgentError> {
     Ok(Photos(listed.into_iter()))
 }
 
-fn io_error(path: &Path, source: std::io::Error) -> AgentError {
+pub(crate) fn io_error(path: &Path, source: std::io::Error) -> AgentError {
     AgentError::Io {
         path: path.to_path_buf(),
         source,
     }
 }
 
-fn file_name(path: &Path) -> String {
+pub(crate) fn file_name(path: &Path) -> String {
     path.file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default()
 }
 
 /// The `*.jpg`/`*.jpeg` files of `dir`, in file name order.
-fn jpegs(dir: &Path) -> Result<Vec<PathBuf>, AgentError> {
+pub(crate) fn jpegs(dir: &Path) -> Result<Vec<PathBuf>, AgentError> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
         .map_err(|e| io_error(dir, e))?
         .filter_map(|entry| entry.ok().map(|e| e.path()))
@@ -187,60 +185,6 @@ fn jpegs(dir: &Path) -> Result<Vec<PathBuf>, AgentError> {
         .collect();
     files.sort();
     Ok(files)
-}
-
-/// A camera folder watched for new photos: [`FolderWatch::changed`] lists the JPEGs that
-/// appeared, or changed, since they were last read with [`FolderWatch::read`]. Photos are
-/// read one at a time, so a card full of old photos never sits in memory at once.
-#[derive(Debug)]
-pub struct FolderWatch {
-    dir: PathBuf,
-    /// Size and modification time of every file already read: a file still being written
-    /// comes back once complete.
-    seen: HashMap<PathBuf, (u64, Option<SystemTime>)>,
-}
-
-impl FolderWatch {
-    /// Watches `dir`; the photos already in it count as new at first.
-    pub fn new(dir: &Path) -> Self {
-        Self {
-            dir: dir.to_path_buf(),
-            seen: HashMap::new(),
-        }
-    }
-
-    /// The new or changed photos, in file name order.
-    ///
-    /// # Errors
-    /// [`AgentError::Io`] when the folder cannot be listed.
-    pub fn changed(&self) -> Result<Vec<PathBuf>, AgentError> {
-        Ok(jpegs(&self.dir)?
-            .into_iter()
-            .filter(|path| stamp(path).is_some_and(|stamp| self.seen.get(path) != Some(&stamp)))
-            .collect())
-    }
-
-    /// A photo's file name and bytes, marking it read; `None` (and retried next time) when
-    /// it cannot be read now.
-    pub fn read(&mut self, path: &Path) -> Option<(String, Vec<u8>)> {
-        let stamp = stamp(path)?;
-        match std::fs::read(path) {
-            Ok(bytes) => {
-                self.seen.insert(path.to_path_buf(), stamp);
-                Some((file_name(path), bytes))
-            }
-            Err(e) => {
-                tracing::warn!("{}: {e}", path.display());
-                None
-            }
-        }
-    }
-}
-
-/// A file's size and modification time.
-fn stamp(path: &Path) -> Option<(u64, Option<SystemTime>)> {
-    let meta = std::fs::metadata(path).ok()?;
-    Some((meta.len(), meta.modified().ok()))
 }
 
 #[cfg(test)]

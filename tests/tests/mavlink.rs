@@ -10,6 +10,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 use tempfile::TempDir;
+use wildfix_agent::camera::folder::FolderCamera;
 use wildfix_agent::live::{self, LiveConfig};
 use wildfix_agent::replay::{replay, Pacing};
 use wildfix_agent::rows::FrameRow;
@@ -391,15 +392,15 @@ fn fly_sends_only_fresh_photos_and_forwards_their_fixes() {
         Pacing::Rate(5.0),
         Duration::from_secs(30),
     );
+    let mut folder = FolderCamera::new(&camera);
     let live = LiveConfig {
-        folder: camera.clone(),
         max_photo_age: Duration::from_secs(2),
         duration: Some(Duration::from_secs(120)),
     };
     let (tx, rx) = mpsc::channel();
     let (taken, rows) = std::thread::scope(|scope| {
         let flying = scope.spawn(|| {
-            live::fly(&live, &config, &fc, &forwarder, |row| {
+            live::fly(&mut folder, &live, &config, &fc, &forwarder, |row| {
                 eprintln!("{}", row.describe());
                 let _ = tx.send(row.clone());
             })
@@ -424,7 +425,7 @@ fn fly_sends_only_fresh_photos_and_forwards_their_fixes() {
         std::fs::write(camera.join("again.jpg"), &fresh).expect("copy");
         let again = next();
         let why = again.reason().unwrap_or_default();
-        assert!(why.contains("already sent"), "{why}");
+        assert!(why.contains("already taken"), "{why}");
         config.stop.stop();
         (taken, flying.join().expect("fly thread").expect("fly"))
     });

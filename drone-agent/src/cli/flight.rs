@@ -25,12 +25,8 @@ pub struct FlightArgs {
     /// This drone's id (A-Z, a-z, 0-9, '_', '-').
     #[arg(long)]
     id: DroneId,
-    /// WildNav `photo_metadata.csv`.
-    #[arg(
-        long,
-        conflicts_with = "dji_folder",
-        required_unless_present = "dji_folder"
-    )]
+    /// WildNav `photo_metadata.csv` (replay).
+    #[arg(long, conflicts_with = "dji_folder")]
     photos: Option<PathBuf>,
     /// Folder of the images (default: the folder of the metadata file).
     #[arg(long, requires = "photos")]
@@ -40,7 +36,8 @@ pub struct FlightArgs {
     #[arg(long, requires = "photos")]
     allow_outside_paths: bool,
     /// Folder of DJI JPEGs: attitude and altitude from their XMP, truth from EXIF GPS
-    /// (replay); the folder the camera writes into, watched for new photos (fly).
+    /// (replay); the folder the camera writes into, watched for new photos (fly: the same as
+    /// `--camera folder:DIR`).
     #[arg(long)]
     pub dji_folder: Option<PathBuf>,
     /// Edge endpoint(s) to connect to, e.g. tcp/192.168.1.10:7447.

@@ -1,11 +1,15 @@
-//! `fly`: live flight. Photos come from the folder the camera writes into, attitude and
-//! height from the flight controller's telemetry, and every fix goes back to it.
+//! `fly`: live flight. Frames come from the camera (`--camera`: an RTSP stream, a V4L2
+//! device, a folder it writes into), attitude and height from the flight controller's
+//! telemetry at each frame's capture time, and every fix goes back to it. The options may
+//! come from a file (`--config drone.json5`, see [`super::config`]).
 
 use std::error::Error;
+use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::Args;
 
+use wildfix_agent::camera::{self, CameraOptions, CameraSpec};
 use wildfix_agent::live::{self, LiveConfig};
 use wildfix_agent::stop::Stop;
 use wildfix_agent::AgentError;
@@ -13,45 +17,78 @@ use wildfix_agent::AgentError;
 use super::flight::FlightArgs;
 use super::mavlink::MavlinkArgs;
 
-/// `fly`; it watches `--dji-folder`.
+/// `fly`.
 #[derive(Args)]
 pub struct FlyArgs {
+    /// The flight's options from a JSON5 file: an object keyed by these options' long names
+    /// (`camera`, `connect`, `mavlink`, ...); options given here override it.
+    #[arg(long)]
+    config: Option<PathBuf>,
     #[command(flatten)]
     flight: FlightArgs,
     #[command(flatten)]
     mavlink: MavlinkArgs,
-    /// Send only photos whose EXIF capture time is at most this old (by this computer's
-    /// clock); older ones, and photos without a capture time, become "not sent" rows.
+    /// The camera: `rtsp://HOST[:PORT]/PATH` (H.264), `v4l2:/dev/videoN` (MJPEG or YUYV;
+    /// needs the cargo feature `v4l2`), or the folder it writes JPEGs into (`folder:DIR`, the
+    /// same as `--dji-folder DIR`).
+    #[arg(long, conflicts_with = "dji_folder")]
+    camera: Option<CameraSpec>,
+    /// The lens's horizontal field of view in degrees, for stream frames (default: the
+    /// engine measures it from the match).
+    #[arg(long)]
+    hfov_deg: Option<f64>,
+    /// Send only frames taken at most this long ago (by this computer's clock); older ones,
+    /// and photos without a capture time, become "not sent" rows.
     #[arg(long, default_value_t = 2.0)]
     max_photo_age_s: f64,
     /// Stop after this many seconds (default: until SIGINT/SIGTERM).
-    #[arg(long)]
+    #[arg(long, visible_alias = "duration")]
     duration_s: Option<f64>,
 }
 
 impl FlyArgs {
-    /// Waits for the flight controller, then flies until `stop` or `--duration-s`.
+    /// Waits for the flight controller, opens the camera, then flies until `stop` or
+    /// `--duration-s`.
     pub fn run(self, stop: &Stop) -> Result<(), Box<dyn Error>> {
         let fc = self.mavlink.open()?.ok_or("fly needs --mavlink")?;
         fc.link.wait_for_heartbeat(Duration::from_secs(10))?;
         let live = self.live()?;
-        let what = format!("watching {}", live.folder.display());
-        self.flight
-            .fly(stop, what, Some(&fc.forward), |config, record| {
-                live::fly(&live, config, &fc.link, &fc.forward, record)
-            })?;
+        let spec = self.camera()?;
+        let options = CameraOptions {
+            hfov_deg: self.hfov_deg,
+        };
+        let mut camera = camera::open(&spec, &options)?;
+        self.flight.fly(
+            stop,
+            format!("camera {spec}"),
+            Some(&fc.forward),
+            |config, record| {
+                live::fly(
+                    camera.as_mut(),
+                    &live,
+                    config,
+                    &fc.link,
+                    &fc.forward,
+                    record,
+                )
+            },
+        )?;
         Ok(())
     }
 
-    /// The camera's folder and the photo age and duration limits.
+    fn camera(&self) -> Result<CameraSpec, AgentError> {
+        match (&self.camera, &self.flight.dji_folder) {
+            (Some(spec), _) => Ok(spec.clone()),
+            (None, Some(dir)) => Ok(CameraSpec::Folder(dir.clone())),
+            (None, None) => Err(AgentError::Invalid(
+                "fly needs a camera: give --camera (or --dji-folder; replay plays datasets)".into(),
+            )),
+        }
+    }
+
+    /// The photo age and duration limits.
     fn live(&self) -> Result<LiveConfig, AgentError> {
-        let folder = self.flight.dji_folder.clone().ok_or_else(|| {
-            AgentError::Invalid(
-                "fly watches the camera's folder: give --dji-folder (replay plays datasets)".into(),
-            )
-        })?;
         Ok(LiveConfig {
-            folder,
             max_photo_age: seconds(self.max_photo_age_s, "--max-photo-age-s")?,
             duration: self
                 .duration_s

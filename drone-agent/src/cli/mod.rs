@@ -6,7 +6,7 @@
 //!
 //! Shared by `replay` and `fly`: [`flight`] (the flight's options and its run: rows printed,
 //! written to the results CSV, summed up) and [`mavlink`] (the flight controller's options
-//! and the fix forwarder).
+//! and the fix forwarder). [`config`] reads `fly --config FILE` into the command line.
 
 use std::error::Error;
 
@@ -15,6 +15,7 @@ use wildfix_net::LogFormat;
 
 use wildfix_agent::stop::Stop;
 
+pub mod config;
 mod flight;
 mod fly;
 mod mavlink;

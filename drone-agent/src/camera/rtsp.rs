@@ -1,0 +1,396 @@
+//! An RTSP camera: H.264 video received with `retina` (RTP interleaved on the RTSP TCP
+//! connection, which crosses NATs and loses nothing on a busy radio link) and decoded with
+//! Cisco's openh264 (built from its bundled source), luminance only.
+//!
+//! Decoding only what is sent: a P-frame is decoded from the frames before it, back to the
+//! last key frame, so the decoder cannot skip frames. A receive thread keeps the access units
+//! since the last one decoded, from the newest key frame on (a key frame makes the ones before
+//! it useless); a grab decodes them in a burst and converts and encodes only the newest. Frames
+//! of a GOP the agent never grabs from are never decoded, and colour conversion and JPEG
+//! encoding, the costly part, happen once per frame sent. The price is a burst of decoding at
+//! each grab (up to a GOP, e.g. 30 units for a 1 s GOP at 30 fps); the units kept are bounded
+//! ([`MAX_PENDING`]), beyond which the oldest are decoded as they come. Streams with B-frames
+//! are not reordered: openh264 decodes without delay, so cameras should send the baseline or
+//! constrained-baseline profile, which drone cameras and encoders for live video do.
+//!
+//! Capture times: RTP timestamps mapped to this computer's clock by the stream's RTCP sender
+//! reports when the camera's clock agrees with ours, else by the least delay seen (each
+//! frame's arrival less its RTP time, at its minimum over the stream): that places a frame at
+//! the time it would have arrived over the fastest path, which errs late by the camera's own
+//! latency only.
+//!
+//! A stream that breaks or stalls ([`STALL`]) is reconnected with a backoff (0.5 s, doubling,
+//! at most [`MAX_BACKOFF`]); meanwhile the camera has no new frame. The first connection must
+//! succeed within [`CONNECT_TIMEOUT`], with an H.264 video stream: an unreachable camera or one
+//! that sends something else is an error at once.
+
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use futures::StreamExt;
+use openh264::decoder::Decoder;
+use openh264::formats::YUVSource;
+use parking_lot::Mutex;
+use retina::client::{PlayOptions, Session, SessionOptions, SetupOptions, Transport};
+use retina::codec::{CodecItem, FrameFormat};
+use tokio::sync::{oneshot, watch};
+use url::Url;
+
+use super::{luma_jpeg, Camera, CameraOptions, Grab, Shot};
+use crate::AgentError;
+use wildfix_geo::UnixMicros;
+
+/// Longest wait for a stream to start playing (connect, DESCRIBE, SETUP, PLAY).
+pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(10);
+/// A playing stream without a frame for this long is lost, and reconnected.
+pub const STALL: Duration = Duration::from_secs(5);
+/// Longest wait between two reconnection attempts.
+pub const MAX_BACKOFF: Duration = Duration::from_secs(8);
+/// Access units kept undecoded at most: 10 s at 30 fps, about 10 MB at 8 Mbit/s.
+const MAX_PENDING: usize = 300;
+/// An RTCP sender report maps a frame to at most this long before it arrived (a camera's
+/// latency), and not after: outside it the camera's clock is not ours.
+const MAX_LATENCY_US: i64 = 2_000_000;
+
+/// A live RTSP camera; its receive thread ends when it is dropped.
+pub struct RtspCamera {
+    gop: Arc<Mutex<Gop>>,
+    hfov_deg: Option<f64>,
+    /// Dropped to stop the receive thread.
+    stop: Option<watch::Sender<()>>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl RtspCamera {
+    /// Connects to `url` and starts receiving.
+    ///
+    /// # Errors
+    /// [`AgentError::Camera`] when the stream does not play within [`CONNECT_TIMEOUT`] or has
+    /// no H.264 video.
+    pub fn open(url: Url, options: &CameraOptions) -> Result<Self, AgentError> {
+        let decoder = new_decoder()?;
+        let gop = Arc::new(Mutex::new(Gop::new(decoder)));
+        let (stop, stopped) = watch::channel(());
+        let (started, start) = oneshot::channel();
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .map_err(|e| AgentError::Camera(format!("{url}: runtime: {e}")))?;
+        let receiving = receive(url.clone(), gop.clone(), stopped, started);
+        let thread = std::thread::Builder::new()
+            .name("rtsp".into())
+            .spawn(move || runtime.block_on(receiving))
+            .map_err(|e| AgentError::Camera(format!("{url}: thread: {e}")))?;
+        let camera = Self {
+            gop,
+            hfov_deg: options.hfov_deg,
+            stop: Some(stop),
+            thread: Some(thread),
+        };
+        // The receive thread bounds the wait by CONNECT_TIMEOUT.
+        match start.blocking_recv() {
+            Ok(Ok(())) => Ok(camera),
+            Ok(Err(why)) => Err(AgentError::Camera(format!("{url}: {why}"))),
+            Err(_) => Err(AgentError::Camera(format!("{url}: receiver ended"))),
+        }
+    }
+}
+
+impl Drop for RtspCamera {
+    fn drop(&mut self) {
+        self.stop.take();
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+impl Camera for RtspCamera {
+    fn grab(&mut self) -> Result<Grab, AgentError> {
+        let newest = self.gop.lock().decode_newest()?;
+        Ok(Grab {
+            newest: newest.map(|(jpeg, taken)| Shot::streamed(jpeg, taken, self.hfov_deg)),
+            passed: Vec::new(),
+        })
+    }
+}
+
+fn new_decoder() -> Result<Decoder, AgentError> {
+    Decoder::new().map_err(|e| AgentError::Camera(format!("H.264 decoder: {e}")))
+}
+
+/// The decoder and the access units it has not seen yet.
+struct Gop {
+    decoder: Decoder,
+    /// Annex B access units (parameter sets before key frames) with their capture times.
+    pending: Vec<(Vec<u8>, UnixMicros)>,
+    /// Whether the decoder has had the key frame the pending units follow.
+    keyed: bool,
+}
+
+impl Gop {
+    fn new(decoder: Decoder) -> Self {
+        Self {
+            decoder,
+            pending: Vec::new(),
+            keyed: false,
+        }
+    }
+
+    /// Keeps an access unit for the decoder; units before the first key frame are useless.
+    fn push(&mut self, unit: Vec<u8>, taken: UnixMicros, key: bool) {
+        if key {
+            self.pending.clear();
+            self.keyed = true;
+        } else if !self.keyed {
+            return;
+        }
+        self.pending.push((unit, taken));
+        if self.pending.len() > MAX_PENDING {
+            let older: Vec<_> = self.pending.drain(..MAX_PENDING / 2).collect();
+            for (unit, _) in older {
+                if let Err(e) = self.decoder.decode(&unit) {
+                    self.broken(&e);
+                    return;
+                }
+            }
+        }
+    }
+
+    /// A new stream: the decoder starts again at its first key frame.
+    fn restart(&mut self, decoder: Decoder) {
+        *self = Self::new(decoder);
+    }
+
+    /// A corrupt unit: wait for the next key frame.
+    fn broken(&mut self, e: &openh264::Error) {
+        tracing::warn!("H.264: {e}; waiting for the next key frame");
+        self.pending.clear();
+        self.keyed = false;
+    }
+
+    /// Decodes the pending units; the newest as a JPEG, with its capture time. `None` when
+    /// no unit came since the previous call (or the stream broke).
+    fn decode_newest(&mut self) -> Result<Option<(Vec<u8>, UnixMicros)>, AgentError> {
+        let Some(&(_, taken)) = self.pending.last() else {
+            return Ok(None);
+        };
+        let units = std::mem::take(&mut self.pending);
+        let last = units.len() - 1;
+        for (i, (unit, _)) in units.iter().enumerate() {
+            match self.decoder.decode(unit) {
+                Err(e) => {
+                    self.broken(&e);
+                    return Ok(None);
+                }
+                Ok(Some(picture)) if i == last => {
+                    let (width, height) = picture.dimensions();
+                    let stride = picture.strides().0;
+                    return luma_jpeg(picture.y(), width, height, stride)
+                        .map(|jpeg| Some((jpeg, taken)));
+                }
+                Ok(_) => {}
+            }
+        }
+        Ok(None)
+    }
+}
+
+/// Maps RTP times (µs of the stream's clock) to this computer's clock.
+#[derive(Debug, Default)]
+struct Clock {
+    /// From the last usable RTCP sender report: Unix µs - RTP µs.
+    reported: Option<i64>,
+    /// The least arrival - RTP µs seen.
+    least_delay: Option<i64>,
+}
+
+impl Clock {
+    /// An RTCP sender report: the RTP time `rtp_us` was `unix_us` on the camera's clock.
+    fn report(&mut self, rtp_us: i64, unix_us: i64) {
+        self.reported = Some(unix_us - rtp_us);
+    }
+
+    /// The capture time of a frame of RTP time `rtp_us` that arrived at `arrived_us`.
+    fn capture_time(&mut self, rtp_us: i64, arrived_us: i64) -> UnixMicros {
+        let least = self
+            .least_delay
+            .map_or(arrived_us - rtp_us, |l| l.min(arrived_us - rtp_us));
+        self.least_delay = Some(least);
+        let reported = self
+            .reported
+            .map(|offset| rtp_us + offset)
+            .filter(|&t| t <= arrived_us && arrived_us - t <= MAX_LATENCY_US);
+        UnixMicros(u64::try_from(reported.unwrap_or(rtp_us + least)).unwrap_or(0))
+    }
+}
+
+/// The receive loop: plays the stream, reconnecting when it breaks, until `stop`. The first
+/// attempt's outcome goes to `started`; if it fails, the loop ends.
+async fn receive(
+    url: Url,
+    gop: Arc<Mutex<Gop>>,
+    mut stop: watch::Receiver<()>,
+    started: oneshot::Sender<Result<(), String>>,
+) {
+    let mut started = Some(started);
+    let mut backoff = Duration::from_millis(500);
+    loop {
+        let played = tokio::select! {
+            played = play(&url, &gop, &mut started) => played,
+            _ = stop.changed() => return,
+        };
+        match played {
+            // It played: the next failure starts the backoff again.
+            Ok(()) => backoff = Duration::from_millis(500),
+            Err(why) => match started.take() {
+                Some(started) => {
+                    let _ = started.send(Err(why));
+                    return;
+                }
+                None => tracing::warn!("{url}: {why}"),
+            },
+        }
+        tracing::info!("{url}: reconnecting in {backoff:?}");
+        tokio::select! {
+            () = tokio::time::sleep(backoff) => {}
+            _ = stop.changed() => return,
+        }
+        backoff = (backoff * 2).min(MAX_BACKOFF);
+        if let Ok(decoder) = new_decoder() {
+            gop.lock().restart(decoder);
+        }
+    }
+}
+
+/// One session: connects, plays and feeds `gop` until the stream ends (`Ok`) or fails.
+/// `started` is told once it plays.
+async fn play(
+    url: &Url,
+    gop: &Mutex<Gop>,
+    started: &mut Option<oneshot::Sender<Result<(), String>>>,
+) -> Result<(), String> {
+    let mut session = tokio::time::timeout(CONNECT_TIMEOUT, async {
+        let options = SessionOptions::default().user_agent("wildfix drone-agent".into());
+        let mut session = Session::describe(url.clone(), options)
+            .await
+            .map_err(|e| format!("cannot connect: {e}"))?;
+        let video = session
+            .streams()
+            .iter()
+            .position(|s| s.media() == "video" && s.encoding_name() == "h264")
+            .ok_or_else(|| {
+                let found: Vec<String> = session
+                    .streams()
+                    .iter()
+                    .map(|s| format!("{}/{}", s.media(), s.encoding_name()))
+                    .collect();
+                format!(
+                    "no H.264 video stream (it has {})",
+                    if found.is_empty() {
+                        "none".to_owned()
+                    } else {
+                        found.join(", ")
+                    }
+                )
+            })?;
+        session
+            .setup(
+                video,
+                SetupOptions::default()
+                    .transport(Transport::default())
+                    .frame_format(FrameFormat::SIMPLE),
+            )
+            .await
+            .map_err(|e| format!("SETUP: {e}"))?;
+        session
+            .play(PlayOptions::default())
+            .await
+            .map_err(|e| format!("PLAY: {e}"))?
+            .demuxed()
+            .map_err(|e| format!("PLAY: {e}"))
+    })
+    .await
+    .map_err(|_| format!("no stream within {CONNECT_TIMEOUT:?}"))??;
+    if let Some(started) = started.take() {
+        let _ = started.send(Ok(()));
+    }
+    tracing::info!("{url}: playing");
+    let mut clock = Clock::default();
+    loop {
+        let item = match tokio::time::timeout(STALL, session.next()).await {
+            Err(_) => return Err(format!("no frame for {STALL:?}")),
+            Ok(None) => return Ok(()),
+            Ok(Some(item)) => item.map_err(|e| e.to_string())?,
+        };
+        match item {
+            CodecItem::VideoFrame(frame) => {
+                let arrived = UnixMicros::now().0 as i64;
+                let taken = clock.capture_time(rtp_micros(frame.timestamp()), arrived);
+                let key = frame.is_random_access_point();
+                gop.lock().push(frame.into_data(), taken, key);
+            }
+            CodecItem::Rtcp(rtcp) => {
+                let report = rtcp
+                    .pkts()
+                    .find_map(|p| p.as_sender_report().ok().flatten());
+                if let (Some(rtp), Some(report)) = (rtcp.rtp_timestamp(), report) {
+                    clock.report(rtp_micros(rtp), ntp_unix_micros(report.ntp_timestamp()));
+                }
+            }
+            _ => {}
+        }
+    }
+}
+
+/// An RTP timestamp in µs since the stream's start.
+fn rtp_micros(t: retina::Timestamp) -> i64 {
+    let micros = i128::from(t.elapsed()) * 1_000_000 / i128::from(t.clock_rate().get());
+    i64::try_from(micros).unwrap_or(i64::MAX)
+}
+
+/// An NTP timestamp (32.32 fixed point seconds since 1900) in Unix µs.
+fn ntp_unix_micros(t: retina::NtpTimestamp) -> i64 {
+    let since = t.0.wrapping_sub(retina::UNIX_EPOCH.0);
+    let micros = (u128::from(since) * 1_000_000) >> 32;
+    i64::try_from(micros).unwrap_or(i64::MAX)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn capture_times_by_the_least_delay_or_a_sane_sender_report() {
+        let mut clock = Clock::default();
+        let t0 = 1_700_000_000_000_000;
+        // Frames 40 ms apart arriving with 30-80 ms of jitter: all placed at 30 ms.
+        for (i, delay) in [80, 30, 50].iter().enumerate() {
+            let rtp = i as i64 * 40_000;
+            clock.capture_time(rtp, t0 + rtp + delay * 1000);
+        }
+        assert_eq!(
+            clock.capture_time(120_000, t0 + 200_000).0 as i64,
+            t0 + 150_000
+        );
+        // A camera clock 10 ms behind the arrival: believed ...
+        clock.report(160_000, t0 + 170_000);
+        assert_eq!(
+            clock.capture_time(160_000, t0 + 180_000).0 as i64,
+            t0 + 170_000
+        );
+        // ... one an hour off is not.
+        clock.report(200_000, t0 - 3_600_000_000);
+        assert_eq!(
+            clock.capture_time(200_000, t0 + 260_000).0 as i64,
+            t0 + 220_000
+        );
+        assert_eq!(
+            ntp_unix_micros(retina::NtpTimestamp(
+                retina::UNIX_EPOCH.0 + (3 << 32) + (1 << 31)
+            )),
+            3_500_000
+        );
+    }
+}
