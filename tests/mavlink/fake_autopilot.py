@@ -10,6 +10,11 @@ received message is recorded as one JSON line: {"t": seconds since start, "wall"
 "type": ..., fields}.
 --jump-at S --jump-m D moves the reported position D metres east at once after S seconds
 armed, to trip the agent's safety relay; --mute-position-at S stops LOCAL_POSITION_NED.
+--schedule FILE flies a recorded attitude and height instead of --yaw/--rel-alt: a JSON list of
+{"t": video seconds, "roll", "pitch", "yaw": vehicle degrees, "rel_alt": m}, each held until
+the next, timed against a camera's video: --schedule-start FILE holds the Unix time of video
+time 0 (re-read when it changes: a restarted stream), --schedule-lag S sends each sample S
+seconds after its video time.
 """
 
 import argparse
@@ -48,7 +53,12 @@ def main():
     ap.add_argument("--lon", type=float, default=8.5456)
     ap.add_argument("--rel-alt", type=float, default=0.0, help="height above home, m")
     ap.add_argument("--yaw", type=float, default=30.0, help="vehicle heading, degrees")
+    ap.add_argument("--schedule", help="JSON list of timed attitude and height samples")
+    ap.add_argument("--schedule-start", help="file with the Unix time of the schedule's time 0")
+    ap.add_argument("--schedule-lag", type=float, default=0.0, help="seconds")
     args = ap.parse_args()
+    schedule = json.load(open(args.schedule)) if args.schedule else None
+    video_start = None
 
     address = args.listen or args.connect
     master = mavutil.mavlink_connection(
@@ -144,7 +154,20 @@ def main():
         if now >= next_fast:
             next_fast += 0.1
             boot_ms = int((now - start) * 1000)
-            master.mav.attitude_send(boot_ms, 0.02, -0.03, math.radians(args.yaw), 0, 0, 0)
+            roll, pitch, yaw = 0.02, -0.03, math.radians(args.yaw)
+            if schedule:
+                try:
+                    video_start = float(open(args.schedule_start).read())
+                except (OSError, ValueError):
+                    pass  # not playing yet: the first sample
+                t = time.time() - video_start - args.schedule_lag if video_start else 0.0
+                sample = schedule[0]
+                for row in schedule:
+                    if row["t"] <= t:
+                        sample = row
+                roll, pitch, yaw = (math.radians(sample[k]) for k in ("roll", "pitch", "yaw"))
+                pos[2] = -sample["rel_alt"]
+            master.mav.attitude_send(boot_ms, roll, pitch, yaw, 0, 0, 0)
             lat = args.lat + pos[0] / 111_320.0
             lon = args.lon + pos[1] / (111_320.0 * math.cos(math.radians(args.lat)))
             rel = -pos[2]

@@ -4,6 +4,7 @@
 #![warn(missing_docs)]
 
 pub mod load;
+pub mod peers;
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -52,18 +53,25 @@ pub fn sample_flight(
     count: usize,
     seed: u64,
 ) -> Result<(Vec<SimPhoto>, Vec<Capture>), Box<dyn std::error::Error>> {
-    let map = Map::from_csv(&sample_map())?;
-    let sims = simulate(
-        &map,
+    simulated_flight(
+        dir,
         &SimConfig {
             count,
             seed,
             track: true,
             ..SimConfig::default()
         },
-        dir,
-        |_| {},
-    )?;
+    )
+}
+
+/// The flight `config` renders over the sample map into `dir`, with the simulator's truth
+/// and the agent's captures of it.
+pub fn simulated_flight(
+    dir: &Path,
+    config: &SimConfig,
+) -> Result<(Vec<SimPhoto>, Vec<Capture>), Box<dyn std::error::Error>> {
+    let map = Map::from_csv(&sample_map())?;
+    let sims = simulate(&map, config, dir, |_| {})?;
     // Held in memory: tests reshape the photos and replay them more than once.
     let captures = source::open_wildnav(&dir.join(METADATA_FILE), None, PathPolicy::Confined)?
         .collect::<Result<_, _>>()?;

@@ -2,9 +2,8 @@
 //! (`tests/mavlink/fake_autopilot.py`) and MAVProxy as a relay, over UDP on 127.0.0.1.
 //! Needs `scripts/setup-python-tests.sh` (pymavlink + MAVProxy in `.cache/venv-tests`).
 
-use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::Path;
+use std::process::{Command, Stdio};
 use std::sync::{mpsc, Arc, OnceLock};
 use std::time::{Duration, Instant};
 
@@ -33,9 +32,8 @@ use wildfix_geo::Offset;
 use wildfix_net::free_loopback_endpoint;
 use wildfix_protocol::Metres;
 
-use tests::{
-    agent_config, edge_config, repo_root, sample_flight, sample_localizer, serial, with_exif,
-};
+use tests::peers::{free_udp_port, python, FakeAutopilot, Process};
+use tests::{agent_config, edge_config, sample_flight, sample_localizer, serial, with_exif};
 use wildfix_geo::UnixMicros;
 
 /// Simulated frames, plus a blank one (edge no-fix) and a corrupt one (not sent).
@@ -43,89 +41,6 @@ const SIM_FRAMES: usize = 10;
 const MAV_SET_MODE: u64 = 176;
 const MAV_NAV_TAKEOFF: u64 = 22;
 const MAV_ARM_DISARM: u64 = 400;
-
-fn python() -> PathBuf {
-    let python = repo_root().join(".cache/venv-tests/bin/python");
-    assert!(
-        python.exists(),
-        "{} is missing: run scripts/setup-python-tests.sh (pymavlink + MAVProxy)",
-        python.display()
-    );
-    python
-}
-
-fn free_udp_port() -> u16 {
-    std::net::UdpSocket::bind("127.0.0.1:0")
-        .and_then(|s| s.local_addr())
-        .expect("free UDP port")
-        .port()
-}
-
-/// A child process killed on drop (by its own handle).
-struct Process(Child);
-
-impl Drop for Process {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-/// The fake flight controller, listening on a free UDP port.
-struct FakeAutopilot {
-    _process: Process,
-    port: u16,
-    record: PathBuf,
-}
-
-impl FakeAutopilot {
-    fn start(dir: &Path, autopilot: &str, extra: &[&str]) -> Self {
-        let port = free_udp_port();
-        let record = dir.join(format!("fake-{port}.jsonl"));
-        let mut child = Command::new(python())
-            .arg(repo_root().join("tests/mavlink/fake_autopilot.py"))
-            .args(["--listen", &format!("udpin:127.0.0.1:{port}")])
-            .args(["--autopilot", autopilot, "--duration", "60"])
-            .arg("--record")
-            .arg(&record)
-            .args(extra)
-            .stdout(Stdio::piped())
-            .spawn()
-            .expect("start the fake autopilot");
-        let stdout = child.stdout.take().expect("stdout");
-        let process = Process(child);
-        let mut line = String::new();
-        BufReader::new(stdout)
-            .read_line(&mut line)
-            .expect("fake autopilot output");
-        assert_eq!(line.trim(), "ready", "fake autopilot did not start");
-        Self {
-            _process: process,
-            port,
-            record,
-        }
-    }
-
-    fn address(&self) -> MavAddress {
-        MavAddress::UdpOut(format!("127.0.0.1:{}", self.port))
-    }
-
-    /// Every message it received so far.
-    fn received(&self) -> Vec<Value> {
-        std::fs::read_to_string(&self.record)
-            .unwrap_or_default()
-            .lines()
-            .filter_map(|l| serde_json::from_str(l).ok())
-            .collect()
-    }
-
-    fn received_of(&self, kind: &str) -> Vec<Value> {
-        self.received()
-            .into_iter()
-            .filter(|m| m["type"] == kind)
-            .collect()
-    }
-}
 
 /// MAVProxy between the agent (its `--out`, where we send) and the fake (its `--master`).
 fn start_mavproxy(dir: &Path, master_port: u16) -> (Process, u16) {

@@ -1,0 +1,364 @@
+//! The drone agent flying a live RTSP camera: GStreamer's RTSP server
+//! (`tests/camera/rtsp_server.py`, the system Python with `python3-gi`) streams an H.264
+//! video (ffmpeg, x264) of a simulated flight over the sample map, the fake autopilot of the
+//! MAVLink tests flies that flight's attitude and height in step with the video (and a known
+//! lag behind it), and a real edge localizes what the agent sends. Needs
+//! `scripts/setup-system-tests.sh` (GStreamer, ffmpeg) and `scripts/setup-python-tests.sh`
+//! (pymavlink).
+
+use std::ffi::OsStr;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::{mpsc, Arc};
+use std::time::{Duration, Instant};
+
+use serde_json::json;
+use wildfix_agent::camera::rtsp::{RtspCamera, CONNECT_TIMEOUT};
+use wildfix_agent::camera::{CameraOptions, CameraSpec};
+use wildfix_agent::live::{self, LiveConfig};
+use wildfix_agent::replay::Pacing;
+use wildfix_agent::rows::{FrameOutcome, FrameRow};
+use wildfix_autopilot::connection::FcLink;
+use wildfix_autopilot::forward::{ForwardConfig, Forwarder};
+use wildfix_autopilot::gate::GateConfig;
+use wildfix_autopilot::gps_input::GpsInputConfig;
+use wildfix_dataset::PhotoMeta;
+use wildfix_edge::service::EdgeServer;
+use wildfix_net::free_loopback_endpoint;
+use wildfix_sim::SimConfig;
+
+use tests::peers::{free_tcp_port, start_rtsp_camera, FakeAutopilot};
+use tests::{agent_config, edge_config, sample_localizer, serial, simulated_flight};
+
+/// Simulated photos in the video, each shown for [`HOLD_S`].
+const FRAMES: usize = 16;
+const HOLD_S: f64 = 1.0;
+const FPS: u32 = 10;
+/// The autopilot reports each photo's attitude this long after the video shows it.
+const LAG_S: f64 = 0.4;
+/// Captures closer than this to a change of the reported attitude are not checked: the
+/// telemetry is interpolated across the change, and a capture time is only that exact.
+const STEP_MARGIN_S: f64 = 0.2;
+
+fn url(port: u16) -> url::Url {
+    match format!("rtsp://127.0.0.1:{port}/cam").parse() {
+        Ok(CameraSpec::Rtsp(url)) => url,
+        other => panic!("not an RTSP camera: {other:?}"),
+    }
+}
+
+/// The flight as an H.264 video (`video.mp4`: baseline profile, a key frame a second) and the
+/// vehicle attitude and height the autopilot reports for it (`schedule.json`).
+fn render(dir: &Path) -> (PathBuf, PathBuf, Vec<PhotoMeta>) {
+    let config = SimConfig {
+        count: FRAMES,
+        seed: 14,
+        track: true,
+        // Every photo over the map (the test counts fixes of every frame sent), and small
+        // reporting errors: a capture between two photos may get its neighbour's telemetry.
+        out_of_map_fraction: 0.0,
+        altitude_error_frac: 0.03,
+        altitude_jitter_m: 2.0,
+        // A degree of tilt moves the point below the drone 2 m at 120 m: the photos' fixes
+        // must be told apart (they are 20 m apart).
+        pitch_jitter_deg: 0.5,
+        roll_jitter_deg: 0.5,
+        ..SimConfig::default()
+    };
+    let (_, captures) = simulated_flight(dir, &config).expect("render the flight");
+    let frames = dir.join("frames");
+    std::fs::create_dir(&frames).expect("frames folder");
+    for (i, c) in captures.iter().enumerate() {
+        std::fs::write(frames.join(format!("{i:03}.jpg")), &c.jpeg).expect("frame");
+    }
+    let video = dir.join("video.mp4");
+    let status = Command::new("ffmpeg")
+        .args(["-hide_banner", "-loglevel", "error", "-y"])
+        .args(["-framerate", &format!("1/{HOLD_S}")])
+        .arg("-i")
+        .arg(frames.join("%03d.jpg"))
+        .args([
+            "-r",
+            &FPS.to_string(),
+            "-c:v",
+            "libx264",
+            "-profile:v",
+            "baseline",
+        ])
+        .args(["-g", &FPS.to_string(), "-pix_fmt", "yuv420p"])
+        .arg(&video)
+        .status()
+        .expect("run ffmpeg (scripts/setup-system-tests.sh installs it)");
+    assert!(status.success(), "ffmpeg failed");
+    // A body-fixed nadir camera: camera pitch = -90 + vehicle pitch, roll = -vehicle roll.
+    let schedule: Vec<_> = captures
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let m = &c.meta;
+            json!({
+                "t": i as f64 * HOLD_S,
+                "roll": -m.gimbal_roll.expect("roll"),
+                "pitch": m.gimbal_pitch.expect("pitch") + 90.0,
+                "yaw": m.gimbal_yaw.expect("yaw"),
+                "rel_alt": m.altitude.expect("altitude"),
+            })
+        })
+        .collect();
+    let schedule_file = dir.join("schedule.json");
+    std::fs::write(&schedule_file, json!(schedule).to_string()).expect("schedule");
+    (
+        video,
+        schedule_file,
+        captures.into_iter().map(|c| c.meta).collect(),
+    )
+}
+
+/// The Unix time of video time 0 of the stream playing now, once it differs from `previous`.
+fn stream_start(file: &Path, previous: Option<f64>, patience: Duration) -> f64 {
+    let deadline = Instant::now() + patience;
+    loop {
+        let start = std::fs::read_to_string(file)
+            .ok()
+            .and_then(|s| s.trim().parse::<f64>().ok());
+        if let Some(start) = start.filter(|&s| Some(s) != previous) {
+            return start;
+        }
+        assert!(Instant::now() < deadline, "the stream did not start");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// The photo the video showed `lag_s` before the row's capture time, unless that was within
+/// [`STEP_MARGIN_S`] of a change of photo.
+fn photo_at(row: &FrameRow, starts: &[f64], lag_s: f64) -> Option<usize> {
+    let captured = row.captured_at_us? as f64 / 1e6;
+    let start = starts
+        .iter()
+        .copied()
+        .filter(|&s| s <= captured)
+        .fold(f64::NAN, f64::max);
+    let t = captured - start - lag_s;
+    let from_step = t - (t / HOLD_S).round() * HOLD_S;
+    (t > STEP_MARGIN_S && from_step.abs() >= STEP_MARGIN_S)
+        .then(|| ((t / HOLD_S).floor() as usize).min(FRAMES - 1))
+}
+
+fn sent(row: &FrameRow) -> bool {
+    !matches!(row.outcome, FrameOutcome::NotSent(_))
+}
+
+#[test]
+fn a_live_rtsp_camera_is_fixed_with_the_telemetry_of_each_capture_time() {
+    let _serial = serial();
+    let localizer = Arc::new(sample_localizer().expect("ONNX Runtime and the models"));
+    let dir = tempfile::tempdir().expect("dir");
+    let (video, schedule, metas) = render(dir.path());
+    let started = dir.path().join("started");
+    let camera_args: [&OsStr; 4] = [
+        "--video".as_ref(),
+        video.as_os_str(),
+        "--started".as_ref(),
+        started.as_os_str(),
+    ];
+    let port = free_tcp_port();
+    let mut server = Some(start_rtsp_camera(port, &camera_args));
+    let lag = LAG_S.to_string();
+    let fake = FakeAutopilot::start(
+        dir.path(),
+        "px4",
+        &[
+            "--duration",
+            "600",
+            "--schedule",
+            &schedule.to_string_lossy(),
+            "--schedule-start",
+            &started.to_string_lossy(),
+            "--schedule-lag",
+            &lag,
+        ],
+    );
+    let fc = Arc::new(FcLink::open(&fake.address()).expect("link"));
+    fc.wait_for_heartbeat(Duration::from_secs(10))
+        .expect("heartbeat");
+    let endpoint = free_loopback_endpoint().expect("port");
+    let edge = EdgeServer::start(&edge_config(&endpoint, "edge-cam"), localizer).expect("edge");
+    let forwarder = Forwarder::new(
+        fc.clone(),
+        &ForwardConfig {
+            gate: GateConfig::new(50.0, Duration::from_secs(60)).expect("gate"),
+            gps: GpsInputConfig::default(),
+            nmea: None,
+        },
+    )
+    .expect("forwarder");
+    let hfov = metas[0].hfov_deg;
+    let mut camera =
+        RtspCamera::open(url(port), &CameraOptions { hfov_deg: hfov }).expect("the camera plays");
+    // Not a multiple of the photos' rate, so that captures fall at every phase of a photo.
+    let config = agent_config(
+        "cam-a",
+        &endpoint,
+        Pacing::Rate(0.75),
+        Duration::from_secs(30),
+    );
+    // Generous: a debug build's edge on a busy machine may take seconds per frame.
+    let live = LiveConfig {
+        max_photo_age: Duration::from_secs(8),
+        duration: Some(Duration::from_secs(300)),
+    };
+    let (tx, rx) = mpsc::channel();
+    let (starts, restarted_at, rows) = std::thread::scope(|scope| {
+        let flying = scope.spawn(|| {
+            live::fly(&mut camera, &live, &config, &fc, &forwarder, |row| {
+                eprintln!("{}", row.describe());
+                let _ = tx.send(row.clone());
+            })
+        });
+        let first = stream_start(&started, None, Duration::from_secs(30));
+        // Some frames answered, then the camera dies mid-stream and comes back.
+        let wait_sent = |count: usize, after_us: u64| {
+            let deadline = Instant::now() + Duration::from_secs(120);
+            let mut n = 0;
+            while n < count {
+                let left = deadline.saturating_duration_since(Instant::now());
+                let row: FrameRow = rx.recv_timeout(left).expect("rows keep coming");
+                if sent(&row) && row.captured_at_us.is_some_and(|t| t > after_us) {
+                    n += 1;
+                }
+            }
+        };
+        wait_sent(5, 0);
+        server.take();
+        std::thread::sleep(Duration::from_secs(2));
+        let restarted_at = wildfix_geo::UnixMicros::now().0;
+        server = Some(start_rtsp_camera(port, &camera_args));
+        let second = stream_start(&started, Some(first), Duration::from_secs(60));
+        wait_sent(5, restarted_at);
+        config.stop.stop();
+        let rows = flying.join().expect("fly thread").expect("fly");
+        ([first, second], restarted_at, rows)
+    });
+    drop(forwarder);
+    edge.shutdown();
+
+    let sent_rows: Vec<&FrameRow> = rows.iter().filter(|r| sent(r)).collect();
+    let fixes = sent_rows.iter().filter(|r| r.is_fix()).count();
+    eprintln!(
+        "{} rows, {} sent, {fixes} fixes",
+        rows.len(),
+        sent_rows.len()
+    );
+    assert!(
+        fixes * 10 >= sent_rows.len() * 9,
+        "{fixes} fixes of {} frames sent",
+        sent_rows.len()
+    );
+    let after_restart = sent_rows
+        .iter()
+        .filter(|r| r.is_fix() && r.captured_at_us.is_some_and(|t| t > restarted_at))
+        .count();
+    assert!(
+        after_restart >= 2,
+        "{after_restart} fixes after the restart"
+    );
+    for w in sent_rows.windows(2) {
+        assert!(
+            w[0].captured_at_us < w[1].captured_at_us,
+            "capture times increase"
+        );
+    }
+
+    // Each frame's capture time is when the video showed it: its fix is where the photo shown
+    // then was taken (the photos are 20 m apart) ...
+    let mut placed = 0;
+    for row in &sent_rows {
+        let Some(k) = photo_at(row, &starts, 0.0) else {
+            continue;
+        };
+        let p = row.position().expect("a fix").point;
+        let errors: Vec<f64> = metas
+            .iter()
+            .map(|m| p.haversine(m.truth.expect("simulated truth")).0)
+            .collect();
+        assert!(
+            errors[k] < 4.0,
+            "{}: {:.1?} m from the photos, {:.1} m from photo {k}",
+            row.filename,
+            errors,
+            errors[k]
+        );
+        placed += 1;
+    }
+    eprintln!("{placed} fixes placed at the photo their capture time showed");
+    assert!(
+        placed >= 3,
+        "only {placed} frames away from a change of photo"
+    );
+    // ... and it went with the autopilot's attitude and height at that time: the schedule's
+    // sample LAG_S before it in the video.
+    let mut checked = 0;
+    for row in &sent_rows {
+        let captured = row.captured_at_us.expect("a live frame's capture time");
+        assert!(captured <= row.sent_at_us, "captured before it was sent");
+        let Some(k) = photo_at(row, &starts, LAG_S) else {
+            continue;
+        };
+        let (attitude, altitude) = (
+            row.attitude.expect("sent with an attitude"),
+            row.altitude.expect("sent with an altitude"),
+        );
+        let yaw = attitude.yaw.expect("sent with a heading").0;
+        let want = metas[k].gimbal_yaw.expect("yaw").rem_euclid(360.0);
+        let off = (yaw - want + 540.0).rem_euclid(360.0) - 180.0;
+        assert!(
+            off.abs() < 0.1,
+            "{}: yaw {yaw} for photo {k}'s {want}",
+            row.filename
+        );
+        let want_alt = metas[k].altitude.expect("altitude");
+        assert!(
+            (altitude.agl.0 - want_alt).abs() < 0.01,
+            "{}: altitude {} for photo {k}'s {want_alt}",
+            row.filename,
+            altitude.agl.0
+        );
+        assert!((attitude.pitch.0 - metas[k].gimbal_pitch.expect("pitch")).abs() < 0.01);
+        checked += 1;
+    }
+    eprintln!("{checked} frames' attitude checked against their capture time");
+    assert!(
+        checked >= 3,
+        "only {checked} frames away from a change of attitude"
+    );
+}
+
+#[test]
+fn an_unreachable_camera_is_an_error_in_bounded_time() {
+    let _serial = serial();
+    let begin = Instant::now();
+    let err = RtspCamera::open(url(free_tcp_port()), &CameraOptions::default())
+        .err()
+        .expect("nothing listens there");
+    let took = begin.elapsed();
+    assert!(err.to_string().contains("cannot connect"), "{err}");
+    assert!(
+        took <= CONNECT_TIMEOUT + Duration::from_secs(5),
+        "took {took:?}"
+    );
+}
+
+#[test]
+fn a_camera_that_does_not_send_h264_is_refused() {
+    let _serial = serial();
+    let port = free_tcp_port();
+    let _server = start_rtsp_camera(port, &["--mjpeg".as_ref()]);
+    let err = RtspCamera::open(url(port), &CameraOptions::default())
+        .err()
+        .expect("an MJPEG stream is refused");
+    let why = err.to_string();
+    assert!(
+        why.contains("no H.264 video stream") && why.contains("video/jpeg"),
+        "{why}"
+    );
+}
