@@ -24,7 +24,7 @@ use crate::AgentError;
 use wildfix_autopilot::connection::FcLink;
 use wildfix_autopilot::forward::Forwarder;
 use wildfix_autopilot::gps_input::TimedFix;
-use wildfix_autopilot::telemetry::CameraPose;
+use wildfix_autopilot::telemetry::{CameraPose, NEAR};
 use wildfix_dataset::PhotoMeta;
 use wildfix_geo::{Heading, UnixMicros};
 
@@ -140,6 +140,14 @@ fn send(
         return FrameRow::not_sent(p.seq, &p.filename, p.truth, why);
     }
     apply_camera(fc.camera_at(taken), &mut live.meta);
+    if live.meta.altitude.is_none() {
+        // The edge needs a height to scale the photo; any other value would be a guess.
+        let why = format!(
+            "not sent: no altitude from the autopilot within {} ms of the capture time",
+            NEAR.as_millis()
+        );
+        return FrameRow::not_sent(p.seq, &p.filename, p.truth, why);
+    }
     match build_frame(&live, &config.drone_id, p.seq, taken.0, config.max_bytes) {
         Ok(mut frame) => {
             let row = FrameRow {

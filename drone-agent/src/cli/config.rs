@@ -135,4 +135,18 @@ mod tests {
             args("drone-agent replay --rate 1")
         );
     }
+
+    #[test]
+    fn the_sample_flight_file_is_a_fly_command_line() {
+        use clap::Parser;
+        let sample = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/drone.json5");
+        let args = with_file(
+            ["drone-agent", "fly", "--config", sample]
+                .map(OsString::from)
+                .to_vec(),
+        )
+        .expect("expanded");
+        let cli = crate::cli::Cli::try_parse_from(args).expect("a fly command line");
+        assert!(matches!(cli.command, crate::cli::Command::Fly(_)));
+    }
 }
