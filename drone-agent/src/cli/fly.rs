@@ -47,17 +47,17 @@ pub struct FlyArgs {
 }
 
 impl FlyArgs {
-    /// Waits for the flight controller, opens the camera, then flies until `stop` or
-    /// `--duration-s`.
+    /// Opens the camera (a bad one is reported before anything waits on the autopilot),
+    /// waits for the flight controller, then flies until `stop` or `--duration-s`.
     pub fn run(self, stop: &Stop) -> Result<(), Box<dyn Error>> {
-        let fc = self.mavlink.open()?.ok_or("fly needs --mavlink")?;
-        fc.link.wait_for_heartbeat(Duration::from_secs(10))?;
         let live = self.live()?;
         let spec = self.camera()?;
         let options = CameraOptions {
             hfov_deg: self.hfov_deg,
         };
         let mut camera = camera::open(&spec, &options)?;
+        let fc = self.mavlink.open()?.ok_or("fly needs --mavlink")?;
+        fc.link.wait_for_heartbeat(Duration::from_secs(10))?;
         self.flight.fly(
             stop,
             format!("camera {spec}"),
