@@ -22,6 +22,7 @@ const MIN_SIDE_PX: u32 = 240;
 /// JPEG qualities tried at each size, best first.
 const QUALITIES: [u8; 4] = [85, 75, 65, 55];
 /// The quality a decoded camera frame is first encoded at (then fitted as any photo).
+#[cfg(feature = "autopilot")]
 pub(crate) const FIRST_QUALITY: u8 = QUALITIES[0];
 /// Size reduction between two attempts.
 const SHRINK: f64 = 0.8;
