@@ -360,6 +360,68 @@ fn ntp_unix_micros(t: retina::NtpTimestamp) -> i64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use openh264::encoder::Encoder;
+    use openh264::formats::YUVBuffer;
+
+    const W: usize = 320;
+    const H: usize = 240;
+
+    /// Frame `i`: a moving gradient whose mean brightness is `40 + 4 i` (+ 15.5).
+    fn frame(i: usize) -> YUVBuffer {
+        let mut yuv = vec![128u8; W * H * 3 / 2];
+        for (p, y) in yuv[..W * H].iter_mut().enumerate() {
+            *y = (40 + 4 * i + (p % W + i) % 32) as u8;
+        }
+        YUVBuffer::from_vec(yuv, W, H)
+    }
+
+    fn mean_of(jpeg: &[u8]) -> f64 {
+        let gray = image::load_from_memory(jpeg).expect("a JPEG").to_luma8();
+        gray.pixels().map(|p| f64::from(p.0[0])).sum::<f64>() / (W * H) as f64
+    }
+
+    #[test]
+    fn only_the_newest_frame_is_converted_and_p_frames_decode_from_their_key_frame() {
+        let mut encoder = Encoder::new().expect("encoder");
+        let units: Vec<(Vec<u8>, bool)> = (0..25)
+            .map(|i| {
+                let key = i % 10 == 0;
+                if key {
+                    encoder.force_intra_frame();
+                }
+                (encoder.encode(&frame(i)).expect("encode").to_vec(), key)
+            })
+            .collect();
+        let mut gop = Gop::new(new_decoder().expect("decoder"));
+        let at = |i: usize| UnixMicros(1_000_000 * i as u64);
+        // Nothing decodes before a key frame.
+        gop.push(units[5].0.clone(), at(5), false);
+        assert!(gop.decode_newest().expect("decode").is_none());
+        for (i, (unit, key)) in units.iter().enumerate().take(14) {
+            gop.push(unit.clone(), at(i), *key);
+        }
+        // The key frame at 10 made 0-9 useless.
+        assert_eq!(gop.pending.len(), 4);
+        let begin = std::time::Instant::now();
+        let (jpeg, taken) = gop.decode_newest().expect("decode").expect("a frame");
+        eprintln!(
+            "4 access units decoded, the last one as a JPEG, in {:?}",
+            begin.elapsed()
+        );
+        assert_eq!(taken, at(13));
+        assert!((mean_of(&jpeg) - 107.5).abs() < 3.0, "{}", mean_of(&jpeg));
+        assert!(
+            gop.decode_newest().expect("decode").is_none(),
+            "nothing new"
+        );
+        // P-frames after the grab decode from the decoder's state.
+        for (i, (unit, key)) in units.iter().enumerate().skip(14).take(3) {
+            gop.push(unit.clone(), at(i), *key);
+        }
+        let (jpeg, taken) = gop.decode_newest().expect("decode").expect("a frame");
+        assert_eq!(taken, at(16));
+        assert!((mean_of(&jpeg) - 119.5).abs() < 3.0, "{}", mean_of(&jpeg));
+    }
 
     #[test]
     fn capture_times_by_the_least_delay_or_a_sane_sender_report() {
