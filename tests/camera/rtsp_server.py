@@ -6,7 +6,7 @@ serving rtsp://127.0.0.1:PORT/cam at the video's own pace.
 --video FILE.mp4 streams an H.264 file (played once per client; frame timestamps from the
 file); --mjpeg streams a JPEG test pattern instead (a camera the agent cannot decode).
 --started FILE: each time a client's stream starts playing, the Unix time of its video time 0
-is written there (what the fake autopilot's --schedule-start reads). Prints "ready" once it
+is added there as a line (the last one is what the fake autopilot's --schedule-start reads). Prints "ready" once it
 listens.
 """
 
@@ -53,10 +53,14 @@ def main():
             running_ns = clock.get_time() - pipeline.get_base_time() if clock else 0
             # Video time t is shown at running time t: time 0 was running_ns ago.
             start = time.time() - running_ns / 1e9
+            try:
+                before = open(args.started).read()
+            except OSError:
+                before = ""
             tmp = args.started + ".tmp"
             with open(tmp, "w") as f:
-                f.write(f"{start:.6f}\n")
-            os.replace(tmp, args.started)
+                f.write(f"{before}{start:.6f}\n")
+            os.replace(tmp, args.started)  # readers never see half a line
 
         media.connect("new-state", new_state)
 

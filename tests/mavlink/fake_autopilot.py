@@ -12,8 +12,8 @@ received message is recorded as one JSON line: {"t": seconds since start, "wall"
 armed, to trip the agent's safety relay; --mute-position-at S stops LOCAL_POSITION_NED.
 --schedule FILE flies a recorded attitude and height instead of --yaw/--rel-alt: a JSON list of
 {"t": video seconds, "roll", "pitch", "yaw": vehicle degrees, "rel_alt": m}, each held until
-the next, timed against a camera's video: --schedule-start FILE holds the Unix time of video
-time 0 (re-read when it changes: a restarted stream), --schedule-lag S sends each sample S
+the next, timed against a camera's video: the last line of --schedule-start FILE is the Unix
+time of video time 0 (re-read as it grows: a restarted stream), --schedule-lag S sends each sample S
 seconds after its video time.
 """
 
@@ -157,8 +157,8 @@ def main():
             roll, pitch, yaw = 0.02, -0.03, math.radians(args.yaw)
             if schedule:
                 try:
-                    video_start = float(open(args.schedule_start).read())
-                except (OSError, ValueError):
+                    video_start = float(open(args.schedule_start).read().split()[-1])
+                except (OSError, ValueError, IndexError):
                     pass  # not playing yet: the first sample
                 t = time.time() - video_start - args.schedule_lag if video_start else 0.0
                 sample = schedule[0]

@@ -114,16 +114,19 @@ fn render(dir: &Path) -> (PathBuf, PathBuf, Vec<PhotoMeta>) {
     )
 }
 
-/// The Unix time of video time 0 of the stream playing now, once it differs from `previous`.
-fn stream_start(file: &Path, previous: Option<f64>, patience: Duration) -> f64 {
+/// The Unix times of video time 0 of each stream played so far, oldest first.
+fn stream_starts(file: &Path) -> Vec<f64> {
+    std::fs::read_to_string(file)
+        .unwrap_or_default()
+        .lines()
+        .map(|l| l.trim().parse().expect("a start time"))
+        .collect()
+}
+
+/// Waits until more than `played` streams have started.
+fn wait_for_stream(file: &Path, played: usize, patience: Duration) {
     let deadline = Instant::now() + patience;
-    loop {
-        let start = std::fs::read_to_string(file)
-            .ok()
-            .and_then(|s| s.trim().parse::<f64>().ok());
-        if let Some(start) = start.filter(|&s| Some(s) != previous) {
-            return start;
-        }
+    while stream_starts(file).len() <= played {
         assert!(Instant::now() < deadline, "the stream did not start");
         std::thread::sleep(Duration::from_millis(50));
     }
@@ -215,7 +218,7 @@ fn a_live_rtsp_camera_is_fixed_with_the_telemetry_of_each_capture_time() {
                 let _ = tx.send(row.clone());
             })
         });
-        let first = stream_start(&started, None, Duration::from_secs(30));
+        wait_for_stream(&started, 0, Duration::from_secs(30));
         // Some frames answered, then the camera dies mid-stream and comes back.
         let wait_sent = |count: usize, after_us: u64| {
             let deadline = Instant::now() + Duration::from_secs(120);
@@ -228,16 +231,18 @@ fn a_live_rtsp_camera_is_fixed_with_the_telemetry_of_each_capture_time() {
                 }
             }
         };
-        wait_sent(5, 0);
+        wait_sent(6, 0);
         server.take();
         std::thread::sleep(Duration::from_secs(2));
         let restarted_at = wildfix_geo::UnixMicros::now().0;
         server = Some(start_rtsp_camera(port, &camera_args));
-        let second = stream_start(&started, Some(first), Duration::from_secs(60));
-        wait_sent(5, restarted_at);
+        let played = stream_starts(&started).len();
+        wait_for_stream(&started, played, Duration::from_secs(60));
+        wait_sent(6, restarted_at);
         config.stop.stop();
         let rows = flying.join().expect("fly thread").expect("fly");
-        ([first, second], restarted_at, rows)
+        // A stream that reached its end and was played again counts as a start too.
+        (stream_starts(&started), restarted_at, rows)
     });
     drop(forwarder);
     edge.shutdown();
