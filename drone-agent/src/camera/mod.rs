@@ -112,7 +112,14 @@ impl FromStr for CameraSpec {
 impl fmt::Display for CameraSpec {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            Self::Rtsp(url) => write!(f, "{url}"),
+            Self::Rtsp(url) => {
+                // Never a password in a log line.
+                let mut shown = url.clone();
+                if shown.password().is_some() {
+                    let _ = shown.set_password(Some("***"));
+                }
+                write!(f, "{shown}")
+            }
             Self::V4l2(device) => write!(f, "v4l2:{}", device.display()),
             Self::Folder(dir) => write!(f, "folder {}", dir.display()),
         }
@@ -201,6 +208,8 @@ mod tests {
         );
         assert_eq!("dcim".parse(), Ok(CameraSpec::Folder("dcim".into())));
         assert!("http://cam/x".parse::<CameraSpec>().is_err());
+        let secret: CameraSpec = "rtsp://u:p4ss@cam/x".parse().expect("spec");
+        assert_eq!(secret.to_string(), "rtsp://u:***@cam/x");
         assert!("rtsp:///x".parse::<CameraSpec>().is_err());
         assert_eq!(
             frame_name(UnixMicros(1_765_906_201_123_456)),

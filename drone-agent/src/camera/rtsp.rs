@@ -32,7 +32,7 @@ use futures::StreamExt;
 use openh264::decoder::Decoder;
 use openh264::formats::YUVSource;
 use parking_lot::Mutex;
-use retina::client::{PlayOptions, Session, SessionOptions, SetupOptions, Transport};
+use retina::client::{Credentials, PlayOptions, Session, SessionOptions, SetupOptions, Transport};
 use retina::codec::{CodecItem, FrameFormat};
 use tokio::sync::{oneshot, watch};
 use url::Url;
@@ -68,7 +68,8 @@ impl RtspCamera {
     /// # Errors
     /// [`AgentError::Camera`] when the stream does not play within [`CONNECT_TIMEOUT`] or has
     /// no H.264 video.
-    pub fn open(url: Url, options: &CameraOptions) -> Result<Self, AgentError> {
+    pub fn open(mut url: Url, options: &CameraOptions) -> Result<Self, AgentError> {
+        let creds = take_credentials(&mut url);
         let decoder = new_decoder()?;
         let gop = Arc::new(Mutex::new(Gop::new(decoder)));
         let (stop, stopped) = watch::channel(());
@@ -77,7 +78,7 @@ impl RtspCamera {
             .enable_all()
             .build()
             .map_err(|e| AgentError::Camera(format!("{url}: runtime: {e}")))?;
-        let receiving = receive(url.clone(), gop.clone(), stopped, started);
+        let receiving = receive(url.clone(), creds, gop.clone(), stopped, started);
         let thread = std::thread::Builder::new()
             .name("rtsp".into())
             .spawn(move || runtime.block_on(receiving))
@@ -230,6 +231,7 @@ impl Clock {
 /// attempt's outcome goes to `started`; if it fails, the loop ends.
 async fn receive(
     url: Url,
+    creds: Option<Credentials>,
     gop: Arc<Mutex<Gop>>,
     mut stop: watch::Receiver<()>,
     started: oneshot::Sender<Result<(), String>>,
@@ -238,7 +240,7 @@ async fn receive(
     let mut backoff = Duration::from_millis(500);
     loop {
         let played = tokio::select! {
-            played = play(&url, &gop, &mut started) => played,
+            played = play(&url, creds.clone(), &gop, &mut started) => played,
             _ = stop.changed() => return,
         };
         match played {
@@ -268,11 +270,14 @@ async fn receive(
 /// `started` is told once it plays.
 async fn play(
     url: &Url,
+    creds: Option<Credentials>,
     gop: &Mutex<Gop>,
     started: &mut Option<oneshot::Sender<Result<(), String>>>,
 ) -> Result<(), String> {
     let mut session = tokio::time::timeout(CONNECT_TIMEOUT, async {
-        let options = SessionOptions::default().user_agent("wildfix drone-agent".into());
+        let options = SessionOptions::default()
+            .creds(creds)
+            .user_agent("wildfix drone-agent".into());
         let mut session = Session::describe(url.clone(), options)
             .await
             .map_err(|e| format!("cannot connect: {e}"))?;
@@ -342,6 +347,27 @@ async fn play(
             _ => {}
         }
     }
+}
+
+/// The user name and password of `rtsp://USER:PASSWORD@HOST/PATH`, taken out of the URL:
+/// retina sends them as RTSP authentication, and the URL is logged without them.
+fn take_credentials(url: &mut Url) -> Option<Credentials> {
+    if url.username().is_empty() && url.password().is_none() {
+        return None;
+    }
+    let decode = |s: &str| {
+        percent_encoding::percent_decode_str(s)
+            .decode_utf8_lossy()
+            .into_owned()
+    };
+    let creds = Credentials {
+        username: decode(url.username()),
+        password: decode(url.password().unwrap_or_default()),
+    };
+    // Cannot fail on a URL with a host, which every RTSP camera's has.
+    let _ = url.set_username("");
+    let _ = url.set_password(None);
+    Some(creds)
 }
 
 /// An RTP timestamp in µs since the stream's start.
@@ -421,6 +447,18 @@ mod tests {
         let (jpeg, taken) = gop.decode_newest().expect("decode").expect("a frame");
         assert_eq!(taken, at(16));
         assert!((mean_of(&jpeg) - 119.5).abs() < 3.0, "{}", mean_of(&jpeg));
+    }
+
+    #[test]
+    fn credentials_leave_the_url() {
+        let mut url = Url::parse("rtsp://pilot:s%40f+e@10.0.0.5:554/live").expect("url");
+        let creds = take_credentials(&mut url).expect("credentials");
+        assert_eq!(
+            (creds.username.as_str(), creds.password.as_str()),
+            ("pilot", "s@f+e")
+        );
+        assert_eq!(url.as_str(), "rtsp://10.0.0.5:554/live");
+        assert!(take_credentials(&mut url).is_none());
     }
 
     #[test]
