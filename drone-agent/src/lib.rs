@@ -13,8 +13,9 @@
 //! offboard missions. [`stop`] ends a run cleanly on SIGINT/SIGTERM.
 //!
 //! The agent carries no matcher: it depends on the protocol, geo, dataset and net crates (and
-//! the autopilot's), never on `wildfix-engine`, ONNX Runtime or a model. Localization happens
-//! on the edge.
+//! the autopilot's), never on `wildfix-engine`, ONNX Runtime or a model; localization happens
+//! on the edge. Only with the `onboard` feature (off by default) does [`onboard`] bring the
+//! engine along, to localize on the companion computer while no edge answers.
 
 #![warn(missing_docs)]
 
@@ -24,6 +25,8 @@ mod error;
 pub mod link;
 #[cfg(feature = "autopilot")]
 pub mod live;
+#[cfg(feature = "onboard")]
+pub mod onboard;
 mod pace;
 pub mod prepare;
 pub mod replay;

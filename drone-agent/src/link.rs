@@ -75,6 +75,11 @@ impl Routing {
             .then_some(assigned)
     }
 
+    /// Whether any edge worker's liveliness token is up (followed from the first frame on).
+    pub fn edge_up(&self) -> bool {
+        !self.live_workers.lock().is_empty()
+    }
+
     /// The key the next frame of `drone` is sent on.
     fn frame_key(&self, drone: &DroneId) -> String {
         match self.worker() {

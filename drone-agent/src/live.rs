@@ -21,12 +21,28 @@ use crate::prepare::build_frame;
 use crate::replay::{Pacing, ReplayConfig};
 use crate::rows::FrameRow;
 use crate::AgentError;
+#[cfg(feature = "onboard")]
+use crate::{
+    link::{Answer, Exchange},
+    rows::{FrameOutcome, Side},
+};
 use wildfix_autopilot::connection::FcLink;
 use wildfix_autopilot::forward::Forwarder;
 use wildfix_autopilot::gps_input::TimedFix;
 use wildfix_autopilot::telemetry::{CameraPose, NEAR};
 use wildfix_dataset::PhotoMeta;
-use wildfix_geo::{Heading, UnixMicros};
+use wildfix_geo::{Heading, LatLon, UnixMicros};
+use wildfix_protocol::Frame;
+#[cfg(feature = "onboard")]
+use wildfix_protocol::{Fix, LatencyBreakdown};
+
+#[cfg(feature = "onboard")]
+pub use crate::onboard::Onboard;
+
+/// Without the `onboard` feature there is no onboard localizer: [`fly`] is given `None`.
+#[cfg(not(feature = "onboard"))]
+#[derive(Debug)]
+pub enum Onboard {}
 
 /// Which frames are fresh enough, and how long to fly.
 #[derive(Debug, Clone, PartialEq)]
@@ -38,13 +54,16 @@ pub struct LiveConfig {
 }
 
 /// Flies live with `camera` until stopped or `live.duration` has passed: one row per frame
-/// taken (and per photo a folder camera passed over), in order.
+/// taken (and per photo a folder camera passed over), in order. With `onboard`, frames are
+/// localized on this computer while no edge worker is up, and when the edge does not answer
+/// one; edge fixes keep its track, so it searches near the last one.
 ///
 /// # Errors
 /// [`AgentError::Invalid`] for a bad configuration, lockstep pacing or a zero photo age; the
 /// camera's error when it cannot be read any more. Link problems end up in the rows.
 pub fn fly(
     camera: &mut dyn Camera,
+    mut onboard: Option<&mut Onboard>,
     live: &LiveConfig,
     config: &ReplayConfig,
     fc: &FcLink,
@@ -93,8 +112,10 @@ pub fn fly(
             }
         }
     };
-    let send =
-        |link: &mut EdgeLink, p: Pending<Shot>| send(link, config, fc, forwarder, p, max_age_us);
+    let send = |link: &mut EdgeLink, p: Pending<Shot>| {
+        let onboard = onboard.as_deref_mut();
+        send(link, onboard, config, fc, forwarder, p, max_age_us)
+    };
     let steps = Steps {
         capture,
         // Built when sent, with the telemetry around the capture time.
@@ -126,6 +147,7 @@ fn freshness(taken_us: u64, now_us: u64, max_age_us: u64) -> Result<(), String> 
 /// fix, if any, to the autopilot.
 fn send(
     link: &mut EdgeLink,
+    onboard: Option<&mut Onboard>,
     config: &ReplayConfig,
     fc: &FcLink,
     forwarder: &Forwarder,
@@ -154,12 +176,62 @@ fn send(
                 captured_at_us: Some(taken.0),
                 attitude: Some(frame.attitude),
                 altitude: Some(frame.altitude),
-                ..FrameRow::from_exchange(p.seq, &p.filename, p.truth, &link.send(&mut frame))
+                ..exchange(link, onboard, &mut frame, &p.filename, p.truth)
             };
             forward_fix(forwarder, &row);
             row
         }
         Err(why) => FrameRow::not_sent(p.seq, &p.filename, p.truth, format!("not sent: {why}")),
+    }
+}
+
+/// The frame's answer: the edge's; with `onboard`, this computer's while no edge worker is up
+/// or when the edge did not answer it.
+fn exchange(
+    link: &mut EdgeLink,
+    onboard: Option<&mut Onboard>,
+    frame: &mut Frame,
+    filename: &str,
+    truth: Option<LatLon>,
+) -> FrameRow {
+    let seq = frame.seq;
+    let Some(onboard) = onboard else {
+        return FrameRow::from_exchange(seq, filename, truth, &link.send(frame));
+    };
+    #[cfg(not(feature = "onboard"))]
+    match *onboard {}
+    #[cfg(feature = "onboard")]
+    {
+        if link.routing().edge_up() {
+            let row = FrameRow::from_exchange(seq, filename, truth, &link.send(frame));
+            match &row.outcome {
+                FrameOutcome::Fix(position) => onboard.follow(frame.capture_time_us, position),
+                FrameOutcome::NotAnswered(why) => {
+                    tracing::warn!("#{seq}: no answer from the edge ({why}): localized onboard");
+                }
+                _ => {}
+            }
+            if !matches!(row.outcome, FrameOutcome::NotAnswered(_)) {
+                return row;
+            }
+        }
+        let begin = std::time::Instant::now();
+        let status = onboard.localize(frame);
+        let answer = Answer::Fix(Fix {
+            drone_id: frame.drone_id.clone(),
+            seq,
+            status,
+            latency: LatencyBreakdown::default(),
+        });
+        let exchange = Exchange {
+            answer,
+            round_trip: begin.elapsed(),
+        };
+        FrameRow {
+            side: Side::Onboard,
+            server: None,
+            ..FrameRow::from_exchange(seq, filename, truth, &exchange)
+        }
     }
 }
 

@@ -34,6 +34,16 @@ pub enum FrameOutcome {
     NotSent(String),
 }
 
+/// Who localized a frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Side {
+    /// An edge server (every frame sent, and every frame without a fix).
+    #[default]
+    Edge,
+    /// The drone's own companion computer, while no edge answered (feature `onboard`).
+    Onboard,
+}
+
 /// The result of one frame as the drone saw it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FrameRow {
@@ -60,6 +70,8 @@ pub struct FrameRow {
     pub attitude: Option<Attitude>,
     /// The altitude the frame was sent with, likewise.
     pub altitude: Option<Altitude>,
+    /// Who localized it.
+    pub side: Side,
 }
 
 impl FrameRow {
@@ -123,6 +135,7 @@ impl FrameRow {
             captured_at_us: None,
             attitude: None,
             altitude: None,
+            side: Side::Edge,
         }
     }
 
@@ -185,8 +198,12 @@ impl FrameRow {
             }
             None => format!("no fix: {}", self.reason().unwrap_or_default()),
         };
+        let side = match self.side {
+            Side::Edge => "",
+            Side::Onboard => " (onboard)",
+        };
         format!(
-            "#{:<4} {:<24} {what} [rtt {rtt:.1} ms]",
+            "#{:<4} {:<24} {what}{side} [rtt {rtt:.1} ms]",
             self.seq, self.filename
         )
     }

@@ -6,29 +6,33 @@
 //! `scripts/setup-system-tests.sh` (GStreamer, ffmpeg) and `scripts/setup-python-tests.sh`
 //! (pymavlink).
 
-use std::ffi::OsStr;
+use std::ffi::{OsStr, OsString};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
 
+use parking_lot::Mutex;
 use serde_json::json;
+use tempfile::TempDir;
 use wildfix_agent::camera::rtsp::{RtspCamera, CONNECT_TIMEOUT};
 use wildfix_agent::camera::{CameraOptions, CameraSpec};
 use wildfix_agent::live::{self, LiveConfig};
 use wildfix_agent::replay::Pacing;
-use wildfix_agent::rows::{FrameOutcome, FrameRow};
+use wildfix_agent::rows::{FrameOutcome, FrameRow, Side};
 use wildfix_autopilot::connection::FcLink;
 use wildfix_autopilot::forward::{ForwardConfig, Forwarder};
 use wildfix_autopilot::gate::GateConfig;
 use wildfix_autopilot::gps_input::GpsInputConfig;
 use wildfix_dataset::PhotoMeta;
 use wildfix_edge::service::EdgeServer;
+use wildfix_engine::localizer::Localizer;
+use wildfix_geo::UnixMicros;
 use wildfix_net::free_loopback_endpoint;
 use wildfix_sim::SimConfig;
 
-use tests::peers::{free_tcp_port, start_rtsp_camera, FakeAutopilot};
-use tests::{agent_config, edge_config, sample_localizer, serial, simulated_flight};
+use tests::peers::{free_tcp_port, start_rtsp_camera, FakeAutopilot, Process};
+use tests::{agent_config, edge_config, sample_localizer, sample_map, serial, simulated_flight};
 
 /// Simulated photos in the video, each shown for [`HOLD_S`].
 const FRAMES: usize = 16;
@@ -151,102 +155,192 @@ fn sent(row: &FrameRow) -> bool {
     !matches!(row.outcome, FrameOutcome::NotSent(_))
 }
 
+/// A flight on its way: the camera streaming the video, the fake autopilot flying its
+/// schedule, the link to it and the forwarder of fixes, and the edge's localizer.
+struct Rig {
+    _dir: TempDir,
+    metas: Vec<PhotoMeta>,
+    started: PathBuf,
+    camera_args: Vec<OsString>,
+    port: u16,
+    server: Mutex<Option<Process>>,
+    _fake: FakeAutopilot,
+    fc: Arc<FcLink>,
+    forwarder: Forwarder,
+    localizer: Arc<Localizer>,
+}
+
+impl Rig {
+    fn new() -> Self {
+        let localizer = Arc::new(sample_localizer().expect("ONNX Runtime and the models"));
+        let dir = tempfile::tempdir().expect("dir");
+        let (video, schedule, metas) = render(dir.path());
+        let started = dir.path().join("started");
+        let camera_args: Vec<OsString> = vec![
+            "--video".into(),
+            video.into(),
+            "--started".into(),
+            started.clone().into(),
+        ];
+        let port = free_tcp_port();
+        let server = Mutex::new(Some(start_camera(port, &camera_args)));
+        let lag = LAG_S.to_string();
+        let fake = FakeAutopilot::start(
+            dir.path(),
+            "px4",
+            &[
+                "--duration",
+                "600",
+                "--schedule",
+                &schedule.to_string_lossy(),
+                "--schedule-start",
+                &started.to_string_lossy(),
+                "--schedule-lag",
+                &lag,
+            ],
+        );
+        let fc = Arc::new(FcLink::open(&fake.address()).expect("link"));
+        fc.wait_for_heartbeat(Duration::from_secs(10))
+            .expect("heartbeat");
+        let forwarder = Forwarder::new(
+            fc.clone(),
+            &ForwardConfig {
+                gate: GateConfig::new(50.0, Duration::from_secs(60)).expect("gate"),
+                gps: GpsInputConfig::default(),
+                nmea: None,
+            },
+        )
+        .expect("forwarder");
+        Self {
+            _dir: dir,
+            metas,
+            started,
+            camera_args,
+            port,
+            server,
+            _fake: fake,
+            fc,
+            forwarder,
+            localizer,
+        }
+    }
+
+    fn camera(&self) -> RtspCamera {
+        let options = CameraOptions {
+            hfov_deg: self.metas[0].hfov_deg,
+        };
+        RtspCamera::open(url(self.port), &options).expect("the camera plays")
+    }
+
+    /// Flies `camera` (with `onboard`) to `endpoint`, `script` driving the flight with the
+    /// rows as they come; the rows and every stream start.
+    fn fly(
+        &self,
+        camera: &mut RtspCamera,
+        onboard: Option<&mut live::Onboard>,
+        endpoint: &str,
+        script: impl FnOnce(&dyn Fn(usize, u64, fn(&FrameRow) -> bool)),
+    ) -> (Vec<FrameRow>, Vec<f64>) {
+        // Not a multiple of the photos' rate, so that captures fall at every phase of a photo.
+        let config = agent_config(
+            "cam-a",
+            endpoint,
+            Pacing::Rate(0.75),
+            Duration::from_secs(30),
+        );
+        // Generous: a debug build's edge on a busy machine may take seconds per frame.
+        let live = LiveConfig {
+            max_photo_age: Duration::from_secs(8),
+            duration: Some(Duration::from_secs(300)),
+        };
+        let (tx, rx) = mpsc::channel();
+        let rows = std::thread::scope(|scope| {
+            let flying = scope.spawn(|| {
+                live::fly(
+                    camera,
+                    onboard,
+                    &live,
+                    &config,
+                    &self.fc,
+                    &self.forwarder,
+                    |row| {
+                        eprintln!("{}", row.describe());
+                        let _ = tx.send(row.clone());
+                    },
+                )
+            });
+            wait_for_stream(&self.started, 0, Duration::from_secs(30));
+            // Waits for `count` rows that `want`, of frames taken after `after_us`.
+            let wait = |count: usize, after_us: u64, want: fn(&FrameRow) -> bool| {
+                let deadline = Instant::now() + Duration::from_secs(180);
+                let mut n = 0;
+                while n < count {
+                    let left = deadline.saturating_duration_since(Instant::now());
+                    let row: FrameRow = rx.recv_timeout(left).expect("rows keep coming");
+                    if want(&row) && row.captured_at_us.is_some_and(|t| t > after_us) {
+                        n += 1;
+                    }
+                }
+            };
+            script(&wait);
+            config.stop.stop();
+            flying.join().expect("fly thread").expect("fly")
+        });
+        // A stream that reached its end and was played again counts as a start too.
+        (rows, stream_starts(&self.started))
+    }
+
+    /// Checks that each fix is where the photo the video showed at its capture time was
+    /// taken (the photos are 20 m apart); how many were away from a change of photo.
+    fn placed(&self, rows: &[&FrameRow], starts: &[f64]) -> usize {
+        let mut placed = 0;
+        for row in rows {
+            let (Some(k), Some(p)) = (photo_at(row, starts, 0.0), row.position()) else {
+                continue;
+            };
+            let errors: Vec<f64> = self
+                .metas
+                .iter()
+                .map(|m| p.point.haversine(m.truth.expect("simulated truth")).0)
+                .collect();
+            assert!(
+                errors[k] < 4.0,
+                "{}: {:.1?} m from the photos, {:.1} m from photo {k}",
+                row.filename,
+                errors,
+                errors[k]
+            );
+            placed += 1;
+        }
+        placed
+    }
+}
+
+fn start_camera(port: u16, args: &[OsString]) -> Process {
+    let args: Vec<&OsStr> = args.iter().map(OsString::as_os_str).collect();
+    start_rtsp_camera(port, &args)
+}
+
 #[test]
 fn a_live_rtsp_camera_is_fixed_with_the_telemetry_of_each_capture_time() {
     let _serial = serial();
-    let localizer = Arc::new(sample_localizer().expect("ONNX Runtime and the models"));
-    let dir = tempfile::tempdir().expect("dir");
-    let (video, schedule, metas) = render(dir.path());
-    let started = dir.path().join("started");
-    let camera_args: [&OsStr; 4] = [
-        "--video".as_ref(),
-        video.as_os_str(),
-        "--started".as_ref(),
-        started.as_os_str(),
-    ];
-    let port = free_tcp_port();
-    let mut server = Some(start_rtsp_camera(port, &camera_args));
-    let lag = LAG_S.to_string();
-    let fake = FakeAutopilot::start(
-        dir.path(),
-        "px4",
-        &[
-            "--duration",
-            "600",
-            "--schedule",
-            &schedule.to_string_lossy(),
-            "--schedule-start",
-            &started.to_string_lossy(),
-            "--schedule-lag",
-            &lag,
-        ],
-    );
-    let fc = Arc::new(FcLink::open(&fake.address()).expect("link"));
-    fc.wait_for_heartbeat(Duration::from_secs(10))
-        .expect("heartbeat");
+    let rig = Rig::new();
     let endpoint = free_loopback_endpoint().expect("port");
-    let edge = EdgeServer::start(&edge_config(&endpoint, "edge-cam"), localizer).expect("edge");
-    let forwarder = Forwarder::new(
-        fc.clone(),
-        &ForwardConfig {
-            gate: GateConfig::new(50.0, Duration::from_secs(60)).expect("gate"),
-            gps: GpsInputConfig::default(),
-            nmea: None,
-        },
-    )
-    .expect("forwarder");
-    let hfov = metas[0].hfov_deg;
-    let mut camera =
-        RtspCamera::open(url(port), &CameraOptions { hfov_deg: hfov }).expect("the camera plays");
-    // Not a multiple of the photos' rate, so that captures fall at every phase of a photo.
-    let config = agent_config(
-        "cam-a",
-        &endpoint,
-        Pacing::Rate(0.75),
-        Duration::from_secs(30),
-    );
-    // Generous: a debug build's edge on a busy machine may take seconds per frame.
-    let live = LiveConfig {
-        max_photo_age: Duration::from_secs(8),
-        duration: Some(Duration::from_secs(300)),
-    };
-    let (tx, rx) = mpsc::channel();
-    let (starts, restarted_at, rows) = std::thread::scope(|scope| {
-        let flying = scope.spawn(|| {
-            live::fly(&mut camera, &live, &config, &fc, &forwarder, |row| {
-                eprintln!("{}", row.describe());
-                let _ = tx.send(row.clone());
-            })
-        });
-        wait_for_stream(&started, 0, Duration::from_secs(30));
+    let edge = EdgeServer::start(&edge_config(&endpoint, "edge-cam"), rig.localizer.clone())
+        .expect("edge");
+    let mut camera = rig.camera();
+    let mut restarted_at = 0;
+    let (rows, starts) = rig.fly(&mut camera, None, &endpoint, |wait| {
         // Some frames answered, then the camera dies mid-stream and comes back.
-        let wait_sent = |count: usize, after_us: u64| {
-            let deadline = Instant::now() + Duration::from_secs(120);
-            let mut n = 0;
-            while n < count {
-                let left = deadline.saturating_duration_since(Instant::now());
-                let row: FrameRow = rx.recv_timeout(left).expect("rows keep coming");
-                if sent(&row) && row.captured_at_us.is_some_and(|t| t > after_us) {
-                    n += 1;
-                }
-            }
-        };
-        wait_sent(6, 0);
-        server.take();
+        wait(6, 0, sent);
+        rig.server.lock().take();
         std::thread::sleep(Duration::from_secs(2));
-        let restarted_at = wildfix_geo::UnixMicros::now().0;
-        server = Some(start_rtsp_camera(port, &camera_args));
-        let played = stream_starts(&started).len();
-        wait_for_stream(&started, played, Duration::from_secs(60));
-        wait_sent(6, restarted_at);
-        config.stop.stop();
-        let rows = flying.join().expect("fly thread").expect("fly");
-        // A stream that reached its end and was played again counts as a start too.
-        (stream_starts(&started), restarted_at, rows)
+        restarted_at = UnixMicros::now().0;
+        *rig.server.lock() = Some(start_camera(rig.port, &rig.camera_args));
+        wait(6, restarted_at, sent);
     });
-    drop(forwarder);
     edge.shutdown();
-
+    let metas = &rig.metas;
     let sent_rows: Vec<&FrameRow> = rows.iter().filter(|r| sent(r)).collect();
     let fixes = sent_rows.iter().filter(|r| r.is_fix()).count();
     eprintln!(
@@ -274,27 +368,8 @@ fn a_live_rtsp_camera_is_fixed_with_the_telemetry_of_each_capture_time() {
         );
     }
 
-    // Each frame's capture time is when the video showed it: its fix is where the photo shown
-    // then was taken (the photos are 20 m apart) ...
-    let mut placed = 0;
-    for row in &sent_rows {
-        let Some(k) = photo_at(row, &starts, 0.0) else {
-            continue;
-        };
-        let p = row.position().expect("a fix").point;
-        let errors: Vec<f64> = metas
-            .iter()
-            .map(|m| p.haversine(m.truth.expect("simulated truth")).0)
-            .collect();
-        assert!(
-            errors[k] < 4.0,
-            "{}: {:.1?} m from the photos, {:.1} m from photo {k}",
-            row.filename,
-            errors,
-            errors[k]
-        );
-        placed += 1;
-    }
+    // Each frame's capture time is when the video showed it ...
+    let placed = rig.placed(&sent_rows, &starts);
     eprintln!("{placed} fixes placed at the photo their capture time showed");
     assert!(
         placed >= 3,
@@ -336,6 +411,76 @@ fn a_live_rtsp_camera_is_fixed_with_the_telemetry_of_each_capture_time() {
         checked >= 3,
         "only {checked} frames away from a change of attitude"
     );
+}
+
+fn fix_by(side: Side) -> impl Fn(&FrameRow) -> bool {
+    move |row| row.is_fix() && row.side == side
+}
+
+#[test]
+fn the_agent_localizes_onboard_while_the_edge_is_down() {
+    let _serial = serial();
+    let rig = Rig::new();
+    let endpoint = free_loopback_endpoint().expect("port");
+    let start_edge = || {
+        EdgeServer::start(&edge_config(&endpoint, "edge-cam"), rig.localizer.clone()).expect("edge")
+    };
+    let edge = Mutex::new(Some(start_edge()));
+    let mut onboard =
+        live::Onboard::open(&sample_map(), Duration::from_secs(3)).expect("the onboard map");
+    let mut camera = rig.camera();
+    let (mut down_at, mut up_at) = (0, 0);
+    let (rows, starts) = rig.fly(&mut camera, Some(&mut onboard), &endpoint, |wait| {
+        wait(3, 0, |r| fix_by(Side::Edge)(r));
+        down_at = UnixMicros::now().0;
+        if let Some(edge) = edge.lock().take() {
+            edge.shutdown();
+        }
+        wait(3, down_at, |r| fix_by(Side::Onboard)(r));
+        up_at = UnixMicros::now().0;
+        *edge.lock() = Some(start_edge());
+        wait(3, up_at, |r| fix_by(Side::Edge)(r));
+    });
+    if let Some(edge) = edge.lock().take() {
+        edge.shutdown();
+    }
+    let sent_rows: Vec<&FrameRow> = rows.iter().filter(|r| sent(r)).collect();
+    let first_onboard = sent_rows
+        .iter()
+        .position(|r| r.side == Side::Onboard)
+        .expect("onboard fixes");
+    let last_edge = sent_rows[..first_onboard]
+        .iter()
+        .rposition(|r| fix_by(Side::Edge)(r))
+        .expect("edge fixes before");
+    let lost = first_onboard - last_edge - 1;
+    assert!(lost <= 1, "{lost} frames lost when the edge went down");
+    let onboard_rows: Vec<&FrameRow> = sent_rows
+        .iter()
+        .copied()
+        .filter(|r| r.side == Side::Onboard)
+        .collect();
+    assert!(
+        onboard_rows.iter().all(|r| r.is_fix()),
+        "every frame localized onboard was fixed"
+    );
+    assert!(
+        onboard_rows
+            .iter()
+            .all(|r| r.captured_at_us.is_some_and(|t| t > down_at - 2_000_000)),
+        "onboard only once the edge went down"
+    );
+    let placed = rig.placed(&onboard_rows, &starts);
+    eprintln!(
+        "{} frames localized onboard, {placed} placed at their photo; {lost} lost",
+        onboard_rows.len()
+    );
+    let back = sent_rows
+        .iter()
+        .rev()
+        .take_while(|r| r.captured_at_us.is_some_and(|t| t > up_at) && r.side == Side::Edge)
+        .count();
+    assert!(back >= 3, "back to the edge: the last {back} frames");
 }
 
 #[test]

@@ -315,7 +315,7 @@ fn fly_sends_only_fresh_photos_and_forwards_their_fixes() {
     let (tx, rx) = mpsc::channel();
     let (taken, rows) = std::thread::scope(|scope| {
         let flying = scope.spawn(|| {
-            live::fly(&mut folder, &live, &config, &fc, &forwarder, |row| {
+            live::fly(&mut folder, None, &live, &config, &fc, &forwarder, |row| {
                 eprintln!("{}", row.describe());
                 let _ = tx.send(row.clone());
             })

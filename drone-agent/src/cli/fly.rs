@@ -41,6 +41,15 @@ pub struct FlyArgs {
     /// and photos without a capture time, become "not sent" rows.
     #[arg(long, default_value_t = 2.0)]
     max_photo_age_s: f64,
+    /// Localize on this computer against this map (a `build-map` cache of the flight's area)
+    /// while no edge answers, from the track of the edge's fixes.
+    #[cfg(feature = "onboard")]
+    #[arg(long)]
+    onboard_map: Option<PathBuf>,
+    /// Time budget of a frame localized onboard, milliseconds.
+    #[cfg(feature = "onboard")]
+    #[arg(long, default_value_t = 1500, requires = "onboard_map")]
+    onboard_budget_ms: u64,
     /// Stop after this many seconds (default: until SIGINT/SIGTERM).
     #[arg(long, visible_alias = "duration")]
     duration_s: Option<f64>,
@@ -56,6 +65,14 @@ impl FlyArgs {
             hfov_deg: self.hfov_deg,
         };
         let mut camera = camera::open(&spec, &options)?;
+        #[cfg(feature = "onboard")]
+        let mut onboard = self
+            .onboard_map
+            .as_deref()
+            .map(|map| live::Onboard::open(map, Duration::from_millis(self.onboard_budget_ms)))
+            .transpose()?;
+        #[cfg(not(feature = "onboard"))]
+        let mut onboard: Option<live::Onboard> = None;
         let fc = self.mavlink.open()?.ok_or("fly needs --mavlink")?;
         fc.link.wait_for_heartbeat(Duration::from_secs(10))?;
         self.flight.fly(
@@ -65,6 +82,7 @@ impl FlyArgs {
             |config, record| {
                 live::fly(
                     camera.as_mut(),
+                    onboard.as_mut(),
                     &live,
                     config,
                     &fc.link,

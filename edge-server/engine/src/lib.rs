@@ -16,7 +16,8 @@
 //! altitudes are above take-off or sea level.
 //! [`batch`] runs a dataset through it. Photo metadata and the results schema are
 //! `wildfix-dataset`'s, plots `wildfix-eval`'s, and `wildfix-sim` renders test flights with
-//! truth from a [`map::Map`].
+//! truth from a [`map::Map`]. With the `wire` feature, `wire` maps protocol frames to
+//! requests and outcomes to protocol statuses.
 
 #![warn(missing_docs)]
 
@@ -38,6 +39,8 @@ pub mod photo;
 pub mod template;
 pub mod terrain;
 pub mod tracking;
+#[cfg(feature = "wire")]
+pub mod wire;
 
 pub use error::EngineError;
 pub use outcome::{NoFixReason, Outcome, StageTimes};
