@@ -20,11 +20,12 @@ use crate::pace::{self, Next, Pending, Steps};
 use crate::prepare::build_frame;
 use crate::replay::{Pacing, ReplayConfig};
 use crate::rows::FrameRow;
+use crate::rows::Side;
 use crate::AgentError;
 #[cfg(feature = "onboard")]
 use crate::{
     link::{Answer, Exchange},
-    rows::{FrameOutcome, Side},
+    rows::FrameOutcome,
 };
 use wildfix_autopilot::connection::FcLink;
 use wildfix_autopilot::forward::Forwarder;
@@ -252,6 +253,7 @@ pub fn forward_fix(forwarder: &Forwarder, row: &FrameRow) {
         forwarder.offer(TimedFix {
             time_us: row.captured_at_us.unwrap_or(row.sent_at_us),
             position,
+            onboard: row.side == Side::Onboard,
         });
     }
 }

@@ -164,7 +164,7 @@ struct Rig {
     camera_args: Vec<OsString>,
     port: u16,
     server: Mutex<Option<Process>>,
-    _fake: FakeAutopilot,
+    fake: FakeAutopilot,
     fc: Arc<FcLink>,
     forwarder: Forwarder,
     localizer: Arc<Localizer>,
@@ -206,7 +206,11 @@ impl Rig {
             fc.clone(),
             &ForwardConfig {
                 gate: GateConfig::new(50.0, Duration::from_secs(60)).expect("gate"),
-                gps: GpsInputConfig::default(),
+                // Onboard fixes as the second GPS, so that GPS_INPUT tells them apart.
+                gps: GpsInputConfig {
+                    onboard_gps_id: Some(1),
+                    ..GpsInputConfig::default()
+                },
                 nmea: None,
             },
         )
@@ -218,7 +222,7 @@ impl Rig {
             camera_args,
             port,
             server,
-            _fake: fake,
+            fake,
             fc,
             forwarder,
             localizer,
@@ -481,6 +485,18 @@ fn the_agent_localizes_onboard_while_the_edge_is_down() {
         .take_while(|r| r.captured_at_us.is_some_and(|t| t > up_at) && r.side == Side::Edge)
         .count();
     assert!(back >= 3, "back to the edge: the last {back} frames");
+    // The autopilot got every fix, the onboard ones as GPS 2.
+    std::thread::sleep(Duration::from_millis(500));
+    let received = rig.fake.received_of("GPS_INPUT");
+    for row in sent_rows.iter().filter(|r| r.is_fix()) {
+        let time = row.captured_at_us.expect("capture time") as f64;
+        let msg = received
+            .iter()
+            .find(|m| m["time_usec"].as_f64() == Some(time))
+            .unwrap_or_else(|| panic!("{}: no GPS_INPUT", row.filename));
+        let want = if row.side == Side::Onboard { 1.0 } else { 0.0 };
+        assert_eq!(msg["gps_id"].as_f64(), Some(want), "{}", row.filename);
+    }
 }
 
 #[test]

@@ -149,6 +149,7 @@ mod tests {
                 inliers: 50,
                 confidence: 0.8,
             },
+            onboard: false,
         }
     }
 

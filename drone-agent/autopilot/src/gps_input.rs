@@ -22,6 +22,8 @@ pub struct TimedFix {
     pub time_us: u64,
     /// The edge's position, error and tracked velocity.
     pub position: Position,
+    /// Whether the drone localized it itself (the agent's onboard fallback), not an edge.
+    pub onboard: bool,
 }
 
 /// GPS week and time of week.
@@ -48,6 +50,9 @@ pub fn gps_time(unix_us: u64) -> GpsTime {
 pub struct GpsInputConfig {
     /// `gps_id`: which GPS instance the autopilot files us under (0 = GPS1).
     pub gps_id: u8,
+    /// `gps_id` of the fixes localized onboard, so that the autopilot (and its log) tells
+    /// them apart; `None`: the same instance as the edge's.
+    pub onboard_gps_id: Option<u8>,
     /// `satellites_visible` sent with every fix: not satellites but a constant above the
     /// autopilots' minimum-satellite checks (PX4 `EKF2_REQ_NSATS` = 6, ArduPilot 6), so that
     /// the checks that gate fusion are the accuracies.
@@ -61,6 +66,7 @@ impl Default for GpsInputConfig {
     fn default() -> Self {
         Self {
             gps_id: 0,
+            onboard_gps_id: None,
             satellites: 10,
             uere: Metres(5.0),
         }
@@ -116,7 +122,10 @@ pub fn gps_input(
         horiz_accuracy: sigma as f32,
         vert_accuracy: 0.0,
         ignore_flags: ignore,
-        gps_id: config.gps_id,
+        gps_id: match (fix.onboard, config.onboard_gps_id) {
+            (true, Some(id)) => id,
+            _ => config.gps_id,
+        },
         fix_type: GpsFixType::GPS_FIX_TYPE_3D_FIX,
         satellites_visible: config.satellites,
     }
@@ -143,6 +152,7 @@ mod tests {
                 inliers: 120,
                 confidence: 0.9,
             },
+            onboard: false,
         }
     }
 
@@ -185,6 +195,21 @@ mod tests {
         assert_eq!(m.fix_type, GpsFixType::GPS_FIX_TYPE_3D_FIX);
         assert_eq!((m.satellites_visible, m.gps_id), (10, 0));
         assert_eq!(m.time_usec, 2_000_000);
+        let onboard = TimedFix {
+            onboard: true,
+            ..fix(2_000_000, None)
+        };
+        let config = GpsInputConfig {
+            onboard_gps_id: Some(1),
+            ..GpsInputConfig::default()
+        };
+        assert_eq!(
+            gps_input(&onboard, None, &config).gps_id,
+            1,
+            "its own instance"
+        );
+        let edge = fix(2_000_000, None);
+        assert_eq!(gps_input(&edge, None, &config).gps_id, 0);
         use GpsInputIgnoreFlags as F;
         assert_eq!(
             m.ignore_flags,

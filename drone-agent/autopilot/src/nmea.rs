@@ -137,6 +137,7 @@ mod tests {
                 inliers: 100,
                 confidence: 0.9,
             },
+            onboard: false,
         };
         let [gga, rmc] = sentences(&fix, 10, 0.4);
         assert!(

@@ -27,6 +27,10 @@ pub struct MavlinkArgs {
     /// GPS_INPUT gps_id (0 = GPS1).
     #[arg(long, default_value_t = 0, requires = "mavlink")]
     gps_id: u8,
+    /// GPS_INPUT gps_id of the fixes localized onboard (default: --gps-id).
+    #[cfg(feature = "onboard")]
+    #[arg(long, requires = "mavlink")]
+    onboard_gps_id: Option<u8>,
     /// Also send NMEA GGA/RMC to udpout:HOST:PORT or serial:DEVICE:BAUD.
     #[arg(long, requires = "mavlink")]
     nmea: Option<MavAddress>,
@@ -54,6 +58,8 @@ impl MavlinkArgs {
             )?,
             gps: GpsInputConfig {
                 gps_id: self.gps_id,
+                #[cfg(feature = "onboard")]
+                onboard_gps_id: self.onboard_gps_id,
                 ..GpsInputConfig::default()
             },
             nmea: self.nmea.clone(),
