@@ -1,6 +1,6 @@
 //! An RTSP camera: H.264 video received with `retina` (RTP interleaved on the RTSP TCP
-//! connection, which crosses NATs and loses nothing on a busy radio link) and decoded with
-//! Cisco's openh264 (built from its bundled source), luminance only.
+//! connection: it crosses NATs and firewalls, and retina's UDP transport has no reorder
+//! buffer) and decoded with Cisco's openh264 (built from its bundled source), luminance only.
 //!
 //! Decoding only what is sent: a P-frame is decoded from the frames before it, back to the
 //! last key frame, so the decoder cannot skip frames. A receive thread keeps the access units
@@ -254,15 +254,16 @@ async fn receive(
                 None => tracing::warn!("{url}: {why}"),
             },
         }
+        // What the old stream left is not grabbed; the next one starts at its key frame.
+        if let Ok(decoder) = new_decoder() {
+            gop.lock().restart(decoder);
+        }
         tracing::info!("{url}: reconnecting in {backoff:?}");
         tokio::select! {
             () = tokio::time::sleep(backoff) => {}
             _ = stop.changed() => return,
         }
         backoff = (backoff * 2).min(MAX_BACKOFF);
-        if let Ok(decoder) = new_decoder() {
-            gop.lock().restart(decoder);
-        }
     }
 }
 
