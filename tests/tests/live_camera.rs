@@ -16,7 +16,7 @@ use parking_lot::Mutex;
 use serde_json::json;
 use tempfile::TempDir;
 use wildfix_agent::camera::rtsp::{RtspCamera, CONNECT_TIMEOUT};
-use wildfix_agent::camera::{CameraOptions, CameraSpec};
+use wildfix_agent::camera::{Camera, CameraOptions, CameraSpec};
 use wildfix_agent::live::{self, LiveConfig};
 use wildfix_agent::replay::Pacing;
 use wildfix_agent::rows::{FrameOutcome, FrameRow, Side};
@@ -511,6 +511,58 @@ fn an_unreachable_camera_is_an_error_in_bounded_time() {
     assert!(
         took <= CONNECT_TIMEOUT + Duration::from_secs(5),
         "took {took:?}"
+    );
+}
+
+#[test]
+fn a_camera_that_disappears_leaves_no_frames_and_no_hang() {
+    let _serial = serial();
+    let dir = tempfile::tempdir().expect("dir");
+    let port = free_tcp_port();
+    let started = dir.path().join("started");
+    let video = dir.path().join("test.mp4");
+    let status = Command::new("ffmpeg")
+        .args(["-hide_banner", "-loglevel", "error", "-y", "-f", "lavfi"])
+        .args(["-i", "testsrc=size=320x240:rate=10", "-t", "30"])
+        .args(["-c:v", "libx264", "-profile:v", "baseline", "-g", "10"])
+        .args(["-pix_fmt", "yuv420p"])
+        .arg(&video)
+        .status()
+        .expect("run ffmpeg");
+    assert!(status.success(), "ffmpeg failed");
+    let server = start_camera(
+        port,
+        &[
+            "--video".into(),
+            video.into(),
+            "--started".into(),
+            started.into(),
+        ],
+    );
+    let mut camera = RtspCamera::open(url(port), &CameraOptions::default()).expect("plays");
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while camera.grab().expect("grab").newest.is_none() {
+        assert!(Instant::now() < deadline, "no frame");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    drop(server);
+    // While it reconnects, grabs return at once with nothing new (a frame or two may have
+    // been in flight).
+    let mut late = 0;
+    let until = Instant::now() + Duration::from_secs(4);
+    while Instant::now() < until {
+        let begin = Instant::now();
+        late += usize::from(camera.grab().expect("grab").newest.is_some());
+        assert!(begin.elapsed() < Duration::from_secs(1), "a grab waited");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    assert!(late <= 1, "{late} frames after the camera went");
+    let begin = Instant::now();
+    drop(camera);
+    assert!(
+        begin.elapsed() < Duration::from_secs(5),
+        "closing took {:?}",
+        begin.elapsed()
     );
 }
 
