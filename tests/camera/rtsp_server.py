@@ -49,8 +49,10 @@ def main():
             if state != Gst.State.PLAYING or not args.started:
                 return
             pipeline = media.get_element()
-            clock = pipeline.get_clock()
-            running_ns = clock.get_time() - pipeline.get_base_time() if clock else 0
+            clock, base = pipeline.get_clock(), pipeline.get_base_time()
+            running_ns = clock.get_time() - base if clock and base else 0
+            if not 0 <= running_ns < 5e9:
+                running_ns = 0  # no base time yet: playing starts now
             # Video time t is shown at running time t: time 0 was running_ns ago.
             start = time.time() - running_ns / 1e9
             try:
