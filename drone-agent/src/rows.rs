@@ -7,7 +7,9 @@ use std::time::Duration;
 
 use wildfix_dataset::{ResultRow, ResultsWriter, Summary};
 use wildfix_geo::{LatLon, UnixMicros};
-use wildfix_protocol::{DropReason, FixStatus, LatencyBreakdown, NoFixCode, Position};
+use wildfix_protocol::{
+    Altitude, Attitude, DropReason, FixStatus, LatencyBreakdown, NoFixCode, Position,
+};
 
 use crate::link::{Answer, Exchange};
 use crate::AgentError;
@@ -32,6 +34,16 @@ pub enum FrameOutcome {
     NotSent(String),
 }
 
+/// Who localized a frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Side {
+    /// An edge server (every frame sent, and every frame without a fix).
+    #[default]
+    Edge,
+    /// The drone's own companion computer, while no edge answered (feature `onboard`).
+    Onboard,
+}
+
 /// The result of one frame as the drone saw it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FrameRow {
@@ -53,6 +65,13 @@ pub struct FrameRow {
     /// When the frame was captured, microseconds since the Unix epoch, when known: the time
     /// a position fix is valid for.
     pub captured_at_us: Option<u64>,
+    /// The camera attitude the frame was sent with (live: the autopilot's at its capture
+    /// time); `None` when not sent or not known here.
+    pub attitude: Option<Attitude>,
+    /// The altitude the frame was sent with, likewise.
+    pub altitude: Option<Altitude>,
+    /// Who localized it.
+    pub side: Side,
 }
 
 impl FrameRow {
@@ -114,6 +133,9 @@ impl FrameRow {
             server,
             sent_at_us,
             captured_at_us: None,
+            attitude: None,
+            altitude: None,
+            side: Side::Edge,
         }
     }
 
@@ -176,8 +198,12 @@ impl FrameRow {
             }
             None => format!("no fix: {}", self.reason().unwrap_or_default()),
         };
+        let side = match self.side {
+            Side::Edge => "",
+            Side::Onboard => " (onboard)",
+        };
         format!(
-            "#{:<4} {:<24} {what} [rtt {rtt:.1} ms]",
+            "#{:<4} {:<24} {what}{side} [rtt {rtt:.1} ms]",
             self.seq, self.filename
         )
     }
