@@ -18,7 +18,9 @@ use wildfix_engine::localizer::Localizer;
 use wildfix_engine::map::Map;
 use wildfix_engine::EngineError;
 use wildfix_net::ZenohOptions;
-use wildfix_protocol::{DroneId, WorkerId};
+use wildfix_protocol::{
+    Altitude, AltitudeSource, Attitude, Degrees, DroneId, Frame, Metres, WorkerId,
+};
 use wildfix_sim::{simulate, SimConfig, SimPhoto, METADATA_FILE};
 use zenoh::{Session, Wait};
 
@@ -202,4 +204,30 @@ pub fn with_exif(jpeg: &[u8], unix_us: i64, hfov_deg: f64) -> Vec<u8> {
     out.extend_from_slice(&tiff);
     out.extend_from_slice(&jpeg[2..]);
     out
+}
+
+/// A frame of `drone` looking straight down from 100 m with a north heading, no prior and no
+/// field of view, carrying `jpeg` of `width` x `height` (the tests' hand-made frames).
+pub fn nadir_frame(drone: &str, seq: u64, (width, height): (u32, u32), jpeg: Vec<u8>) -> Frame {
+    Frame {
+        drone_id: DroneId::new(drone).expect("id"),
+        seq,
+        capture_time_us: 0,
+        age_at_send_us: 0,
+        width,
+        height,
+        hfov: None,
+        attitude: Attitude {
+            roll: Degrees(0.0),
+            pitch: Degrees(-90.0),
+            yaw: Some(Degrees(0.0)),
+            yaw_sigma: Degrees(10.0),
+        },
+        altitude: Altitude {
+            agl: Metres(100.0),
+            source: AltitudeSource::Unknown,
+        },
+        prior: None,
+        jpeg,
+    }
 }

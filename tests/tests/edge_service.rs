@@ -17,9 +17,8 @@ use wildfix_engine::localizer::Localizer;
 use wildfix_net::free_loopback_endpoint;
 use wildfix_protocol::wire::MAGIC;
 use wildfix_protocol::{
-    decode_fix, decode_status, encode, keys, Altitude, AltitudeSource, Assignment, Attitude,
-    Degrees, DroneId, DropReason, Fix, FixStatus, Frame, MessageKind, Metres, WorkerId,
-    MAX_FRAME_BYTES,
+    decode_fix, decode_status, encode, keys, Altitude, AltitudeSource, Assignment, DroneId,
+    DropReason, Fix, FixStatus, Frame, MessageKind, Metres, WorkerId, MAX_FRAME_BYTES,
 };
 use wildfix_sim::SimPhoto;
 use zenoh::query::ConsolidationMode;
@@ -279,27 +278,7 @@ fn jpeg_header(width: u16, height: u16) -> Vec<u8> {
 }
 
 fn small_frame(seq: u64) -> Frame {
-    Frame {
-        drone_id: DroneId::new("mallory").expect("id"),
-        seq,
-        capture_time_us: 0,
-        age_at_send_us: 0,
-        width: 64,
-        height: 48,
-        hfov: None,
-        attitude: Attitude {
-            roll: Degrees(0.0),
-            pitch: Degrees(-90.0),
-            yaw: Some(Degrees(0.0)),
-            yaw_sigma: Degrees(10.0),
-        },
-        altitude: Altitude {
-            agl: Metres(100.0),
-            source: AltitudeSource::Unknown,
-        },
-        prior: None,
-        jpeg: jpeg_header(64, 48),
-    }
+    tests::nadir_frame("mallory", seq, (64, 48), jpeg_header(64, 48))
 }
 
 /// Sends `payload` on `key`; the rejection's text (or a description of what came instead).

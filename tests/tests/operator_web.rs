@@ -20,11 +20,9 @@ use serde_json::Value;
 use tests::{client_options, repo_root, sample_map};
 use wildfix_edge::operator::{basemap::Basemap, http, Follower, View};
 use wildfix_engine::map::{Map, MapSpec};
-use wildfix_geo::{Degrees, Metres, UnixMicros};
+use wildfix_geo::UnixMicros;
 use wildfix_net::free_loopback_endpoint;
-use wildfix_protocol::{
-    decode_fix, encode, keys, Altitude, AltitudeSource, Attitude, DroneId, FixStatus, Frame,
-};
+use wildfix_protocol::{decode_fix, encode, keys, FixStatus, Frame};
 use zenoh::Wait;
 
 const DRONES: usize = 3;
@@ -340,25 +338,8 @@ fn send_probe(endpoint: &str) -> String {
         )
         .expect("encode");
     let frame = Frame {
-        drone_id: DroneId::new(PROBE).expect("id"),
-        seq: 1,
         capture_time_us: UnixMicros::now().0,
-        age_at_send_us: 0,
-        width: 640,
-        height: 480,
-        hfov: Some(Degrees(70.0)),
-        attitude: Attitude {
-            roll: Degrees(0.0),
-            pitch: Degrees(-90.0),
-            yaw: Some(Degrees(0.0)),
-            yaw_sigma: Degrees(10.0),
-        },
-        altitude: Altitude {
-            agl: Metres(120.0),
-            source: AltitudeSource::Barometric,
-        },
-        prior: None,
-        jpeg,
+        ..tests::nadir_frame(PROBE, 1, (640, 480), jpeg)
     };
     let replies = session
         .get(keys::frame(&frame.drone_id))
