@@ -175,6 +175,13 @@ pub(crate) fn luma_jpeg(
     height: usize,
     stride: usize,
 ) -> Result<Vec<u8>, AgentError> {
+    // A device may report any stride (V4L2 drivers set it themselves): rows shorter than the
+    // image are a bad frame, not a panic.
+    if stride < width || width == 0 {
+        return Err(AgentError::Camera(format!(
+            "bad frame layout: {width} px wide, rows of {stride} bytes"
+        )));
+    }
     let rows = pixels
         .chunks(stride)
         .take(height)

@@ -210,20 +210,21 @@ struct Clock {
 impl Clock {
     /// An RTCP sender report: the RTP time `rtp_us` was `unix_us` on the camera's clock.
     fn report(&mut self, rtp_us: i64, unix_us: i64) {
-        self.reported = Some(unix_us - rtp_us);
+        // Saturating: a camera's clock may be anything.
+        self.reported = Some(unix_us.saturating_sub(rtp_us));
     }
 
     /// The capture time of a frame of RTP time `rtp_us` that arrived at `arrived_us`.
     fn capture_time(&mut self, rtp_us: i64, arrived_us: i64) -> UnixMicros {
-        let least = self
-            .least_delay
-            .map_or(arrived_us - rtp_us, |l| l.min(arrived_us - rtp_us));
+        let delay = arrived_us.saturating_sub(rtp_us);
+        let least = self.least_delay.map_or(delay, |l| l.min(delay));
         self.least_delay = Some(least);
         let reported = self
             .reported
-            .map(|offset| rtp_us + offset)
-            .filter(|&t| t <= arrived_us && arrived_us - t <= MAX_LATENCY_US);
-        UnixMicros(u64::try_from(reported.unwrap_or(rtp_us + least)).unwrap_or(0))
+            .map(|offset| rtp_us.saturating_add(offset))
+            .filter(|&t| t <= arrived_us && arrived_us.saturating_sub(t) <= MAX_LATENCY_US);
+        let taken = reported.unwrap_or(rtp_us.saturating_add(least));
+        UnixMicros(u64::try_from(taken).unwrap_or(0))
     }
 }
 
