@@ -5,6 +5,8 @@
 use std::path::Path;
 use std::time::Duration;
 
+/// Who localized a frame (the results CSV's `Side` column).
+pub use wildfix_dataset::Side;
 use wildfix_dataset::{ResultRow, ResultsWriter, Summary};
 use wildfix_geo::{LatLon, UnixMicros};
 use wildfix_protocol::{
@@ -32,16 +34,6 @@ pub enum FrameOutcome {
     NotAnswered(String),
     /// The frame never left the drone (dropped here, or it could not be prepared).
     NotSent(String),
-}
-
-/// Who localized a frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum Side {
-    /// An edge server (every frame sent, and every frame without a fix).
-    #[default]
-    Edge,
-    /// The drone's own companion computer, while no edge answered (feature `onboard`).
-    Onboard,
 }
 
 /// The result of one frame as the drone saw it.
@@ -178,6 +170,7 @@ impl FrameRow {
             latency: self.round_trip,
             truth: self.truth,
             captured_at: self.captured_at_us.map(UnixMicros),
+            side: Some(self.side),
         }
     }
 
@@ -299,6 +292,15 @@ mod tests {
         let row = fix.result_row();
         assert_eq!(row.result.as_ref().unwrap().inliers, 40);
         assert_eq!(row.latency, Duration::from_millis(40));
+        assert_eq!(row.fields().last().map(String::as_str), Some("edge"));
+        let onboard = FrameRow {
+            side: Side::Onboard,
+            ..fix.clone()
+        };
+        assert_eq!(
+            onboard.result_row().fields().last().map(String::as_str),
+            Some("onboard")
+        );
 
         let miss = answered(FixStatus::NoFix {
             code: NoFixCode::TooFewInliers,

@@ -28,6 +28,6 @@ pub use metadata::{
     read_photo_metadata, MetadataWriter, PhotoMeta, METADATA_COLUMNS, METADATA_FILE,
 };
 pub use paths::{listed_path, PathPolicy};
-pub use results::{write_results_csv, ResultRow, ResultsWriter, HEADER};
+pub use results::{write_results_csv, ResultRow, ResultsWriter, Side, HEADER};
 pub use summary::{Summary, LOCALIZED_THRESHOLD_M};
 pub use track::{write_track, write_track_file, TrackFormat};

@@ -23,6 +23,31 @@ pub struct ResultRow {
     pub truth: Option<LatLon>,
     /// When the photo was taken, when known (the time of a track point; not a CSV column).
     pub captured_at: Option<UnixMicros>,
+    /// Which side of the drone's link produced the answer; `None` (an empty `Side`) when no
+    /// link was involved: the program writing the file localized the photo itself
+    /// (`edge-server localize`, `bench`).
+    pub side: Option<Side>,
+}
+
+/// Who answered a drone's frame: the `Side` column.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Side {
+    /// An edge server (every frame sent, and every frame without a fix).
+    #[default]
+    Edge,
+    /// The drone's own companion computer, while no edge answered (the agent's feature
+    /// `onboard`).
+    Onboard,
+}
+
+impl Side {
+    /// The `Side` column's text.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Edge => "edge",
+            Self::Onboard => "onboard",
+        }
+    }
 }
 
 impl ResultRow {
@@ -78,12 +103,14 @@ impl ResultRow {
         fields.push(lat);
         fields.push(lon);
         fields.push(self.error_m().map_or_else(empty, |e| format!("{e:.2}")));
+        fields.push(self.side.map_or_else(empty, |s| s.as_str().to_owned()));
         fields
     }
 }
 
-/// The column names of the results CSV, in order.
-pub const HEADER: [&str; 13] = [
+/// The column names of the results CSV, in order (new columns go at the end, so that readers
+/// by position keep working).
+pub const HEADER: [&str; 14] = [
     "Filename",
     "Matched",
     "Calculated_Latitude",
@@ -97,6 +124,7 @@ pub const HEADER: [&str; 13] = [
     "Latitude",
     "Longitude",
     "Meters_Error",
+    "Side",
 ];
 
 /// Milliseconds of a duration, as the CSV and the summary show them.
@@ -193,7 +221,7 @@ mod tests {
         assert_eq!(
             header.join(","),
             "Filename,Matched,Calculated_Latitude,Calculated_Longitude,Error_Estimate_m,Confidence,\
-             Heading_deg,Inliers,Reason,Latency_ms,Latitude,Longitude,Meters_Error"
+             Heading_deg,Inliers,Reason,Latency_ms,Latitude,Longitude,Meters_Error,Side"
         );
         let records: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
         assert_eq!(records.len(), 3);
@@ -226,6 +254,29 @@ mod tests {
         let no_truth = &records[2];
         assert_eq!(&no_truth[1], "true");
         assert!((10..13).all(|i| no_truth[i].is_empty()));
+        assert!(records.iter().all(|r| r[13].is_empty()), "no link, no side");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn the_side_column_says_who_answered() {
+        let dir = scratch_dir("side");
+        let path = dir.join("fixes.csv");
+        let rows: Vec<ResultRow> = [Some(Side::Edge), Some(Side::Onboard), None]
+            .into_iter()
+            .map(|side| ResultRow {
+                side,
+                ..fix_row("a.jpg", origin(), None, 1)
+            })
+            .collect();
+        write_results_csv(&path, &rows).unwrap();
+        let mut reader = csv::Reader::from_path(&path).unwrap();
+        assert_eq!(reader.headers().unwrap().get(13), Some("Side"));
+        let sides: Vec<String> = reader
+            .records()
+            .map(|r| r.unwrap()[13].to_owned())
+            .collect();
+        assert_eq!(sides, ["edge", "onboard", ""]);
         let _ = std::fs::remove_dir_all(&dir);
     }
 

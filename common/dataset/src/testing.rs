@@ -42,6 +42,7 @@ pub fn fix_row(name: &str, fix_at: LatLon, truth: Option<LatLon>, ms: u64) -> Re
         latency: latency(ms),
         truth,
         captured_at: None,
+        side: None,
     }
 }
 
@@ -53,6 +54,7 @@ pub fn miss_row(name: &str, truth: Option<LatLon>, ms: u64) -> ResultRow {
         latency: latency(ms),
         truth,
         captured_at: None,
+        side: None,
     }
 }
 

@@ -121,6 +121,7 @@ impl Outcome {
             latency: self.times.total,
             truth,
             captured_at: None,
+            side: None,
         }
     }
 }

@@ -281,6 +281,7 @@ fn sift_baseline(
             latency: Duration::from_secs_f64(r.ms / 1e3),
             truth,
             captured_at: None,
+            side: None,
         });
     }
     let theirs = p_ms(rows.iter().map(|r| ms(r.latency)), 50.0);
