@@ -36,6 +36,50 @@ pub fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
+/// The workspace's executable `bin`, built now with `features` (`package/feature`). A test
+/// can name only its own package's binaries. Built for the whole workspace, so that features
+/// unify as in `cargo test --workspace` and the dependencies built for the tests serve: a
+/// no-op when fresh, a link otherwise.
+pub fn workspace_binary(bin: &str, features: &[&str]) -> PathBuf {
+    let mut cargo = std::process::Command::new(env!("CARGO"));
+    // Not the variables cargo set for this test: build scripts that rerun when one changes
+    // (ring's) would be rebuilt, and again by the next plain `cargo build`.
+    const SET_FOR_THE_TEST: [&str; 6] = [
+        "CARGO_PKG_",
+        "CARGO_MANIFEST_",
+        "CARGO_CRATE_",
+        "CARGO_BIN_",
+        "CARGO_PRIMARY_",
+        "CARGO_TARGET_TMPDIR",
+    ];
+    for (name, _) in std::env::vars_os() {
+        if SET_FOR_THE_TEST
+            .iter()
+            .any(|p| name.to_string_lossy().starts_with(p))
+        {
+            cargo.env_remove(name);
+        }
+    }
+    let out = cargo
+        .current_dir(repo_root())
+        .args([
+            "build",
+            "--workspace",
+            "--message-format=json-render-diagnostics",
+        ])
+        .args(["--bin", bin, "--features", &features.join(",")])
+        .stderr(std::process::Stdio::inherit())
+        .output()
+        .expect("run cargo");
+    assert!(out.status.success(), "cargo build --bin {bin} failed");
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|m| m["reason"] == "compiler-artifact" && m["target"]["name"] == bin)
+        .find_map(|m| m["executable"].as_str().map(PathBuf::from))
+        .unwrap_or_else(|| panic!("cargo built no executable {bin}"))
+}
+
 /// The bundled sample map (`data/sample/map/map.csv`).
 pub fn sample_map() -> PathBuf {
     repo_root().join("data/sample/map/map.csv")

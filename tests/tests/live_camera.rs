@@ -8,10 +8,11 @@
 
 use std::ffi::{OsStr, OsString};
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Stdio};
 use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
 
+use chrono::NaiveDateTime;
 use parking_lot::Mutex;
 use serde_json::json;
 use tempfile::TempDir;
@@ -24,15 +25,18 @@ use wildfix_autopilot::connection::FcLink;
 use wildfix_autopilot::forward::{ForwardConfig, Forwarder};
 use wildfix_autopilot::gate::GateConfig;
 use wildfix_autopilot::gps_input::GpsInputConfig;
-use wildfix_dataset::PhotoMeta;
+use wildfix_dataset::{PhotoMeta, HEADER};
 use wildfix_edge::service::EdgeServer;
 use wildfix_engine::localizer::Localizer;
-use wildfix_geo::UnixMicros;
+use wildfix_geo::{LatLon, UnixMicros};
 use wildfix_net::free_loopback_endpoint;
 use wildfix_sim::SimConfig;
 
 use tests::peers::{free_tcp_port, start_rtsp_camera, FakeAutopilot, Process};
-use tests::{agent_config, edge_config, sample_localizer, sample_map, serial, simulated_flight};
+use tests::{
+    agent_config, edge_config, sample_localizer, sample_map, serial, simulated_flight,
+    workspace_binary, TEST_STALE_AFTER_MS,
+};
 
 /// Simulated photos in the video, each shown for [`HOLD_S`].
 const FRAMES: usize = 16;
@@ -136,10 +140,10 @@ fn wait_for_stream(file: &Path, played: usize, patience: Duration) {
     }
 }
 
-/// The photo the video showed `lag_s` before the row's capture time, unless that was within
-/// [`STEP_MARGIN_S`] of a change of photo or after the video's end.
-fn photo_at(row: &FrameRow, starts: &[f64], lag_s: f64) -> Option<usize> {
-    let captured = row.captured_at_us? as f64 / 1e6;
+/// The photo the video showed `lag_s` before the capture time `captured_us`, unless that was
+/// within [`STEP_MARGIN_S`] of a change of photo or after the video's end.
+fn photo_at(captured_us: u64, starts: &[f64], lag_s: f64) -> Option<usize> {
+    let captured = captured_us as f64 / 1e6;
     let start = starts
         .iter()
         .copied()
@@ -156,18 +160,71 @@ fn sent(row: &FrameRow) -> bool {
     !matches!(row.outcome, FrameOutcome::NotSent(_))
 }
 
+/// The fixes of `rows` as [`Rig::placed`] checks them.
+fn fixes_of<'a>(rows: &'a [&FrameRow]) -> impl Iterator<Item = (&'a str, u64, LatLon)> {
+    rows.iter()
+        .filter_map(|r| Some((r.filename.as_str(), r.captured_at_us?, r.position()?.point)))
+}
+
+/// A row of the agent's results CSV (`--out`), as the binary wrote it.
+struct CsvRow {
+    filename: String,
+    /// The capture time its name gives.
+    captured_us: u64,
+    fix: Option<LatLon>,
+    side: String,
+}
+
+/// The complete rows of the results CSV at `path` so far (none before it exists).
+fn csv_rows(path: &Path) -> Vec<CsvRow> {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    // A row being written may be cut short: only whole lines.
+    let whole = &text[..text.rfind('\n').map_or(0, |i| i + 1)];
+    if whole.is_empty() {
+        return Vec::new();
+    }
+    let mut reader = csv::Reader::from_reader(whole.as_bytes());
+    assert_eq!(reader.headers().expect("header"), HEADER.as_slice());
+    reader
+        .records()
+        .map(|r| {
+            let r = r.expect("a complete row");
+            let filename = r[0].to_owned();
+            let time = filename
+                .strip_suffix(".jpg")
+                .and_then(|t| NaiveDateTime::parse_from_str(t, "%Y-%m-%dT%H-%M-%S%.fZ").ok())
+                .unwrap_or_else(|| panic!("{filename}: not named by its capture time"));
+            let fix = (&r[1] == "true").then(|| {
+                let (lat, lon) = (r[2].parse().expect("lat"), r[3].parse().expect("lon"));
+                LatLon::new(lat, lon).expect("a position")
+            });
+            CsvRow {
+                captured_us: u64::try_from(time.and_utc().timestamp_micros()).expect("after 1970"),
+                fix,
+                side: r[13].to_owned(),
+                filename,
+            }
+        })
+        .collect()
+}
+
+impl CsvRow {
+    /// Its fix as [`Rig::placed`] checks it.
+    fn placed(&self) -> Option<(&str, u64, LatLon)> {
+        Some((self.filename.as_str(), self.captured_us, self.fix?))
+    }
+}
+
 /// A flight on its way: the camera streaming the video, the fake autopilot flying its
-/// schedule, the link to it and the forwarder of fixes, and the edge's localizer.
+/// schedule, and the edge's localizer.
 struct Rig {
-    _dir: TempDir,
+    dir: TempDir,
     metas: Vec<PhotoMeta>,
     started: PathBuf,
     camera_args: Vec<OsString>,
     port: u16,
     server: Mutex<Option<Process>>,
     fake: FakeAutopilot,
-    fc: Arc<FcLink>,
-    forwarder: Forwarder,
     localizer: Arc<Localizer>,
 }
 
@@ -200,32 +257,14 @@ impl Rig {
                 &lag,
             ],
         );
-        let fc = Arc::new(FcLink::open(&fake.address()).expect("link"));
-        fc.wait_for_heartbeat(Duration::from_secs(10))
-            .expect("heartbeat");
-        let forwarder = Forwarder::new(
-            fc.clone(),
-            &ForwardConfig {
-                gate: GateConfig::new(50.0, Duration::from_secs(60)).expect("gate"),
-                // Onboard fixes as the second GPS, so that GPS_INPUT tells them apart.
-                gps: GpsInputConfig {
-                    onboard_gps_id: Some(1),
-                    ..GpsInputConfig::default()
-                },
-                nmea: None,
-            },
-        )
-        .expect("forwarder");
         Self {
-            _dir: dir,
+            dir,
             metas,
             started,
             camera_args,
             port,
             server,
             fake,
-            fc,
-            forwarder,
             localizer,
         }
     }
@@ -258,21 +297,30 @@ impl Rig {
             max_photo_age: Duration::from_secs(8),
             duration: Some(Duration::from_secs(300)),
         };
+        // The link is opened here, not in the rig: a flight of the binary opens its own.
+        let fc = Arc::new(FcLink::open(&self.fake.address()).expect("link"));
+        fc.wait_for_heartbeat(Duration::from_secs(10))
+            .expect("heartbeat");
+        let forwarder = Forwarder::new(
+            fc.clone(),
+            &ForwardConfig {
+                gate: GateConfig::new(50.0, Duration::from_secs(60)).expect("gate"),
+                // Onboard fixes as the second GPS, so that GPS_INPUT tells them apart.
+                gps: GpsInputConfig {
+                    onboard_gps_id: Some(1),
+                    ..GpsInputConfig::default()
+                },
+                nmea: None,
+            },
+        )
+        .expect("forwarder");
         let (tx, rx) = mpsc::channel();
         let rows = std::thread::scope(|scope| {
             let flying = scope.spawn(|| {
-                live::fly(
-                    camera,
-                    onboard,
-                    &live,
-                    &config,
-                    &self.fc,
-                    &self.forwarder,
-                    |row| {
-                        eprintln!("{}", row.describe());
-                        let _ = tx.send(row.clone());
-                    },
-                )
+                live::fly(camera, onboard, &live, &config, &fc, &forwarder, |row| {
+                    eprintln!("{}", row.describe());
+                    let _ = tx.send(row.clone());
+                })
             });
             wait_for_stream(&self.started, 0, Duration::from_secs(30));
             // Waits for `count` rows that `want`, of frames taken after `after_us`.
@@ -295,29 +343,89 @@ impl Rig {
         (rows, stream_starts(&self.started))
     }
 
-    /// Checks that each fix is where the photo the video showed at its capture time was
-    /// taken (the photos are 20 m apart); how many were away from a change of photo.
-    fn placed(&self, rows: &[&FrameRow], starts: &[f64]) -> usize {
+    /// Checks that each fix (frame name, capture time, position) is where the photo the
+    /// video showed at its capture time was taken (the photos are 20 m apart); how many were
+    /// away from a change of photo.
+    fn placed<'a>(
+        &self,
+        fixes: impl IntoIterator<Item = (&'a str, u64, LatLon)>,
+        starts: &[f64],
+    ) -> usize {
         let mut placed = 0;
-        for row in rows {
-            let (Some(k), Some(p)) = (photo_at(row, starts, 0.0), row.position()) else {
+        for (name, captured_us, point) in fixes {
+            let Some(k) = photo_at(captured_us, starts, 0.0) else {
                 continue;
             };
             let errors: Vec<f64> = self
                 .metas
                 .iter()
-                .map(|m| p.point.haversine(m.truth.expect("simulated truth")).0)
+                .map(|m| point.haversine(m.truth.expect("simulated truth")).0)
                 .collect();
             assert!(
                 errors[k] < 4.0,
-                "{}: {:.1?} m from the photos, {:.1} m from photo {k}",
-                row.filename,
-                errors,
+                "{name}: {errors:.1?} m from the photos, {:.1} m from photo {k}",
                 errors[k]
             );
             placed += 1;
         }
         placed
+    }
+
+    /// Flies the real `drone-agent fly` binary on the camera and the autopilot to `endpoint`
+    /// for `seconds`, with `extra` options. `watch` sees the rows of its `--out` as they come
+    /// (whenever there are more); the rows once it has ended, how many of them were on disk
+    /// while it still flew, and every stream start.
+    fn fly_binary(
+        &self,
+        endpoint: &str,
+        seconds: u32,
+        extra: &[&str],
+        mut watch: impl FnMut(&[CsvRow]),
+    ) -> (Vec<CsvRow>, usize, Vec<f64>) {
+        let agent = workspace_binary("drone-agent", &["drone-agent/onboard"]);
+        let out = self.dir.path().join("fixes.csv");
+        let hfov = self.metas[0]
+            .hfov_deg
+            .expect("the simulated lens")
+            .to_string();
+        let mut agent = Process(
+            Command::new(agent)
+                .arg("fly")
+                .args(["--id", "cam-b", "--camera", url(self.port).as_str()])
+                .args(["--connect", endpoint, "--mavlink"])
+                .arg(format!("udpout:127.0.0.1:{}", self.fake.port))
+                // As `fly` above: every phase of a photo, generous times for a debug build
+                // (and every fix forwarded, however late).
+                .args(["--rate", "0.75", "--hfov-deg", &hfov])
+                .args(["--max-photo-age-s", "8", "--max-fix-age-ms", "60000"])
+                .arg("--timeout-ms")
+                .arg(TEST_STALE_AFTER_MS.to_string())
+                .args(["--duration-s", &seconds.to_string()])
+                .arg("--out")
+                .arg(&out)
+                .args(extra)
+                .stdout(Stdio::null())
+                .spawn()
+                .expect("start drone-agent"),
+        );
+        let deadline = Instant::now() + Duration::from_secs(u64::from(seconds) + 60);
+        let (mut seen, mut while_flying) = (0, 0);
+        let status = loop {
+            let rows = csv_rows(&out);
+            if rows.len() > seen {
+                seen = rows.len();
+                watch(&rows);
+            }
+            // Read before asking whether it ended: these rows were there while it flew.
+            if let Some(status) = agent.0.try_wait().expect("wait for drone-agent") {
+                break status;
+            }
+            while_flying = rows.len();
+            assert!(Instant::now() < deadline, "drone-agent did not stop");
+            std::thread::sleep(Duration::from_millis(100));
+        };
+        assert!(status.success(), "drone-agent fly: {status}");
+        (csv_rows(&out), while_flying, stream_starts(&self.started))
     }
 }
 
@@ -374,7 +482,7 @@ fn a_live_rtsp_camera_is_fixed_with_the_telemetry_of_each_capture_time() {
     }
 
     // Each frame's capture time is when the video showed it ...
-    let placed = rig.placed(&sent_rows, &starts);
+    let placed = rig.placed(fixes_of(&sent_rows), &starts);
     eprintln!("{placed} fixes placed at the photo their capture time showed");
     assert!(
         placed >= 3,
@@ -386,7 +494,7 @@ fn a_live_rtsp_camera_is_fixed_with_the_telemetry_of_each_capture_time() {
     for row in &sent_rows {
         let captured = row.captured_at_us.expect("a live frame's capture time");
         assert!(captured <= row.sent_at_us, "captured before it was sent");
-        let Some(k) = photo_at(row, &starts, LAG_S) else {
+        let Some(k) = photo_at(captured, &starts, LAG_S) else {
             continue;
         };
         let (attitude, altitude) = (
@@ -416,6 +524,110 @@ fn a_live_rtsp_camera_is_fixed_with_the_telemetry_of_each_capture_time() {
         checked >= 3,
         "only {checked} frames away from a change of attitude"
     );
+}
+
+#[test]
+fn the_binary_flies_the_camera_and_writes_each_row_as_it_ends() {
+    let _serial = serial();
+    let rig = Rig::new();
+    let endpoint = free_loopback_endpoint().expect("port");
+    let edge = EdgeServer::start(&edge_config(&endpoint, "edge-cam"), rig.localizer.clone())
+        .expect("edge");
+    let (rows, while_flying, starts) = rig.fly_binary(&endpoint, 16, &[], |_| {});
+    edge.shutdown();
+    let fixes = rows.iter().filter(|r| r.fix.is_some()).count();
+    eprintln!(
+        "{} rows ({while_flying} on disk while it flew), {fixes} fixes",
+        rows.len()
+    );
+    assert!(
+        while_flying >= 3,
+        "rows written as they end: {while_flying}"
+    );
+    assert!(
+        fixes >= 8 && fixes * 10 >= rows.len() * 9,
+        "{fixes} fixes of {} rows",
+        rows.len()
+    );
+    assert!(
+        rows.iter().all(|r| r.side == Side::Edge.as_str()),
+        "every row the edge's"
+    );
+    for w in rows.windows(2) {
+        assert!(
+            w[0].captured_us < w[1].captured_us,
+            "capture times increase"
+        );
+    }
+    // Each name is the capture time: the fix is where the video's photo of that time was.
+    let placed = rig.placed(rows.iter().filter_map(CsvRow::placed), &starts);
+    eprintln!("{placed} fixes placed at the photo their name's time showed");
+    assert!(
+        placed >= 3,
+        "only {placed} frames away from a change of photo"
+    );
+}
+
+#[test]
+fn the_binary_with_an_onboard_map_fixes_onboard_when_the_edge_goes() {
+    let _serial = serial();
+    let rig = Rig::new();
+    let endpoint = free_loopback_endpoint().expect("port");
+    let edge = Mutex::new(Some(
+        EdgeServer::start(&edge_config(&endpoint, "edge-cam"), rig.localizer.clone())
+            .expect("edge"),
+    ));
+    let map = sample_map();
+    let mut down_at = None;
+    let (rows, _, starts) = rig.fly_binary(
+        &endpoint,
+        20,
+        &[
+            "--onboard-map",
+            &map.to_string_lossy(),
+            // Generous, as in the library's flight above.
+            "--onboard-budget-ms",
+            "10000",
+            "--onboard-gps-id",
+            "1",
+        ],
+        |rows| {
+            let by_edge = rows.iter().filter(|r| r.fix.is_some()).count();
+            if by_edge >= 3 {
+                if let Some(edge) = edge.lock().take() {
+                    down_at = Some(UnixMicros::now().0);
+                    edge.shutdown();
+                }
+            }
+        },
+    );
+    let down_at = down_at.expect("the edge fixed frames before it went");
+    let onboard: Vec<&CsvRow> = rows
+        .iter()
+        .filter(|r| r.side == Side::Onboard.as_str())
+        .collect();
+    let onboard_fixes = onboard.iter().filter(|r| r.fix.is_some()).count();
+    eprintln!(
+        "{} rows, {} onboard, {onboard_fixes} fixed onboard",
+        rows.len(),
+        onboard.len()
+    );
+    assert!(onboard_fixes >= 3, "{onboard_fixes} onboard fixes");
+    assert!(
+        onboard.iter().all(|r| r.captured_us + 2_000_000 > down_at),
+        "onboard only once the edge went down"
+    );
+    let placed = rig.placed(onboard.iter().filter_map(|r| r.placed()), &starts);
+    assert!(placed >= 1, "no onboard fix away from a change of photo");
+    // The onboard fixes went to the autopilot as GPS 2 (`--onboard-gps-id 1`).
+    let received = rig.fake.received_of("GPS_INPUT");
+    for row in onboard.iter().filter(|r| r.fix.is_some()) {
+        let msg = received
+            .iter()
+            .find(|m| m["time_usec"].as_f64() == Some(row.captured_us as f64))
+            .unwrap_or_else(|| panic!("{}: no GPS_INPUT", row.filename));
+        assert_eq!(msg["gps_id"].as_f64(), Some(1.0), "{}", row.filename);
+    }
 }
 
 fn fix_by(side: Side) -> impl Fn(&FrameRow) -> bool {
@@ -472,7 +684,7 @@ fn the_agent_localizes_onboard_while_the_edge_is_down() {
             .all(|r| r.captured_at_us.is_some_and(|t| t > down_at - 2_000_000)),
         "onboard only once the edge went down"
     );
-    let placed = rig.placed(&onboard_rows, &starts);
+    let placed = rig.placed(fixes_of(&onboard_rows), &starts);
     eprintln!(
         "{} frames localized onboard, {placed} placed at their photo; {lost} lost",
         onboard_rows.len()
