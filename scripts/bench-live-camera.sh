@@ -4,11 +4,14 @@
 # flight over the sample map (each photo held 1 s), the fake autopilot flies that flight's
 # attitude and height 0.4 s behind the video, `edge-server serve` localizes, and
 # `drone-agent fly --camera rtsp://...` flies for SECONDS (default 25) at RATE Hz (default
-# 0.75: captures at every phase of a photo). Prints frames sent and fixed, the round trip, and
-# the capture-time check: the photo each fix landed on bounds how far each frame's capture
-# time is from when the video showed it. Builds the binaries as `cargo test` does (dev
-# profile, dependencies optimised). Needs scripts/setup-system-tests.sh (GStreamer, ffmpeg),
-# scripts/setup-python-tests.sh (pymavlink) and scripts/setup-onnxruntime.sh.
+# 0.75: captures at every phase of a photo). Prints frames sent and fixed, the agent's
+# summary (the round trip p50 / p95 is its latency) and the capture-time check: the photo
+# each fix landed on bounds how far each frame's capture time is from when the video showed
+# it. (The attitude at each capture time is asserted by the test, which sees what each frame
+# was sent with; the CSV does not hold it.) Builds the binaries as `cargo test` does (dev
+# profile, dependencies optimised). Needs scripts/setup-system-tests.sh (GStreamer, ffmpeg)
+# and scripts/setup-python-tests.sh (pymavlink).
+# Usage: scripts/bench-live-camera.sh [SECONDS [RATE]]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SECONDS_FLOWN=${1:-25}
@@ -59,6 +62,8 @@ target/debug/drone-agent fly --id bench --camera "rtsp://127.0.0.1:$CAM/cam" --c
     --mavlink "udpout:127.0.0.1:$MAV" --rate "$RATE" --hfov-deg "$(cat "$work/hfov")" \
     --duration-s "$SECONDS_FLOWN" --out "$work/fixes.csv" > "$work/agent.out" 2> "$work/agent.err"
 echo "drone-agent fly --camera rtsp://... --rate $RATE --duration-s $SECONDS_FLOWN ($PHOTOS photos, ${HOLD_S} s each)"
+# The agent's own summary: GPS_INPUT counts, and the round trip as its latency p50 / p95.
+grep -v -e '^#' -e '^wrote' "$work/agent.out" || true
 
 python3 - "$work" $HOLD_S $PHOTOS <<'PY'
 import csv, datetime, json, math, sys
@@ -75,11 +80,9 @@ def metres(a, b):
     return 6371000 * math.hypot(dlat, dlon * math.cos(math.radians(a[0])))
 sent = [r for r in rows if float(r["Latency_ms"]) > 0]  # a frame never sent has no round trip
 fixes = [r for r in sent if r["Matched"] == "true"]
-rtt = sorted(float(r["Latency_ms"]) for r in fixes)
-pct = lambda q: rtt[min(len(rtt) - 1, int(q * len(rtt)))] if rtt else float("nan")
 print(f"rows {len(rows)}, frames sent {len(sent)}, fixes {len(fixes)}, "
-      f"sides {sorted(set(r['Side'] for r in rows))}")
-print(f"round trip of the fixes: p50 {pct(0.5):.0f} ms, p95 {pct(0.95):.0f} ms, max {pct(1):.0f} ms")
+      f"sides {sorted(set(r['Side'] for r in rows))}; streams played {len(starts)} "
+      "(more than one: the camera's replay after the video's end, reconnected)")
 # A fix at photo k says the frame was taken while the video showed k: its stamped capture
 # time minus the true one lies in [t - (k+1) hold, t - k hold], t = stamped video time.
 lo, hi, wrong = -math.inf, math.inf, 0
@@ -92,7 +95,7 @@ for r in fixes:
     c = taken(r)
     t = c - max(s for s in starts if s <= c)
     lo, hi = max(lo, t - (k + 1) * hold), min(hi, t - k * hold)
-print(f"capture-time offset (stamped - shown) consistent with every fix: {lo*1e3:.0f} .. {hi*1e3:.0f} ms "
+print(f"capture-time offset (stamped - shown) consistent with every fix: {round(lo*1e3)} .. {round(hi*1e3)} ms "
       f"({len(fixes) - wrong} fixes within 4 m of a photo, {wrong} not)")
 gps = [json.loads(l) for l in open(f"{work}/fc.jsonl") if '"GPS_INPUT"' in l]
 same = {round(taken(r) * 1e6) for r in fixes} & {round(m["time_usec"]) for m in gps}
