@@ -209,8 +209,8 @@ fn csv_rows(path: &Path) -> Vec<CsvRow> {
 }
 
 impl CsvRow {
-    /// Its fix as [`Rig::placed`] checks it.
-    fn placed(&self) -> Option<(&str, u64, LatLon)> {
+    /// Its name, capture time and fix, when it has one (what [`Rig::placed`] checks).
+    fn fixed_at(&self) -> Option<(&str, u64, LatLon)> {
         Some((self.filename.as_str(), self.captured_us, self.fix?))
     }
 }
@@ -560,7 +560,7 @@ fn the_binary_flies_the_camera_and_writes_each_row_as_it_ends() {
         );
     }
     // Each name is the capture time: the fix is where the video's photo of that time was.
-    let placed = rig.placed(rows.iter().filter_map(CsvRow::placed), &starts);
+    let placed = rig.placed(rows.iter().filter_map(CsvRow::fixed_at), &starts);
     eprintln!("{placed} fixes placed at the photo their name's time showed");
     assert!(
         placed >= 3,
@@ -617,7 +617,7 @@ fn the_binary_with_an_onboard_map_fixes_onboard_when_the_edge_goes() {
         onboard.iter().all(|r| r.captured_us + 2_000_000 > down_at),
         "onboard only once the edge went down"
     );
-    let placed = rig.placed(onboard.iter().filter_map(|r| r.placed()), &starts);
+    let placed = rig.placed(onboard.iter().filter_map(|r| r.fixed_at()), &starts);
     assert!(placed >= 1, "no onboard fix away from a change of photo");
     // The onboard fixes went to the autopilot as GPS 2 (`--onboard-gps-id 1`).
     let received = rig.fake.received_of("GPS_INPUT");
