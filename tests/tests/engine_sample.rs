@@ -11,6 +11,7 @@ use wildfix_engine::batch::{self, BatchOptions, Localized};
 use wildfix_engine::engine::{self, EngineConfig, MethodKind};
 use wildfix_engine::localizer::{Localizer, PhotoRequest};
 use wildfix_engine::map::{Map, MapSpec};
+use wildfix_engine::tracking::{Tracker, TrackerParams};
 use wildfix_engine::{EngineError, NoFixReason};
 use wildfix_geo::Prior;
 use wildfix_geo::{LatLon, Metres};
@@ -42,8 +43,13 @@ fn localizer() -> &'static Localizer {
 
 /// A simulated flight over the sample map, rendered once per test binary and configuration.
 fn flight(name: &str, cfg: SimConfig) -> (PathBuf, Vec<SimPhoto>) {
+    flight_over(&sample_map(), name, cfg)
+}
+
+/// A simulated flight over the map `map_csv`.
+fn flight_over(map_csv: &Path, name: &str, cfg: SimConfig) -> (PathBuf, Vec<SimPhoto>) {
     let dir = tmp(name);
-    let map = Map::from_csv(&sample_map()).unwrap();
+    let map = Map::from_csv(map_csv).unwrap();
     let photos = simulate(&map, &cfg, &dir, |_| {}).unwrap();
     (dir, photos)
 }
@@ -511,4 +517,105 @@ fn template_baseline_runs_through_the_same_pipeline() {
             assert!(e < 50.0, "{}: template fix {e:.0} m off", r.filename);
         }
     }
+}
+
+/// The sample map with two mirrored copies beside it (three times its area): its `map.csv`
+/// and its localizer, built once.
+fn mirrored() -> &'static (PathBuf, Localizer) {
+    static L: OnceLock<(PathBuf, Localizer)> = OnceLock::new();
+    L.get_or_init(|| {
+        localizer();
+        let map = Map::from_csv(&sample_map()).unwrap();
+        let csv = wildfix_sim::mirror::write_mirrored_map(
+            map.tile_set().unwrap(),
+            3,
+            &tmp("mirrored-map"),
+        )
+        .unwrap();
+        let engine = engine::build(&EngineConfig::new(&csv), |_, _| {}).expect("mirrored engine");
+        (csv, engine)
+    })
+}
+
+#[test]
+fn on_a_map_with_mirrored_copies_the_true_place_is_found_never_a_copy() {
+    let big = &mirrored().1;
+    let retrieval = big.index().retrieval.as_ref().expect("a retrieval index");
+    let one = localizer().index().retrieval.as_ref().unwrap();
+    assert!(retrieval.levels[0].windows() > 2 * one.levels[0].windows());
+    let cfg = SimConfig {
+        count: 12,
+        seed: 21,
+        out_of_map_fraction: 0.0,
+        ..SimConfig::default()
+    };
+    let (dir, photos) = flight("mirrored-photos", cfg);
+    let metas = read_photo_metadata(&dir.join(METADATA_FILE)).unwrap();
+    let rows = batch::run(big, &metas, &dir, BatchOptions::default(), |_| {});
+    let (share, mae, wrong) = score(&photos, &rows);
+    assert_eq!(wrong, 0, "a fix 50 m or more off: on a mirror copy");
+    assert!(share >= 0.8, "localized {:.0}%", share * 100.0);
+    assert!(mae <= 5.0, "MAE {mae:.2} m");
+    // The searches matched the windows retrieval chose, and those held the true place.
+    let mut shortlisted = 0;
+    for (p, r) in photos.iter().zip(&rows) {
+        if r.outcome.result.is_ok() && !r.outcome.shortlist.is_empty() {
+            shortlisted += 1;
+            assert!(
+                r.outcome.shortlist.iter().any(|a| a.contains(p.position)),
+                "{}: fixed, but not in a shortlisted window",
+                p.file
+            );
+        }
+    }
+    assert!(
+        shortlisted >= photos.len() / 2,
+        "{shortlisted} searches used the shortlist"
+    );
+}
+
+#[test]
+fn after_a_jump_the_tracker_falls_back_to_retrieval_and_keeps_fixing() {
+    let track = |seed| SimConfig {
+        count: 5,
+        seed,
+        track: true,
+        out_of_map_fraction: 0.0,
+        ..SimConfig::default()
+    };
+    // Flights over the mirrored map: a copy is a place like any other there, and far away.
+    let (csv, big) = mirrored();
+    let a = flight_over(csv, "jump-a", track(5));
+    let end = a.1.last().unwrap().position;
+    // The first seed whose flight starts beyond where the prior could reach.
+    let b = (9..60)
+        .map(|seed| flight_over(csv, &format!("jump-b{seed}"), track(seed)))
+        .find(|b| end.haversine(b.1[0].position).0 > 400.0)
+        .expect("a flight starting 400 m away");
+    let mut tracker = Tracker::new(TrackerParams::default());
+    let mut t = 0.0;
+    let mut outcomes = Vec::new();
+    for (dir, photos) in [&a, &b] {
+        let metas = read_photo_metadata(&dir.join(METADATA_FILE)).unwrap();
+        for (meta, photo) in metas.iter().zip(photos) {
+            let bytes = std::fs::read(dir.join(&meta.filename)).unwrap();
+            t += 1.0;
+            let outcome = tracker.localize(big, &PhotoRequest::from_meta(meta, bytes), t);
+            outcomes.push((photo.clone(), outcome));
+        }
+    }
+    let fixed = |(p, o): &(SimPhoto, wildfix_engine::Outcome)| {
+        o.result
+            .as_ref()
+            .is_ok_and(|f| f.position.haversine(p.position).0 < 50.0)
+    };
+    // The first frame after the jump: its prior (the last fix) fails; the search without it
+    // went through retrieval, and found the new place.
+    let (photo, jumped) = &outcomes[a.1.len()];
+    assert!(fixed(&outcomes[a.1.len()]), "{:?}", jumped.result);
+    assert!(jumped.shortlist.iter().any(|w| w.contains(photo.position)));
+    // The frames after it are tracked again: fixed around the new place, no search.
+    let after = &outcomes[a.1.len() + 1..];
+    assert!(after.iter().filter(|o| fixed(o)).count() >= after.len() - 1);
+    assert!(after.iter().filter(|(_, o)| o.shortlist.is_empty()).count() >= after.len() - 1);
 }

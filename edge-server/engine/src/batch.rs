@@ -64,6 +64,7 @@ pub fn run(
             Err(why) => Outcome {
                 result: Err(NoFixReason::UnreadableImage(why)),
                 times: Default::default(),
+                shortlist: Vec::new(),
             },
             Ok(bytes) => {
                 let mut request = PhotoRequest::from_meta(meta, bytes);

@@ -110,6 +110,9 @@ pub struct EngineConfig {
     pub index: IndexParams,
     /// Keypoints extracted per photo.
     pub max_keypoints: usize,
+    /// Map keypoints a photo without a prior is matched against (see
+    /// [`LocalizerParams::shortlist_footprints`]).
+    pub shortlist_footprints: f64,
     /// The terrain under the photos, when their altitudes are not above the ground.
     pub terrain: Option<TerrainConfig>,
 }
@@ -170,6 +173,7 @@ impl EngineConfig {
             matcher: MatcherKind::Mnn,
             index: IndexParams::default(),
             max_keypoints: 1024,
+            shortlist_footprints: LocalizerParams::default().shortlist_footprints,
             terrain: None,
         }
     }
@@ -270,7 +274,11 @@ pub fn build(
                 index.clone(),
                 config.max_keypoints,
             )?;
-            (Box::new(deep), LocalizerParams::default())
+            let params = LocalizerParams {
+                shortlist_footprints: config.shortlist_footprints,
+                ..LocalizerParams::default()
+            };
+            (Box::new(deep), params)
         }
         MethodKind::Template => {
             let template = TemplateMatching::new(&index.map, index.finest().gsd(), 4.0)?;

@@ -36,6 +36,7 @@ pub mod method;
 pub mod onnx;
 pub mod outcome;
 pub mod photo;
+pub mod retrieval;
 pub mod template;
 pub mod terrain;
 pub mod tracking;

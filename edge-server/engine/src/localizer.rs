@@ -18,9 +18,10 @@ use crate::geometry::{
 };
 use crate::localizability::CellClass;
 use crate::map_index::{choose_level, Level, MapIndex};
-use crate::method::{Correspondences, Method, Region};
-use crate::outcome::{NoFixReason, Outcome, StageTimes};
+use crate::method::{Correspondences, Method, Region, Scope};
+use crate::outcome::{Area, NoFixReason, Outcome, StageTimes};
 use crate::photo::{self, NormalisedPhoto, PhotoGeometry, Warp, DEFAULT_HFOV_DEG};
+use crate::retrieval::WindowRect;
 use crate::terrain::{AltitudeRef, Dem};
 use crate::EngineError;
 use wildfix_dataset::exif::exif_hfov_deg;
@@ -119,6 +120,11 @@ pub struct LocalizerParams {
     /// matched at a coarser level; beyond the coarsest it is an invalid-metadata no-fix at
     /// the cost of reading its header. Retries that would exceed it are skipped.
     pub max_normalised_pixels: f64,
+    /// A photo without a prior is matched against the map windows retrieval finds most like
+    /// it ([`Scope::Shortlist`]), as many keypoints as this many of its own footprints hold
+    /// at the map's density, so its cost does not grow with the map's area. Infinite: the
+    /// whole map.
+    pub shortlist_footprints: f64,
     /// Normalised pixels one photo's search may extract over all its attempts: the retries
     /// stop there, so a photo's time is bounded whatever its metadata claims.
     pub max_search_pixels: f64,
@@ -162,6 +168,7 @@ impl Default for LocalizerParams {
             // depending on its heading), so this bounds XFeat's memory (roughly 150-250 B per
             // pixel) to ~250 MB and a search's extraction to about 20 such attempts.
             max_normalised_pixels: 1.2e6,
+            shortlist_footprints: 4.0,
             max_search_pixels: 6.0e6,
             settled_inliers: 200,
             settled_heading_deg: 4.0,
@@ -363,26 +370,30 @@ impl Localizer {
     /// Localizes one photo. Never fails: problems with the input end as a no-fix with a reason.
     pub fn localize(&self, request: &PhotoRequest) -> Outcome {
         let start = Instant::now();
-        let mut times = StageTimes::default();
-        let result = self.on_terrain(request, &mut times);
-        times.total = start.elapsed();
-        Outcome { result, times }
+        let mut trace = Trace::default();
+        let result = self.on_terrain(request, &mut trace);
+        trace.times.total = start.elapsed();
+        Outcome {
+            result,
+            times: trace.times,
+            shortlist: trace.shortlist,
+        }
     }
 
     /// [`Localizer::run`] with the altitude taken above the ground under the photo: first the
     /// ground at the prior's centre (or the map's), then, when the fix lands on ground of
     /// another height, once more around the fix with the height there.
-    fn on_terrain(&self, req: &PhotoRequest, times: &mut StageTimes) -> Result<Fix, NoFixReason> {
+    fn on_terrain(&self, req: &PhotoRequest, trace: &mut Trace) -> Result<Fix, NoFixReason> {
         let Some(terrain) = self
             .terrain
             .as_ref()
             .filter(|t| t.reference != AltitudeRef::Ground)
         else {
-            return self.run(req, GroundSlope::LEVEL, times);
+            return self.run(req, GroundSlope::LEVEL, trace);
         };
         let guess = req.prior.map_or_else(|| self.map_centre(), |p| p.centre);
         let (first, slope) = self.above_ground(terrain, req, guess)?;
-        let fix = self.run(&first, slope, times)?;
+        let fix = self.run(&first, slope, trace)?;
         let (Some(assumed), Some(there)) = (
             self.ground_at(terrain, guess),
             terrain.dem.height(fix.position),
@@ -404,7 +415,7 @@ impl Localizer {
             radius: Metres(TERRAIN_RESETTLE_RADIUS_M.max(3.0 * fix.error_estimate.0)),
         });
         // The first fix passed every check; keep it if the better-scaled pass finds nothing.
-        Ok(self.run(&second, slope, times).unwrap_or(fix))
+        Ok(self.run(&second, slope, trace).unwrap_or(fix))
     }
 
     fn map_centre(&self) -> LatLon {
@@ -467,17 +478,19 @@ impl Localizer {
         &self,
         req: &PhotoRequest,
         slope: GroundSlope,
-        times: &mut StageTimes,
+        trace: &mut Trace,
     ) -> Result<Fix, NoFixReason> {
         let t = Instant::now();
         let photo = self.read(req, slope)?;
-        times.decode += t.elapsed();
+        trace.times.decode += t.elapsed();
 
         // How far the photo reaches on the ground from its centre, in level pixels.
         let reach_px = self.warp(&photo, photo.geom.attitude.yaw, 1.0).reach_px();
-        let region = match req.prior {
-            None => None,
-            Some(prior) => Some(self.prior_region(prior, reach_px, photo.level)?),
+        let scope = match req.prior {
+            None => Scope::Shortlist {
+                keypoints: self.shortlist_keypoints(&photo),
+            },
+            Some(prior) => Scope::Region(self.prior_region(prior, reach_px, photo.level)?),
         };
 
         // Compass headings at the metadata's scale first; then, for a photo still weak, the
@@ -492,9 +505,12 @@ impl Localizer {
                 .flat_map(|&f| headings[..nearest].iter().map(move |&h| (h, f))),
         );
         let Search { attempts, cut } =
-            self.search(&photo, candidates, region, req.deadline, times)?;
+            self.search(&photo, candidates, scope, req.deadline, trace)?;
         let best = (0..attempts.len()).max_by_key(|&i| attempts[i].inliers());
         let found = best.map_or(0, |i| attempts[i].inliers());
+        if let Some(i) = best.filter(|&i| !attempts[i].corr.shortlist.is_empty()) {
+            trace.shortlist = self.areas(photo.level, &attempts[i].corr.shortlist);
+        }
         // No attempt at all (a deadline already past) is never a fix, whatever the bar.
         let best_i = match best {
             Some(i) if found >= self.params.min_inliers => i,
@@ -517,8 +533,8 @@ impl Localizer {
         let centre_map = global.apply(photo.centre()).ok_or_else(|| {
             NoFixReason::DegenerateGeometry("photo centre maps to infinity".into())
         })?;
-        let second = self.runner_up(&attempts, centre_map, reach_px);
-        times.ransac += t.elapsed();
+        let second = self.runner_up(&photo, &attempts, centre_map, reach_px);
+        trace.times.ransac += t.elapsed();
         if second as f64 > self.params.ambiguity_ratio * found as f64 {
             return Err(NoFixReason::Ambiguous {
                 best: found,
@@ -538,7 +554,7 @@ impl Localizer {
                 &global,
                 centre_map,
                 reach_px,
-                times,
+                trace,
             )?
         };
         let chosen = match &refined {
@@ -547,7 +563,7 @@ impl Localizer {
         };
         let t = Instant::now();
         let verdict = self.judge(&photo, chosen, found, second);
-        times.ransac += t.elapsed();
+        trace.times.ransac += t.elapsed();
         verdict
     }
 
@@ -656,9 +672,9 @@ impl Localizer {
         &self,
         photo: &Photo,
         candidates: impl Iterator<Item = (Heading, f64)>,
-        region: Option<Region>,
+        scope: Scope,
         deadline: Option<Instant>,
-        times: &mut StageTimes,
+        trace: &mut Trace,
     ) -> Result<Search, NoFixReason> {
         let mut attempts: Vec<Attempt> = Vec::new();
         let mut work = 0.0;
@@ -674,12 +690,12 @@ impl Localizer {
                     cut: true,
                 });
             }
-            let Some(attempt) = self
-                .attempt(photo, heading, factor, region, times)
-                .map_err(|e| match e {
-                    EngineError::Image { reason, .. } => NoFixReason::UnreadableImage(reason),
-                    other => NoFixReason::Internal(other.to_string()),
-                })?
+            let Some(attempt) =
+                self.attempt(photo, heading, factor, scope, trace)
+                    .map_err(|e| match e {
+                        EngineError::Image { reason, .. } => NoFixReason::UnreadableImage(reason),
+                        other => NoFixReason::Internal(other.to_string()),
+                    })?
             else {
                 continue;
             };
@@ -702,8 +718,18 @@ impl Localizer {
         })
     }
 
-    /// Inliers of the best model among pairs away from `centre_map`, over every attempt.
-    fn runner_up(&self, attempts: &[Attempt], centre_map: Point2<f64>, reach_px: f64) -> usize {
+    /// Inliers of the best model among pairs away from `centre_map`, over every attempt,
+    /// counting only a model some nadir view of the map could have (the checks of
+    /// [`Localizer::check_shape`]): a rival place must be one the photo could show. Outliers
+    /// agree by chance more often where they crowd into a few windows (the look-alikes a
+    /// retrieval shortlist holds), and such chance models have an arbitrary scale or shear.
+    fn runner_up(
+        &self,
+        photo: &Photo,
+        attempts: &[Attempt],
+        centre_map: Point2<f64>,
+        reach_px: f64,
+    ) -> usize {
         attempts
             .iter()
             .map(|a| {
@@ -714,7 +740,18 @@ impl Localizer {
                     .filter(|q| (q.map - centre_map).norm() > reach_px)
                     .copied()
                     .collect();
-                ransac_homography(&away, &self.params.ransac).map_or(0, |f| f.inliers.len())
+                let Some(fit) = ransac_homography(&away, &self.params.ransac) else {
+                    return 0;
+                };
+                let plausible =
+                    a.photo.from_photo().apply(photo.centre()).is_some_and(|c| {
+                        self.check_shape(a, &shape_at(&fit.homography, c)).is_ok()
+                    });
+                if plausible {
+                    fit.inliers.len()
+                } else {
+                    0
+                }
             })
             .max()
             .unwrap_or(0)
@@ -731,7 +768,7 @@ impl Localizer {
         global: &Homography,
         centre_map: Point2<f64>,
         reach_px: f64,
-        times: &mut StageTimes,
+        trace: &mut Trace,
     ) -> Result<Option<Attempt>, NoFixReason> {
         let Some(fit) = &best.fit else {
             return Ok(None);
@@ -763,10 +800,34 @@ impl Localizer {
             photo,
             heading,
             best.scale_factor * shape.scale,
-            Some(region),
-            times,
+            Scope::Region(region),
+            trace,
         )
         .map_err(|e| NoFixReason::DegenerateGeometry(e.to_string()))
+    }
+
+    /// Map keypoints a search without a prior matches (see
+    /// [`LocalizerParams::shortlist_footprints`]).
+    fn shortlist_keypoints(&self, photo: &Photo) -> usize {
+        let footprint = self.warp(photo, photo.geom.attitude.yaw, 1.0).pixels();
+        let density = self.index.params.keypoints_per_mpx as f64 / 1e6;
+        // Saturates: infinitely many footprints are every keypoint.
+        (self.params.shortlist_footprints * footprint * density) as usize
+    }
+
+    /// The lat/lon boxes of windows of `level`.
+    fn areas(&self, level: usize, windows: &[WindowRect]) -> Vec<Area> {
+        let georef = &self.index.levels[level].georef;
+        windows
+            .iter()
+            .filter_map(|w| {
+                let corner = |x, y| georef.to_latlon(crate::map::MapPx { x, y });
+                Some(Area {
+                    north_west: corner(w.x0, w.y0)?,
+                    south_east: corner(w.x0 + w.side, w.y0 + w.side)?,
+                })
+            })
+            .collect()
     }
 
     /// The search region for a prior: the prior circle widened by the photo's reach, in the
@@ -796,8 +857,8 @@ impl Localizer {
         photo: &Photo,
         heading: Heading,
         factor: f64,
-        region: Option<Region>,
-        times: &mut StageTimes,
+        scope: Scope,
+        trace: &mut Trace,
     ) -> Result<Option<Attempt>, EngineError> {
         let warp = self.warp(photo, heading, factor);
         if warp.pixels() > self.params.max_normalised_pixels {
@@ -805,10 +866,11 @@ impl Localizer {
         }
         let t = Instant::now();
         let normalised = NormalisedPhoto::new(&photo.gray, warp);
-        times.decode += t.elapsed();
-        let corr = self.method.correspond(&normalised, photo.level, region)?;
-        times.extract += corr.extract;
-        times.matching += corr.matching;
+        trace.times.decode += t.elapsed();
+        let corr = self.method.correspond(&normalised, photo.level, scope)?;
+        trace.times.extract += corr.extract;
+        trace.times.retrieve += corr.retrieve;
+        trace.times.matching += corr.matching;
         let t = Instant::now();
         let fit = ransac_homography(&corr.pairs, &self.params.ransac).and_then(|f| {
             if f.inliers.len() >= self.params.homography_min_inliers {
@@ -817,7 +879,7 @@ impl Localizer {
                 refit_affine(&corr.pairs, &f, self.params.ransac.threshold_px)
             }
         });
-        times.ransac += t.elapsed();
+        trace.times.ransac += t.elapsed();
         tracing::debug!(
             heading = heading.degrees(),
             factor,
@@ -859,7 +921,13 @@ impl Localizer {
         // The model's local shape where the photo's centre is, in the normalised frame: a
         // similarity of scale 1 when the metadata was right.
         let shape = shape_at(&fit.homography, centre_norm);
-        self.check_shape(best, fit, &shape)?;
+        tracing::debug!(
+            ?shape,
+            inliers = fit.inliers.len(),
+            rms = fit.rms_residual_px,
+            "chosen model"
+        );
+        self.check_shape(best, &shape)?;
         let photo_to_map = photo_to_map(best);
         let heading = self.checked_heading(photo, &photo_to_map)?;
         let scale = shape.scale * best.scale_factor;
@@ -879,19 +947,8 @@ impl Localizer {
     /// (the photo was rectified by its attitude): mirrored, at a scale that altitude and
     /// field of view do not predict, sheared, or with more perspective than the attitude
     /// explains.
-    fn check_shape(
-        &self,
-        best: &Attempt,
-        fit: &HomographyFit,
-        shape: &HomographyShape,
-    ) -> Result<(), NoFixReason> {
+    fn check_shape(&self, best: &Attempt, shape: &HomographyShape) -> Result<(), NoFixReason> {
         let p = &self.params;
-        tracing::debug!(
-            ?shape,
-            inliers = fit.inliers.len(),
-            rms = fit.rms_residual_px,
-            "chosen model"
-        );
         let degenerate = |why: String| Err(NoFixReason::DegenerateGeometry(why));
         if shape.reflected {
             return degenerate("mirrored homography".into());
@@ -1025,6 +1082,14 @@ impl Localizer {
         }
         Ok((Metres(error), confidence))
     }
+}
+
+/// What localizing a photo records besides its answer.
+#[derive(Default)]
+struct Trace {
+    times: StageTimes,
+    /// See [`Outcome::shortlist`].
+    shortlist: Vec<Area>,
 }
 
 /// The attempts a search made, and whether the deadline cut it short.

@@ -19,14 +19,15 @@ use sha2::{Digest, Sha256};
 use crate::features::{Extractor, Features};
 use crate::localizability::{Coverage, Localizability, LocalizabilityParams};
 use crate::map::{Georef, Map, MapPx, Mosaic};
+use crate::retrieval::{Retrieval, RetrievalParams};
 use crate::EngineError;
 use wildfix_geo::Metres;
 
 const MAGIC: &[u8; 8] = b"WFIXMAP\0";
 /// Version of the cache layout; bump on any change to [`MapIndex`]'s serialised form.
 /// 3: map sources of every kind with file stamps, and the localizability layer
-/// ([`MapIndex::localizability`]).
-pub const FORMAT_VERSION: u32 = 3;
+/// ([`MapIndex::localizability`]). 4: the retrieval index ([`MapIndex::retrieval`]).
+pub const FORMAT_VERSION: u32 = 4;
 
 /// Side of the square windows the mosaic is cut into for extraction (the extractor sees
 /// images of bounded size), and their overlap, so no keypoint loses its context at a seam.
@@ -45,6 +46,8 @@ pub struct IndexParams {
     pub levels: Vec<Metres>,
     /// Keypoints per million mosaic pixels (at every level).
     pub keypoints_per_mpx: usize,
+    /// The retrieval index's settings.
+    pub retrieval: RetrievalParams,
 }
 
 impl Default for IndexParams {
@@ -54,6 +57,7 @@ impl Default for IndexParams {
             // level doubles the altitude, to ~1.5 km at 2.8 m/px.
             levels: vec![Metres(0.35), Metres(0.7), Metres(1.4), Metres(2.8)],
             keypoints_per_mpx: 4000,
+            retrieval: RetrievalParams::default(),
         }
     }
 }
@@ -147,6 +151,9 @@ pub struct MapIndex {
     pub levels: Vec<Level>,
     /// How well a photo can be fixed at each place, rated from `levels`.
     pub localizability: Localizability,
+    /// Which windows of each level a photo without a prior is matched against; `None` for
+    /// a map with fewer keypoints than the codebook has words (it is matched whole).
+    pub retrieval: Option<Retrieval>,
 }
 
 impl MapIndex {
@@ -184,6 +191,17 @@ impl MapIndex {
         let localizability =
             Localizability::rate(&levels, params.keypoints_per_mpx, &coverage, &rating)?;
         tracing::info!(ms = t.elapsed().as_millis() as u64, %localizability, "localizability rated");
+        let t = std::time::Instant::now();
+        let retrieval = Retrieval::build(&levels, params.retrieval.clone());
+        tracing::info!(
+            ms = t.elapsed().as_millis() as u64,
+            windows = retrieval.as_ref().map_or(0, |r| r
+                .levels
+                .iter()
+                .map(|c| c.windows())
+                .sum::<usize>()),
+            "retrieval index built"
+        );
         Ok(Self {
             map: map.clone(),
             params,
@@ -196,6 +214,7 @@ impl MapIndex {
                 .collect::<Result<_, _>>()?,
             levels,
             localizability,
+            retrieval,
         })
     }
 
@@ -258,6 +277,17 @@ impl MapIndex {
             return Err(cache_err(
                 path,
                 "no pyramid levels: the file is corrupt; rebuild it with `edge-server build-map`"
+                    .into(),
+            ));
+        }
+        if index
+            .retrieval
+            .as_ref()
+            .is_some_and(|r| !r.fits(&index.levels))
+        {
+            return Err(cache_err(
+                path,
+                "the retrieval index does not match the keypoints: the file is corrupt; rebuild it with `edge-server build-map`"
                     .into(),
             ));
         }
@@ -441,6 +471,7 @@ mod tests {
             model_id: "abc".into(),
             files: Vec::new(),
             localizability: Localizability::rate(&levels, 4000, &coverage, &rating).unwrap(),
+            retrieval: None,
             levels,
         }
     }

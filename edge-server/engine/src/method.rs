@@ -15,20 +15,34 @@ use crate::map::MapPx;
 use crate::map_index::MapIndex;
 use crate::matching::Matcher;
 use crate::photo::NormalisedPhoto;
+use crate::retrieval::WindowRect;
 use crate::EngineError;
 
 /// Keypoints nearer than this to the photo's edge (normalised pixels) are dropped: the rotated
 /// border of a normalised photo is an artificial edge.
 const PHOTO_EDGE_MARGIN_PX: f64 = 6.0;
 
-/// Part of the map to search, in the pixels of the pyramid level searched; `None` in
-/// [`Method::correspond`] means all of it.
+/// Part of the map to search, in the pixels of the pyramid level searched.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Region {
     /// Centre.
     pub centre: MapPx,
     /// Radius.
     pub radius_px: f64,
+}
+
+/// Which keypoints of a level a photo is matched against.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Scope {
+    /// Those within a region (around a prior, or a place found).
+    Region(Region),
+    /// Those of the windows the map's retrieval index finds most like the photo, about
+    /// `keypoints` of them; all of the level when it has no more than that, or when the map
+    /// has no retrieval index. A method without features of its own searches all of it.
+    Shortlist {
+        /// Map keypoints matched at most (a window's more).
+        keypoints: usize,
+    },
 }
 
 /// Point pairs between a normalised photo and the map.
@@ -40,8 +54,12 @@ pub struct Correspondences {
     pub photo_points: usize,
     /// Time spent on the photo's features.
     pub extract: Duration,
+    /// Time spent choosing the windows of a [`Scope::Shortlist`].
+    pub retrieve: Duration,
     /// Time spent matching them to the map.
     pub matching: Duration,
+    /// The windows shortlisted, best first (empty for a region or a whole level).
+    pub shortlist: Vec<WindowRect>,
 }
 
 /// A photo-to-map registration method.
@@ -50,13 +68,13 @@ pub trait Method: Send + Sync {
     fn name(&self) -> String;
     /// How many levels of the map's pyramid (finest first) the method can match at.
     fn levels(&self) -> usize;
-    /// Pairs between `photo` and pyramid level `level` of the map within `region` (all of it
-    /// when `None`); map points are in that level's pixels.
+    /// Pairs between `photo` and pyramid level `level` of the map within `scope`; map
+    /// points are in that level's pixels.
     fn correspond(
         &self,
         photo: &NormalisedPhoto,
         level: usize,
-        region: Option<Region>,
+        scope: Scope,
     ) -> Result<Correspondences, EngineError>;
 }
 
@@ -122,10 +140,10 @@ impl Method for DeepFeatures {
     fn correspond(
         &self,
         photo: &NormalisedPhoto,
-        level: usize,
-        region: Option<Region>,
+        level_i: usize,
+        scope: Scope,
     ) -> Result<Correspondences, EngineError> {
-        let level = &self.index.levels[level];
+        let level = &self.index.levels[level_i];
         let t = Instant::now();
         let raw = self.extractor.extract(&photo.image, self.max_keypoints)?;
         let query = raw.filter(|_, [x, y]| {
@@ -137,11 +155,21 @@ impl Method for DeepFeatures {
         let extract = t.elapsed();
 
         let t = Instant::now();
-        // The whole map is borrowed; only a region is copied out.
-        let train = match region {
-            None => Cow::Borrowed(&level.features),
-            Some(r) => Cow::Owned(level.within(r.centre, r.radius_px)),
+        // A whole level is borrowed; only a region or a shortlist is copied out.
+        let (train, shortlist) = match scope {
+            Scope::Region(r) => (Cow::Owned(level.within(r.centre, r.radius_px)), Vec::new()),
+            Scope::Shortlist { keypoints } => match self
+                .index
+                .retrieval
+                .as_ref()
+                .and_then(|r| r.shortlist(level_i, &level.features, &query, keypoints))
+            {
+                Some(list) => (Cow::Owned(list.features), list.windows),
+                None => (Cow::Borrowed(&level.features), Vec::new()),
+            },
         };
+        let retrieve = t.elapsed();
+        let t = Instant::now();
         let size = photo.image.dimensions();
         let matches = match &self.learned {
             _ if train.is_empty() => Vec::new(),
@@ -186,7 +214,9 @@ impl Method for DeepFeatures {
             pairs,
             photo_points: query.len(),
             extract,
+            retrieve,
             matching: t.elapsed(),
+            shortlist,
         })
     }
 }

@@ -84,6 +84,8 @@ pub struct StageTimes {
     pub decode: Duration,
     /// Feature extraction on the photo.
     pub extract: Duration,
+    /// Choosing the map windows to match a photo without a prior against.
+    pub retrieve: Duration,
     /// Region selection and descriptor matching.
     pub matching: Duration,
     /// Robust homography estimation and checks.
@@ -96,6 +98,7 @@ impl std::ops::AddAssign for StageTimes {
     fn add_assign(&mut self, o: Self) {
         self.decode += o.decode;
         self.extract += o.extract;
+        self.retrieve += o.retrieve;
         self.matching += o.matching;
         self.ransac += o.ransac;
         self.total += o.total;
@@ -109,6 +112,27 @@ pub struct Outcome {
     pub result: Result<Fix, NoFixReason>,
     /// Where the time went.
     pub times: StageTimes,
+    /// Where a search without a prior looked: the map windows retrieval shortlisted for its
+    /// best attempt, most like the photo first (empty when a prior or the whole map was
+    /// searched).
+    pub shortlist: Vec<Area>,
+}
+
+/// A box of the map, north-up.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Area {
+    /// North-west corner.
+    pub north_west: LatLon,
+    /// South-east corner.
+    pub south_east: LatLon,
+}
+
+impl Area {
+    /// Whether `p` lies inside.
+    pub fn contains(&self, p: LatLon) -> bool {
+        (self.south_east.lat_deg()..=self.north_west.lat_deg()).contains(&p.lat_deg())
+            && (self.north_west.lon_deg()..=self.south_east.lon_deg()).contains(&p.lon_deg())
+    }
 }
 
 impl Outcome {

@@ -10,7 +10,7 @@ use nalgebra::Point2;
 use crate::geometry::PointPair;
 use crate::localizer::LocalizerParams;
 use crate::map::{Map, Mosaic};
-use crate::method::{Correspondences, Method, Region};
+use crate::method::{Correspondences, Method, Scope};
 use crate::photo::NormalisedPhoto;
 use crate::EngineError;
 use wildfix_geo::Metres;
@@ -154,7 +154,7 @@ impl Method for TemplateMatching {
         &self,
         photo: &NormalisedPhoto,
         _level: usize,
-        region: Option<Region>,
+        scope: Scope,
     ) -> Result<Correspondences, EngineError> {
         let t = Instant::now();
         let f = self.factor;
@@ -167,9 +167,9 @@ impl Method for TemplateMatching {
         );
         let (cw, ch) = (self.coarse.width() as usize, self.coarse.height() as usize);
         let s = PATCH as usize;
-        let window = match region {
-            None => (0, 0, cw.saturating_sub(s), ch.saturating_sub(s)),
-            Some(r) => {
+        let window = match scope {
+            Scope::Shortlist { .. } => (0, 0, cw.saturating_sub(s), ch.saturating_sub(s)),
+            Scope::Region(r) => {
                 let (cx, cy, rr) = (r.centre.x / f, r.centre.y / f, r.radius_px / f);
                 let clamp = |v: f64, hi: usize| (v.max(0.0) as usize).min(hi.saturating_sub(s));
                 (
@@ -230,8 +230,8 @@ impl Method for TemplateMatching {
         Ok(Correspondences {
             pairs,
             photo_points: textured,
-            extract: Default::default(),
             matching: t.elapsed(),
+            ..Correspondences::default()
         })
     }
 }

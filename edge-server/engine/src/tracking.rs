@@ -170,6 +170,7 @@ impl Tracker {
             outcome = Outcome {
                 result: global.result,
                 times,
+                shortlist: global.shortlist,
             };
         }
         if let Ok(fix) = &outcome.result {

@@ -111,6 +111,7 @@ mod tests {
         let outcome = Outcome {
             result: Ok(fix),
             times: StageTimes::default(),
+            shortlist: Vec::new(),
         };
         let v = EastNorth {
             east: Metres(5000.0),
@@ -131,6 +132,7 @@ mod tests {
                 needed: 30,
             }),
             times: StageTimes::default(),
+            shortlist: Vec::new(),
         };
         assert!(matches!(
             fix_status(&no, None),

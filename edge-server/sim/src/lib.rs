@@ -17,6 +17,7 @@
 //! is taken from), `ground` (where a ray meets flat ground or the terrain), `render` (the view
 //! of the map from there, with `terrain` off the imagery and `canopy` heights for parallax), `appearance` (the photometric changes and weather),
 //! `metadata` (the [`METADATA_FILE`] rows); this file ties them together in [`simulate`].
+//! [`mirror`] writes larger maps (the map and mirrored copies) for the map-scale benchmark.
 
 #![warn(missing_docs)]
 
@@ -26,6 +27,7 @@ mod config;
 mod flight;
 mod ground;
 mod metadata;
+pub mod mirror;
 mod render;
 mod terrain;
 #[cfg(test)]

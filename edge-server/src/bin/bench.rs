@@ -57,6 +57,18 @@ struct Args {
     /// Simulated set(s) to run, each with every table.
     #[arg(long, value_enum, default_value_t = Sets::Easy)]
     set: Sets,
+    /// Map-scale benchmark: the set's photos without a prior against maps this many times
+    /// the map's area (the map plus mirrored copies), e.g. `1,3,9`; none by default.
+    #[arg(long, value_delimiter = ',')]
+    scales: Vec<usize>,
+    /// In the map-scale benchmark, also match every photo against the whole map (no
+    /// retrieval) at each scale, for the cost retrieval saves.
+    #[arg(long)]
+    scale_baseline: bool,
+    /// Photo footprints' worth of map keypoints a photo without a prior is matched against
+    /// (the retrieval shortlist).
+    #[arg(long, default_value_t = LocalizerParams::default().shortlist_footprints)]
+    shortlist_footprints: f64,
 }
 
 /// The `--set` choices.
@@ -313,6 +325,7 @@ fn stage_table(title: &str, rows: &[Localized]) {
             (|t: &StageTimes| t.decode) as fn(&StageTimes) -> Duration,
         ),
         ("extract", |t| t.extract),
+        ("retrieve", |t| t.retrieve),
         ("match", |t| t.matching),
         ("ransac+checks", |t| t.ransac),
         ("total", |t| t.total),
@@ -455,6 +468,177 @@ fn localizability_table(
     );
 }
 
+/// The map-scale benchmark: `sims` (rendered from the map) without a prior against maps
+/// `args.scales` times its area, each built here (the map plus mirrored copies): cost per
+/// photo by stage, recall, wrong fixes, how often the true place was in the retrieval
+/// shortlist, and the costs extrapolated to 100 km² from the largest scale measured.
+fn scale_table(
+    args: &Args,
+    preset: Preset,
+    map: &Map,
+    sims: &[SimPhoto],
+    metas: &[PhotoMeta],
+    dir: &Path,
+) -> Result<(), Box<dyn std::error::Error>> {
+    let tiles = map
+        .tile_set()
+        .ok_or_else(|| EngineError::Map("the map-scale benchmark needs a map.csv".into()))?;
+    let (nw, se) = tiles.bounds();
+    let ground = |a: LatLon, b: LatLon| a.haversine(b).0;
+    let corner = LatLon::new(nw.lat_deg(), se.lon_deg())?;
+    let km2 = ground(nw, corner) * ground(corner, se) / 1e6;
+    let extractor = engine::extractor(Default::default())?;
+    println!("\n## {preset}: map scale, no prior (the map plus mirrored copies; {km2:.2} km² per copy, its bounding box)");
+    println!("| scale | km² | keypoints (finest) | windows | build s | cache MiB | search | fixed < 50 m | MAE m | wrong | true place shortlisted | p50 ms | p95 ms | retrieve p50 ms | match p50 ms |");
+    println!("| ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
+    // (scale, km², p50 ms, retrieve p50 ms, cache MiB, build s) of the retrieval runs.
+    let mut measured = Vec::new();
+    // The largest index's window scoring: one query's time, and that for 100 km² of windows.
+    let mut scoring = None;
+    for &scale in &args.scales {
+        let work =
+            std::env::temp_dir().join(format!("wildfix-bench-x{scale}-{}", std::process::id()));
+        let path = match scale {
+            0 | 1 => args.map.clone(),
+            n => wildfix_sim::mirror::write_mirrored_map(tiles, n, &work)?,
+        };
+        let t = Instant::now();
+        let index = engine::build_index(
+            &MapSpec::path(&path),
+            extractor.as_ref(),
+            IndexParams::default(),
+            |_, _| {},
+        )?;
+        let build_s = t.elapsed().as_secs_f64();
+        let cache = work.with_extension("wfx");
+        index.save(&cache)?;
+        let cache_mib = std::fs::metadata(&cache)?.len() as f64 / 1048576.0;
+        if let Some(r) = &index.retrieval {
+            let query = r
+                .codebook
+                .describe(&index.finest().features.filter(|i, _| i < 1024));
+            let repeats = (100.0 / (km2 * scale as f64)).ceil() as usize;
+            let time = |n: usize| {
+                let t = Instant::now();
+                for _ in 0..n {
+                    std::hint::black_box(r.levels[0].similarities(&query));
+                }
+                ms(t.elapsed())
+            };
+            scoring = Some((time(1), time(repeats)));
+        }
+        let windows: usize = index
+            .retrieval
+            .as_ref()
+            .map_or(0, |r| r.levels.iter().map(|c| c.windows()).sum());
+        let searches: &[(&str, f64)] = if args.scale_baseline {
+            &[
+                ("retrieval", args.shortlist_footprints),
+                ("whole map", f64::INFINITY),
+            ]
+        } else {
+            &[("retrieval", args.shortlist_footprints)]
+        };
+        let mut runs = Vec::new();
+        for &(search, footprints) in searches {
+            let localizer = engine::build(
+                &EngineConfig {
+                    shortlist_footprints: footprints,
+                    ..EngineConfig::new(&cache)
+                },
+                |_, _| {},
+            )?;
+            let rows = batch::run(&localizer, metas, dir, BatchOptions::default(), |_| {});
+            let judged: Vec<ResultRow> = sims
+                .iter()
+                .zip(&rows)
+                .filter(|(s, _)| s.localizable)
+                .map(|(_, r)| r.to_row())
+                .collect();
+            let summary = Summary::from_rows(&judged);
+            let wrong = Summary::from_rows(&result_rows(&rows)).wrong_fixes;
+            let shortlisted = sims
+                .iter()
+                .zip(&rows)
+                .filter(|(s, r)| s.localizable && !r.outcome.shortlist.is_empty())
+                .map(|(s, r)| r.outcome.shortlist.iter().any(|a| a.contains(s.position)))
+                .collect::<Vec<_>>();
+            let hit = shortlisted.iter().filter(|&&h| h).count();
+            let stage = |f: fn(&StageTimes) -> Duration| {
+                p_ms(rows.iter().map(|r| ms(f(&r.outcome.times))), 50.0)
+            };
+            let total = |p| p_ms(rows.iter().map(|r| ms(r.outcome.times.total)), p);
+            println!(
+                "| {scale}x | {:.1} | {} | {windows} | {build_s:.1} | {cache_mib:.1} | {search} | {}/{} | {} | {wrong} | {} | {:.0} | {:.0} | {:.1} | {:.1} |",
+                km2 * scale as f64,
+                index.finest().features.len(),
+                summary.localized,
+                summary.total,
+                summary.mae_m.map_or_else(|| "n/a".into(), |m| format!("{m:.2}")),
+                if shortlisted.is_empty() { "n/a".into() } else { format!("{hit}/{}", shortlisted.len()) },
+                total(50.0),
+                total(95.0),
+                stage(|t| t.retrieve),
+                stage(|t| t.matching),
+            );
+            if search == "retrieval" {
+                measured.push((
+                    scale,
+                    km2 * scale as f64,
+                    total(50.0),
+                    stage(|t| t.retrieve),
+                    cache_mib,
+                    build_s,
+                ));
+            }
+            runs.push(rows);
+        }
+        // What the shortlist cost: photos the whole-map search fixed and retrieval did not.
+        if let [shortlisted, whole] = &runs[..] {
+            let fixed = |r: &Localized| r.to_row().error_m().is_some_and(|e| e < 50.0);
+            for ((sim, a), b) in sims.iter().zip(shortlisted).zip(whole) {
+                if fixed(b) && !fixed(a) {
+                    let seen = a
+                        .outcome
+                        .shortlist
+                        .iter()
+                        .position(|w| w.contains(sim.position));
+                    println!(
+                        "  {scale}x: {} lost by retrieval: {} (true place {})",
+                        a.filename,
+                        a.to_row()
+                            .result
+                            .err()
+                            .unwrap_or_else(|| "a fix >= 50 m off".into()),
+                        seen.map_or_else(
+                            || "not shortlisted".into(),
+                            |i| format!("in window {}", i + 1)
+                        )
+                    );
+                }
+            }
+        }
+        let _ = std::fs::remove_file(&cache);
+        let _ = std::fs::remove_dir_all(&work);
+    }
+    // What grows with the area: the cache, the build, and in a search the windows scored
+    // (measured: the largest index's windows scored over and over, as many as 100 km² has).
+    // The votes and the match are bounded by the shortlist, whatever the area.
+    if let (Some(&(scale, area, p50, retrieve, mib, build)), Some(&(one, many))) =
+        (measured.last(), scoring.as_ref())
+    {
+        let k = 100.0 / area;
+        let retrieve_100 = retrieve - one + many;
+        println!(
+            "\nextrapolated from {scale}x to 100 km² (x{k:.1} the area): p50 {:.0} ms per photo (retrieval {retrieve:.1} -> {retrieve_100:.1} ms, of which scoring the windows {one:.2} -> {many:.1} ms measured), cache {:.0} MiB, build-map {:.0} s",
+            p50 - retrieve + retrieve_100,
+            mib * k,
+            build * k
+        );
+    }
+    Ok(())
+}
+
 /// WildNav's Algorithm 1 cost model: for each photo, extract every tile's features afresh,
 /// match against each tile alone, keep the tile with the most inliers.
 fn exhaustive(
@@ -519,7 +703,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .map(|m| m.len() as f64 / 1048576.0)
         .unwrap_or(0.0);
     let t = Instant::now();
-    let localizer = engine::build(&EngineConfig::new(&cache), |_, _| {})?;
+    let localizer = engine::build(
+        &EngineConfig {
+            shortlist_footprints: args.shortlist_footprints,
+            ..EngineConfig::new(&cache)
+        },
+        |_, _| {},
+    )?;
     let load_ms = ms(t.elapsed());
     println!("# wildfix engine benchmark\n");
     println!(
@@ -589,6 +779,9 @@ fn run_set(
 
     let global = batch::run(localizer, &metas, &dir, BatchOptions::default(), |_| {});
     stage_table(&format!("{preset}: no prior, whole map"), &global);
+    if !args.scales.is_empty() {
+        scale_table(args, preset, map, &sims, &metas, &dir)?;
+    }
     if conditions {
         condition_table(&format!("{preset}: no prior"), &sims, &global);
     }

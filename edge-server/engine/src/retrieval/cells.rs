@@ -1,0 +1,380 @@
+//! One level's windows and the shortlist of a photo.
+//!
+//! The level is cut into square blocks; its keypoints are listed per block. A window is
+//! `WINDOW_BLOCKS` x `WINDOW_BLOCKS` blocks, one block apart, so every place lies well
+//! inside some window; its VLAD vector is built from its blocks' residual sums. A photo's
+//! shortlist is the windows most like it, best first, taken until their blocks hold the
+//! keypoint budget: the matcher then sees those keypoints only.
+
+use ndarray::{ArrayView1, ArrayView2};
+use serde::{Deserialize, Serialize};
+
+use super::vlad::Codebook;
+use crate::features::Features;
+use crate::map::MapPx;
+
+/// Side of a window, in blocks.
+const WINDOW_BLOCKS: u32 = 2;
+/// Windows nearest by VLAD that the landmark votes re-rank. On the easy set against the
+/// WildNav map with 8 mirrored copies (439 windows at 0.35 m/px), the true window was within
+/// VLAD's first 40 for 16 of 18 photos.
+const RERANKED: usize = 64;
+/// A block's best-scored keypoints that vote: about a sixth of a block at 4000 keypoints per
+/// MP, so the votes over [`RERANKED`] windows cost about as much as matching two of them.
+const LANDMARKS: usize = 32;
+/// Cosine similarity of a photo keypoint to a landmark that makes it a vote (the search
+/// matcher's own threshold is 0.75; a vote must be surer).
+const VOTE_SIMILARITY: f32 = 0.8;
+
+/// A window's place on its level: top-left block and size, in level pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct WindowRect {
+    /// Top-left corner.
+    pub x0: f64,
+    /// Top-left corner.
+    pub y0: f64,
+    /// Side.
+    pub side: f64,
+}
+
+impl WindowRect {
+    /// Whether `p` lies inside.
+    pub fn contains(&self, p: MapPx) -> bool {
+        (self.x0..self.x0 + self.side).contains(&p.x)
+            && (self.y0..self.y0 + self.side).contains(&p.y)
+    }
+}
+
+/// The retrieval index of one pyramid level.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CellIndex {
+    /// Block side, level pixels.
+    pub block_px: u32,
+    /// Blocks across and down.
+    pub cols: u32,
+    /// Blocks down.
+    pub rows: u32,
+    /// Keypoint indices (into the level's features) of each block, row-major, best score
+    /// first: block `b`'s are `members[starts[b]..starts[b + 1]]`.
+    starts: Vec<u32>,
+    members: Vec<u32>,
+    /// Top-left block (column, row) of each window kept.
+    windows: Vec<(u32, u32)>,
+    /// Their VLAD vectors, row-major.
+    vectors: Vec<f32>,
+    /// Length of a vector.
+    vector_len: usize,
+}
+
+/// The map keypoints a photo is matched against, and the windows they came from.
+#[derive(Debug, Clone)]
+pub struct Shortlist {
+    /// The shortlisted windows, most like the photo first.
+    pub windows: Vec<WindowRect>,
+    /// The keypoints of their blocks.
+    pub features: Features,
+}
+
+impl CellIndex {
+    /// Lists `features` (keypoints of a `width` x `height` level) by block and describes the
+    /// windows holding at least `min_keypoints`.
+    pub fn build(
+        features: &Features,
+        (width, height): (u32, u32),
+        block_px: u32,
+        min_keypoints: usize,
+        codebook: &Codebook,
+    ) -> Self {
+        let block_px = block_px.max(1);
+        let cols = width.div_ceil(block_px).max(1);
+        let rows = height.div_ceil(block_px).max(1);
+        let block_of = |[x, y]: [f32; 2]| {
+            let c = ((x.max(0.0) as u32) / block_px).min(cols - 1);
+            let r = ((y.max(0.0) as u32) / block_px).min(rows - 1);
+            (r * cols + c) as usize
+        };
+        let mut lists = vec![Vec::new(); (cols * rows) as usize];
+        for (i, &k) in features.keypoints.iter().enumerate() {
+            lists[block_of(k)].push(i as u32);
+        }
+        // Best first: a block's landmarks are the head of its list.
+        for list in &mut lists {
+            list.sort_by(|&a, &b| {
+                features.scores[b as usize].total_cmp(&features.scores[a as usize])
+            });
+        }
+        let sums: Vec<Vec<f32>> = lists
+            .iter()
+            .map(|m| codebook.residual_sums(features, m))
+            .collect();
+        let span = |n: u32| n.saturating_sub(WINDOW_BLOCKS - 1).max(1);
+        let mut windows = Vec::new();
+        let mut vectors = Vec::new();
+        for r in 0..span(rows) {
+            for c in 0..span(cols) {
+                let blocks = window_blocks(c, r, cols, rows);
+                let count: usize = blocks.iter().map(|&b| lists[b].len()).sum();
+                if count < min_keypoints {
+                    continue;
+                }
+                let mut sum = vec![0.0f32; codebook.vector_len()];
+                for &b in &blocks {
+                    sum.iter_mut().zip(&sums[b]).for_each(|(s, x)| *s += x);
+                }
+                windows.push((c, r));
+                vectors.extend(codebook.normalise(sum));
+            }
+        }
+        let mut starts = Vec::with_capacity(lists.len() + 1);
+        let mut members = Vec::with_capacity(features.len());
+        for list in &lists {
+            starts.push(members.len() as u32);
+            members.extend_from_slice(list);
+        }
+        starts.push(members.len() as u32);
+        Self {
+            block_px,
+            cols,
+            rows,
+            starts,
+            members,
+            windows,
+            vectors,
+            vector_len: codebook.vector_len(),
+        }
+    }
+
+    /// Windows described.
+    pub fn windows(&self) -> usize {
+        self.windows.len()
+    }
+
+    /// Whether this index describes `features` with `codebook` (a cache read back must).
+    pub fn fits(&self, features: &Features, codebook: &Codebook) -> bool {
+        self.vector_len == codebook.vector_len()
+            && self.vectors.len() == self.windows.len() * self.vector_len
+            && self.starts.len() == (self.cols * self.rows) as usize + 1
+            && self.members.len() == features.len()
+            && self.members.iter().all(|&i| (i as usize) < features.len())
+            && self
+                .windows
+                .iter()
+                .all(|&(c, r)| c < self.cols && r < self.rows)
+    }
+
+    /// Where window `w` lies.
+    fn rect(&self, (c, r): (u32, u32)) -> WindowRect {
+        WindowRect {
+            x0: f64::from(c * self.block_px),
+            y0: f64::from(r * self.block_px),
+            side: f64::from(WINDOW_BLOCKS * self.block_px),
+        }
+    }
+
+    /// The windows of `level_features` most like `query`, best first, until their blocks
+    /// hold `budget` keypoints. `None` when the level has no more than `budget` keypoints in
+    /// all (matching all of them costs less than choosing), or no window is described.
+    ///
+    /// Two stages: the [`RERANKED`] windows whose VLAD is nearest the photo's, then those in
+    /// the order of the photo keypoints that find a close match among their blocks'
+    /// [`LANDMARKS`] best keypoints. VLAD alone, orderless, ranks look-alike textures (the
+    /// same fields, a mirror image) close to the true place; the votes tell them apart, at
+    /// a fraction of a full match's cost.
+    pub fn shortlist(
+        &self,
+        codebook: &Codebook,
+        level_features: &Features,
+        query: &Features,
+        budget: usize,
+    ) -> Option<Shortlist> {
+        if level_features.len() <= budget || self.windows.is_empty() {
+            return None;
+        }
+        let q = codebook.describe(query);
+        let vectors =
+            ArrayView2::from_shape((self.windows.len(), self.vector_len), &self.vectors).ok()?;
+        let scores = vectors.dot(&ArrayView1::from(&q));
+        let mut order: Vec<usize> = (0..self.windows.len()).collect();
+        order.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]));
+        order.truncate(RERANKED);
+        let votes = self.votes(level_features, query, &order);
+        let window_votes = |w: usize| {
+            let (c, r) = self.windows[w];
+            window_blocks(c, r, self.cols, self.rows)
+                .iter()
+                .map(|b| votes.get(b).copied().unwrap_or(0))
+                .sum::<usize>()
+        };
+        // Stable: equal votes keep the VLAD order.
+        order.sort_by_key(|&w| std::cmp::Reverse(window_votes(w)));
+
+        let mut taken = vec![false; self.starts.len() - 1];
+        let mut picked = Vec::new();
+        let mut windows = Vec::new();
+        for w in order {
+            if picked.len() >= budget {
+                break;
+            }
+            let (c, r) = self.windows[w];
+            windows.push(self.rect((c, r)));
+            for b in window_blocks(c, r, self.cols, self.rows) {
+                if !std::mem::replace(&mut taken[b], true) {
+                    picked.extend_from_slice(self.block(b));
+                }
+            }
+        }
+        let mut features = Features::empty(level_features.dim);
+        for &i in &picked {
+            features.push_from(level_features, i as usize);
+        }
+        Some(Shortlist { windows, features })
+    }
+
+    /// The cosine similarity of a photo's VLAD vector `q` to each window's, in window
+    /// order: the part of a shortlist whose cost grows with the map's area. `None` when `q`
+    /// was not made with this index's codebook.
+    pub fn similarities(&self, q: &[f32]) -> Option<Vec<f32>> {
+        let vectors =
+            ArrayView2::from_shape((self.windows.len(), self.vector_len), &self.vectors).ok()?;
+        (q.len() == self.vector_len).then(|| vectors.dot(&ArrayView1::from(q)).to_vec())
+    }
+
+    /// Keypoint indices of block `b`, best score first.
+    fn block(&self, b: usize) -> &[u32] {
+        &self.members[self.starts[b] as usize..self.starts[b + 1] as usize]
+    }
+
+    /// Per block of `windows`: how many of the photo's keypoints have their nearest landmark
+    /// (of all those windows' blocks) there, at a cosine similarity of at least
+    /// [`VOTE_SIMILARITY`].
+    fn votes(
+        &self,
+        level_features: &Features,
+        query: &Features,
+        windows: &[usize],
+    ) -> std::collections::HashMap<usize, usize> {
+        let mut blocks: Vec<usize> = windows
+            .iter()
+            .flat_map(|&w| {
+                let (c, r) = self.windows[w];
+                window_blocks(c, r, self.cols, self.rows)
+            })
+            .collect();
+        blocks.sort_unstable();
+        blocks.dedup();
+        let (mut owner, mut rows) = (Vec::new(), Vec::new());
+        for &b in &blocks {
+            for &i in self.block(b).iter().take(LANDMARKS) {
+                owner.push(b);
+                rows.extend_from_slice(level_features.descriptor(i as usize));
+            }
+        }
+        let mut votes = std::collections::HashMap::new();
+        let dim = level_features.dim;
+        if owner.is_empty() || query.dim != dim {
+            return votes;
+        }
+        let (Ok(landmarks), Ok(photo)) = (
+            ArrayView2::from_shape((owner.len(), dim), &rows),
+            ArrayView2::from_shape((query.len(), dim), &query.descriptors),
+        ) else {
+            return votes;
+        };
+        let sims = photo.dot(&landmarks.t());
+        for row in sims.rows() {
+            let (best, s) =
+                row.iter().enumerate().fold(
+                    (0, f32::MIN),
+                    |acc, (j, &s)| if s > acc.1 { (j, s) } else { acc },
+                );
+            if s >= VOTE_SIMILARITY {
+                *votes.entry(owner[best]).or_insert(0) += 1;
+            }
+        }
+        votes
+    }
+}
+
+/// Row-major indices of the blocks of the window whose top-left block is (`c`, `r`).
+fn window_blocks(c: u32, r: u32, cols: u32, rows: u32) -> Vec<usize> {
+    (r..(r + WINDOW_BLOCKS).min(rows))
+        .flat_map(|y| (c..(c + WINDOW_BLOCKS).min(cols)).map(move |x| (y * cols + x) as usize))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 4 x 4-block level (block 100 px) whose blocks each hold 30 keypoints of their own
+    /// texture: descriptor `axis` of 8, chosen by the block.
+    fn level() -> (Features, Codebook) {
+        let mut f = Features::empty(8);
+        for r in 0..4u32 {
+            for c in 0..4u32 {
+                let axis = ((r * 4 + c) % 8) as usize;
+                for i in 0..30 {
+                    let mut d = [0.02 * (i % 5) as f32; 8];
+                    d[axis] = if (r * 4 + c) < 8 { 1.0 } else { -1.0 };
+                    let n = d.iter().map(|x| x * x).sum::<f32>().sqrt();
+                    f.keypoints.push([
+                        (c * 100 + 3 * i) as f32 + 1.0,
+                        (r * 100 + 3 * i) as f32 + 1.0,
+                    ]);
+                    f.scores.push(1.0);
+                    f.descriptors.extend(d.map(|x| x / n));
+                }
+            }
+        }
+        let book = Codebook::train(&f.descriptors, 8, 16, 10).unwrap();
+        (f, book)
+    }
+
+    #[test]
+    fn a_photo_of_one_place_shortlists_the_windows_there_first() {
+        let (f, book) = level();
+        let cells = CellIndex::build(&f, (400, 400), 100, 10, &book);
+        assert_eq!((cells.cols, cells.rows, cells.windows()), (4, 4, 9));
+        assert!(cells.fits(&f, &book));
+        // The photo shows the four blocks of the bottom-right window.
+        let query = f.filter(|_, [x, y]| x >= 200.0 && y >= 200.0);
+        let list = cells.shortlist(&book, &f, &query, 120).unwrap();
+        let first = list.windows[0];
+        assert_eq!((first.x0, first.y0, first.side), (200.0, 200.0, 200.0));
+        // One window's four blocks hold the budget.
+        assert_eq!(list.windows.len(), 1);
+        assert_eq!(list.features.len(), 120);
+        assert!(list
+            .features
+            .keypoints
+            .iter()
+            .all(|&[x, y]| first.contains(MapPx {
+                x: f64::from(x),
+                y: f64::from(y)
+            })));
+        // A larger budget takes the next windows, each block once.
+        let list = cells.shortlist(&book, &f, &query, 300).unwrap();
+        assert!(list.features.len() >= 300 && list.features.len() <= f.len());
+        let mut seen = list.features.keypoints.clone();
+        seen.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        seen.dedup();
+        assert_eq!(seen.len(), list.features.len());
+        // A level no larger than the budget is matched whole.
+        assert!(cells.shortlist(&book, &f, &query, f.len()).is_none());
+    }
+
+    #[test]
+    fn empty_windows_are_not_described_and_a_mismatched_index_does_not_fit() {
+        let (f, book) = level();
+        // Only the top-left block's keypoints: just the one window over it.
+        let corner = f.filter(|_, [x, y]| x < 100.0 && y < 100.0);
+        let cells = CellIndex::build(&corner, (400, 400), 100, 10, &book);
+        assert_eq!(cells.windows(), 1);
+        assert!(!cells.fits(&f, &book));
+        let other = Codebook::train(&f.descriptors, 8, 4, 5).unwrap();
+        assert!(!cells.fits(&corner, &other));
+        // A level smaller than a window still has one.
+        let tiny = CellIndex::build(&corner, (50, 60), 100, 10, &book);
+        assert_eq!((tiny.cols, tiny.rows, tiny.windows()), (1, 1, 1));
+    }
+}
