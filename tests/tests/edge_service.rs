@@ -742,3 +742,54 @@ fn a_one_hz_drone_keeps_its_fixes_under_a_flood_of_twenty() {
     drop(session);
     server.shutdown();
 }
+
+#[test]
+fn a_drone_that_jumps_mid_flight_keeps_being_answered() {
+    let _serial = serial();
+    let fx = fixture();
+    // The flight, then another one elsewhere over the map, flown as one at 1 Hz: at the
+    // jump the edge's track of the drone fails and it relocalizes without a prior.
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (other_sims, other) = sample_flight(dir.path(), 8, 17).expect("render the second flight");
+    let jump = 8;
+    let captures: Vec<Capture> = fx.captures[..jump].iter().chain(&other).cloned().collect();
+    let sims: Vec<&SimPhoto> = fx.sims[..jump].iter().chain(&other_sims).collect();
+    let endpoint = free_loopback_endpoint().expect("port");
+    let server = start_edge(&endpoint, "edge-jump");
+    let config = agent_config(
+        "jumper",
+        &endpoint,
+        Pacing::Rate(1.0),
+        Duration::from_secs(2),
+    );
+    let rows = replay(&captures, &config, |row| eprintln!("{}", row.describe())).expect("replay");
+    assert_eq!(rows.len(), captures.len(), "one row per frame");
+    for (row, sim) in rows.iter().zip(&sims) {
+        if let Some(e) = row.error_m() {
+            assert!(
+                e < LOCALIZED_THRESHOLD_M,
+                "#{}: wrong fix, {e:.1} m off",
+                row.seq
+            );
+        }
+        assert!(
+            !is_link_failure(row),
+            "#{}: every frame answered in time, got {:?} (localizable: {})",
+            row.seq,
+            row.reason(),
+            sim.localizable
+        );
+    }
+    let after: Vec<_> = rows[jump..]
+        .iter()
+        .zip(&sims[jump..])
+        .filter(|(_, s)| s.localizable)
+        .collect();
+    let fixed = after.iter().filter(|(r, _)| r.error_m().is_some()).count();
+    assert!(
+        fixed + 1 >= after.len(),
+        "after the jump {fixed} of {} localizable frames fixed",
+        after.len()
+    );
+    server.shutdown();
+}
