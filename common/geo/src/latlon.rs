@@ -132,6 +132,23 @@ impl LatLon {
     }
 }
 
+/// A north-up box of lat/lon: a map tile, a searched window.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Area {
+    /// North-west corner.
+    pub north_west: LatLon,
+    /// South-east corner.
+    pub south_east: LatLon,
+}
+
+impl Area {
+    /// Whether `p` lies inside (edges included).
+    pub fn contains(&self, p: LatLon) -> bool {
+        (self.south_east.lat_deg()..=self.north_west.lat_deg()).contains(&p.lat_deg())
+            && (self.north_west.lon_deg()..=self.south_east.lon_deg()).contains(&p.lon_deg())
+    }
+}
+
 /// A position prior: the drone is believed to be within `radius` of `centre`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Prior {

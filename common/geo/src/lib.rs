@@ -19,7 +19,7 @@ mod units;
 
 pub use attitude::Attitude;
 pub use fix::Fix;
-pub use latlon::{EastNorth, InvalidLatLon, LatLon, Prior, EARTH_RADIUS_M};
+pub use latlon::{Area, EastNorth, InvalidLatLon, LatLon, Prior, EARTH_RADIUS_M};
 pub use ned::{Ned, Offset};
 pub use time::UnixMicros;
 pub use units::{Degrees, Heading, Metres};

@@ -19,14 +19,14 @@ use crate::geometry::{
 use crate::localizability::CellClass;
 use crate::map_index::{choose_level, Level, MapIndex};
 use crate::method::{Correspondences, Method, Region, Scope};
-use crate::outcome::{Area, NoFixReason, Outcome, StageTimes};
+use crate::outcome::{NoFixReason, Outcome, StageTimes};
 use crate::photo::{self, NormalisedPhoto, PhotoGeometry, Warp, DEFAULT_HFOV_DEG};
 use crate::retrieval::WindowRect;
 use crate::terrain::{AltitudeRef, Dem};
 use crate::EngineError;
 use wildfix_dataset::exif::exif_hfov_deg;
 use wildfix_dataset::PhotoMeta;
-use wildfix_geo::{EastNorth, Fix, Heading, LatLon, Metres, Prior};
+use wildfix_geo::{Area, EastNorth, Fix, Heading, LatLon, Metres, Prior};
 
 /// What the localizer is told about a photo: its pixels and the drone's own estimates.
 /// There is deliberately no ground truth in here.

@@ -54,7 +54,7 @@ pub struct Correspondences {
     pub photo_points: usize,
     /// Time spent on the photo's features.
     pub extract: Duration,
-    /// Time spent choosing the windows of a [`Scope::Shortlist`].
+    /// Time spent choosing the map keypoints of the scope (a region's, a shortlist's).
     pub retrieve: Duration,
     /// Time spent matching them to the map.
     pub matching: Duration,

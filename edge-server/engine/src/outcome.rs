@@ -6,7 +6,7 @@ use std::time::Duration;
 use serde::{Deserialize, Serialize};
 
 use wildfix_dataset::ResultRow;
-use wildfix_geo::{Fix, LatLon};
+use wildfix_geo::{Area, Fix, LatLon};
 
 /// Why a photo did not yield a fix. Every no-fix carries one.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -84,9 +84,10 @@ pub struct StageTimes {
     pub decode: Duration,
     /// Feature extraction on the photo.
     pub extract: Duration,
-    /// Choosing the map windows to match a photo without a prior against.
+    /// Choosing the map keypoints to match: the prior's region, or the windows retrieval
+    /// shortlists for a photo without a prior.
     pub retrieve: Duration,
-    /// Region selection and descriptor matching.
+    /// Descriptor matching.
     pub matching: Duration,
     /// Robust homography estimation and checks.
     pub ransac: Duration,
@@ -116,23 +117,6 @@ pub struct Outcome {
     /// best attempt, most like the photo first (empty when a prior or the whole map was
     /// searched).
     pub shortlist: Vec<Area>,
-}
-
-/// A box of the map, north-up.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Area {
-    /// North-west corner.
-    pub north_west: LatLon,
-    /// South-east corner.
-    pub south_east: LatLon,
-}
-
-impl Area {
-    /// Whether `p` lies inside.
-    pub fn contains(&self, p: LatLon) -> bool {
-        (self.south_east.lat_deg()..=self.north_west.lat_deg()).contains(&p.lat_deg())
-            && (self.north_west.lon_deg()..=self.south_east.lon_deg()).contains(&p.lon_deg())
-    }
 }
 
 impl Outcome {

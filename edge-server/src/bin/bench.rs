@@ -778,7 +778,7 @@ fn run_set(
     let conditions = preset == Preset::Hard;
 
     let global = batch::run(localizer, &metas, &dir, BatchOptions::default(), |_| {});
-    stage_table(&format!("{preset}: no prior, whole map"), &global);
+    stage_table(&format!("{preset}: no prior"), &global);
     if !args.scales.is_empty() {
         scale_table(args, preset, map, &sims, &metas, &dir)?;
     }

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use super::Georef;
 use crate::EngineError;
 use wildfix_dataset::{listed_path, PathPolicy};
-use wildfix_geo::LatLon;
+use wildfix_geo::{Area, LatLon};
 
 /// One tile of `map.csv`: an image file and the lat/lon of its top-left and bottom-right corners.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -25,8 +25,11 @@ pub struct Tile {
 impl Tile {
     /// True when `p` lies inside the tile.
     pub fn contains(&self, p: LatLon) -> bool {
-        (self.bottom_right.lat_deg()..=self.top_left.lat_deg()).contains(&p.lat_deg())
-            && (self.top_left.lon_deg()..=self.bottom_right.lon_deg()).contains(&p.lon_deg())
+        Area {
+            north_west: self.top_left,
+            south_east: self.bottom_right,
+        }
+        .contains(p)
     }
 }
 
