@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Relocalization over Zenoh (issue 10): one drone replays several short simulated flights
-# back to back (each flight's first frame is a search without a prior, its track lost at
-# the jump) through `edge-server serve` on loopback, at 1 Hz and in lockstep, and the share
-# of localizable frames fixed, the longest run of lost frames and the round trips are printed.
+# back to back through `edge-server serve` on loopback, at 1 Hz and in lockstep. Each flight
+# starts elsewhere on the map: a jump, and where it is beyond the prior's reach the edge's
+# track is lost and the frame is searched without a prior. Printed: the share of localizable
+# frames fixed, the longest run of lost ones, the flights' first frames, the round trips.
 #
 #   scripts/bench-relocalize.sh [MAP_CSV [FLIGHTS [FRAMES]]]
 #
@@ -45,7 +46,12 @@ EOF
 "$bin/edge-server" build-map --map "$map" --out "$work/map.wfx" >/dev/null 2>&1
 port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
 "$bin/edge-server" serve --map "$work/map.wfx" --listen "tcp/127.0.0.1:$port" --worker-id reloc >"$work/serve.log" 2>&1 &
-sleep 3
+# Ready once it says it serves (the map cache and the ONNX session are loaded first).
+for _ in $(seq 1 120); do
+  grep -q "serving wildfix/uav" "$work/serve.log" && break
+  sleep 0.5
+done
+grep -q "serving wildfix/uav" "$work/serve.log" || { cat "$work/serve.log"; echo "serve did not start" >&2; exit 1; }
 
 for rate in 1 0; do
   "$bin/drone-agent" replay --id reloc --photos "$work/all/photo_metadata.csv" \
@@ -65,7 +71,7 @@ for r in judged:
     longest = max(longest, run)
 firsts = [r for r in rows if r["Filename"].endswith("sim_0000.jpg") and localizable.get(r["Filename"])]
 lat = sorted(float(r["Latency_ms"]) for r in rows if r["Latency_ms"])
-pct = lambda p: lat[min(len(lat) - 1, int(round(p / 100 * (len(lat) - 1))))]
+pct = lambda p: lat[min(len(lat) - 1, int(round(p / 100 * (len(lat) - 1))))] if lat else float("nan")
 reasons = {}
 for r in judged:
     if not fixed(r):

@@ -20,7 +20,8 @@ pub fn latency(queued: Duration, outcome: Option<&Outcome>, total: Duration) -> 
         queue_us: us(queued),
         decode_us: us(times.decode),
         extract_us: us(times.extract),
-        match_us: us(times.matching),
+        // Choosing the map keypoints is the match's first step on the wire.
+        match_us: us(times.retrieve + times.matching),
         ransac_us: us(times.ransac),
         total_us: us(total),
     }

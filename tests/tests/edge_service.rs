@@ -748,7 +748,8 @@ fn a_drone_that_jumps_mid_flight_keeps_being_answered() {
     let _serial = serial();
     let fx = fixture();
     // The flight, then another one elsewhere over the map, flown as one at 1 Hz: at the
-    // jump the edge's track of the drone fails and it relocalizes without a prior.
+    // jump the edge's prior from the track is wrong, and the frames after it must still be
+    // answered in time (the engine test of the tracker's fallback checks the search itself).
     let dir = tempfile::tempdir().expect("temp dir");
     let (other_sims, other) = sample_flight(dir.path(), 8, 17).expect("render the second flight");
     let jump = 8;

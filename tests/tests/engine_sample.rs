@@ -583,7 +583,8 @@ fn after_a_jump_the_tracker_falls_back_to_retrieval_and_keeps_fixing() {
         out_of_map_fraction: 0.0,
         ..SimConfig::default()
     };
-    // Flights over the mirrored map: a copy is a place like any other there, and far away.
+    // Flights over the mirrored map, so that the jump can be far: a copy is imagery like any
+    // other there (its twin, the other copy, is rotated 180 deg: the compass tells them apart).
     let (csv, big) = mirrored();
     let a = flight_over(csv, "jump-a", track(5));
     let end = a.1.last().unwrap().position;

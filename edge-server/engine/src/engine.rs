@@ -251,6 +251,12 @@ pub fn build(
         .as_ref()
         .map(TerrainConfig::load)
         .transpose()?;
+    if !(config.shortlist_footprints > 0.0) {
+        return Err(EngineError::Invalid(format!(
+            "the shortlist must hold a positive number of photo footprints, got {}",
+            config.shortlist_footprints
+        )));
+    }
     let extractor = extractor(config.extractor)?;
     let index = if is_cache(&config.map) {
         MapIndex::load(&config.map.paths[0], extractor.model_id())?

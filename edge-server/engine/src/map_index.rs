@@ -218,6 +218,16 @@ impl MapIndex {
         })
     }
 
+    /// The keypoints of level `level` within `radius_px` of `centre`, through the
+    /// retrieval index's blocks when there is one (a cost independent of the map's size).
+    pub fn within(&self, level: usize, centre: MapPx, radius_px: f64) -> Features {
+        let l = &self.levels[level];
+        match self.retrieval.as_ref().and_then(|r| r.levels.get(level)) {
+            Some(cells) => cells.within(&l.features, centre, radius_px),
+            None => l.within(centre, radius_px),
+        }
+    }
+
     /// Keypoints over all levels.
     pub fn keypoints(&self) -> usize {
         self.levels.iter().map(|l| l.features.len()).sum()

@@ -157,7 +157,10 @@ impl Method for DeepFeatures {
         let t = Instant::now();
         // A whole level is borrowed; only a region or a shortlist is copied out.
         let (train, shortlist) = match scope {
-            Scope::Region(r) => (Cow::Owned(level.within(r.centre, r.radius_px)), Vec::new()),
+            Scope::Region(r) => (
+                Cow::Owned(self.index.within(level_i, r.centre, r.radius_px)),
+                Vec::new(),
+            ),
             Scope::Shortlist { keypoints } => match self
                 .index
                 .retrieval

@@ -483,23 +483,32 @@ fn scale_table(
     let tiles = map
         .tile_set()
         .ok_or_else(|| EngineError::Map("the map-scale benchmark needs a map.csv".into()))?;
+    // Smallest first, so the last measured is the largest map.
+    let mut scales = args.scales.clone();
+    scales.sort_unstable();
+    scales.dedup();
+    if scales.first() == Some(&0) {
+        return Err(
+            EngineError::Invalid("--scales are multiples of the map's area, >= 1".into()).into(),
+        );
+    }
     let (nw, se) = tiles.bounds();
     let ground = |a: LatLon, b: LatLon| a.haversine(b).0;
     let corner = LatLon::new(nw.lat_deg(), se.lon_deg())?;
     let km2 = ground(nw, corner) * ground(corner, se) / 1e6;
     let extractor = engine::extractor(Default::default())?;
-    println!("\n## {preset}: map scale, no prior (the map plus mirrored copies; {km2:.2} km² per copy, its bounding box)");
+    println!("\n## {preset}: map scale, no prior (the map plus mirrored copies; km²: copies x the map's bounding box, {km2:.2} km²)");
     println!("| scale | km² | keypoints (finest) | windows | build s | cache MiB | search | fixed < 50 m | MAE m | wrong | true place shortlisted | p50 ms | p95 ms | retrieve p50 ms | match p50 ms |");
     println!("| ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
     // (scale, km², p50 ms, retrieve p50 ms, cache MiB, build s) of the retrieval runs.
     let mut measured = Vec::new();
     // The largest index's window scoring: one query's time, and that for 100 km² of windows.
     let mut scoring = None;
-    for &scale in &args.scales {
+    for &scale in &scales {
         let work =
             std::env::temp_dir().join(format!("wildfix-bench-x{scale}-{}", std::process::id()));
         let path = match scale {
-            0 | 1 => args.map.clone(),
+            1 => args.map.clone(),
             n => wildfix_sim::mirror::write_mirrored_map(tiles, n, &work)?,
         };
         let t = Instant::now();
@@ -525,7 +534,9 @@ fn scale_table(
                 }
                 ms(t.elapsed())
             };
-            scoring = Some((time(1), time(repeats)));
+            time(1); // warm
+            let one = p_ms((0..5).map(|_| time(1)), 50.0);
+            scoring = Some((one, time(repeats)));
         }
         let windows: usize = index
             .retrieval
@@ -621,17 +632,19 @@ fn scale_table(
         let _ = std::fs::remove_file(&cache);
         let _ = std::fs::remove_dir_all(&work);
     }
-    // What grows with the area: the cache, the build, and in a search the windows scored
-    // (measured: the largest index's windows scored over and over, as many as 100 km² has).
-    // The votes and the match are bounded by the shortlist, whatever the area.
+    // What grows with the area: the cache, the build, and in each shortlisted attempt the
+    // windows scored (measured: the largest index's finest windows scored over and over, as
+    // many as 100 km² has). The votes, the match and a prior's region (read by block) are
+    // bounded whatever the area.
     if let (Some(&(scale, area, p50, retrieve, mib, build)), Some(&(one, many))) =
         (measured.last(), scoring.as_ref())
     {
         let k = 100.0 / area;
-        let retrieve_100 = retrieve - one + many;
         println!(
-            "\nextrapolated from {scale}x to 100 km² (x{k:.1} the area): p50 {:.0} ms per photo (retrieval {retrieve:.1} -> {retrieve_100:.1} ms, of which scoring the windows {one:.2} -> {many:.1} ms measured), cache {:.0} MiB, build-map {:.0} s",
-            p50 - retrieve + retrieve_100,
+            "\nextrapolated from {scale}x to 100 km² (x{k:.1} the area): scoring the finest windows {one:.2} -> {many:.1} ms per shortlisted attempt (measured), so p50 {:.0} ms per photo for one attempt (retrieval {retrieve:.1} -> {:.1} ms), each further attempt {:.1} ms more; cache {:.0} MiB, build-map {:.0} s",
+            p50 + many - one,
+            retrieve + many - one,
+            many - one,
             mib * k,
             build * k
         );

@@ -6,7 +6,7 @@
 //! shortlist is the windows most like it, best first, taken until their blocks hold the
 //! keypoint budget: the matcher then sees those keypoints only.
 
-use ndarray::{ArrayView1, ArrayView2};
+use ndarray::{ArrayView1, ArrayView2, Axis};
 use serde::{Deserialize, Serialize};
 
 use super::vlad::Codebook;
@@ -16,15 +16,19 @@ use crate::map::MapPx;
 /// Side of a window, in blocks.
 const WINDOW_BLOCKS: u32 = 2;
 /// Windows nearest by VLAD that the landmark votes re-rank. On the easy set against the
-/// WildNav map with 8 mirrored copies (439 windows at 0.35 m/px), the true window was within
-/// VLAD's first 40 for 16 of 18 photos.
+/// WildNav map with 8 mirrored copies (439 windows over its four levels), the true window was
+/// within VLAD's first 40 for 16 of 18 photos.
 const RERANKED: usize = 64;
-/// A block's best-scored keypoints that vote: about a sixth of a block at 4000 keypoints per
-/// MP, so the votes over [`RERANKED`] windows cost about as much as matching two of them.
+/// A block's best-scored keypoints that vote: about a thirteenth of a 320-px block at 4000
+/// keypoints per MP, so the votes over [`RERANKED`] windows (at most 256 blocks, 8192
+/// landmarks) cost about as much as the match of the shortlist itself.
 const LANDMARKS: usize = 32;
 /// Cosine similarity of a photo keypoint to a landmark that makes it a vote (the search
 /// matcher's own threshold is 0.75; a vote must be surer).
 const VOTE_SIMILARITY: f32 = 0.8;
+/// Photo keypoints whose similarities to the landmarks are computed at once (at most
+/// 256 x 8192 floats, 8 MB).
+const VOTE_ROWS: usize = 256;
 
 /// A window's place on its level: top-left block and size, in level pixels.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -35,14 +39,6 @@ pub struct WindowRect {
     pub y0: f64,
     /// Side.
     pub side: f64,
-}
-
-impl WindowRect {
-    /// Whether `p` lies inside.
-    pub fn contains(&self, p: MapPx) -> bool {
-        (self.x0..self.x0 + self.side).contains(&p.x)
-            && (self.y0..self.y0 + self.side).contains(&p.y)
-    }
 }
 
 /// The retrieval index of one pyramid level.
@@ -151,7 +147,17 @@ impl CellIndex {
 
     /// Whether this index describes `features` with `codebook` (a cache read back must).
     pub fn fits(&self, features: &Features, codebook: &Codebook) -> bool {
-        self.vector_len == codebook.vector_len()
+        let blocks = self.cols.checked_mul(self.rows).map(|n| n as usize);
+        codebook.dim > 0
+            && codebook.centres.len() % codebook.dim == 0
+            && self.vector_len == codebook.vector_len()
+            && blocks.is_some_and(|n| self.starts.len() == n + 1)
+            && self.starts.first() == Some(&0)
+            && self.starts.windows(2).all(|w| w[0] <= w[1])
+            && self
+                .starts
+                .last()
+                .is_some_and(|&e| e as usize == self.members.len())
             && self.vectors.len() == self.windows.len() * self.vector_len
             && self.starts.len() == (self.cols * self.rows) as usize + 1
             && self.members.len() == features.len()
@@ -172,8 +178,9 @@ impl CellIndex {
     }
 
     /// The windows of `level_features` most like `query`, best first, until their blocks
-    /// hold `budget` keypoints. `None` when the level has no more than `budget` keypoints in
-    /// all (matching all of them costs less than choosing), or no window is described.
+    /// hold `budget` keypoints (or the [`RERANKED`] candidates run out). `None` when the
+    /// level has no more than `budget` keypoints in all (matching all of them costs less
+    /// than choosing), `budget` is 0, or no window is described.
     ///
     /// Two stages: the [`RERANKED`] windows whose VLAD is nearest the photo's, then those in
     /// the order of the photo keypoints that find a close match among their blocks'
@@ -239,6 +246,33 @@ impl CellIndex {
         (q.len() == self.vector_len).then(|| vectors.dot(&ArrayView1::from(q)).to_vec())
     }
 
+    /// The keypoints of `features` (this index's level) within `radius_px` of `centre`:
+    /// only the blocks the circle's box touches are read, so a prior's region costs the same
+    /// on a map of any size.
+    pub fn within(&self, features: &Features, centre: MapPx, radius_px: f64) -> Features {
+        let side = f64::from(self.block_px);
+        // Inclusive block range along one axis; empty when the circle misses the level.
+        let span = |c: f64, n: u32| {
+            let lo = ((c - radius_px) / side).floor().max(0.0) as i64;
+            let hi = (((c + radius_px) / side).floor() as i64).min(i64::from(n) - 1);
+            lo..=hi
+        };
+        let r2 = (radius_px * radius_px) as f32;
+        let (cx, cy) = (centre.x as f32, centre.y as f32);
+        let mut out = Features::empty(features.dim);
+        for r in span(centre.y, self.rows) {
+            for c in span(centre.x, self.cols) {
+                for &i in self.block((r * i64::from(self.cols) + c) as usize) {
+                    let [x, y] = features.keypoints[i as usize];
+                    if (x - cx).powi(2) + (y - cy).powi(2) <= r2 {
+                        out.push_from(features, i as usize);
+                    }
+                }
+            }
+        }
+        out
+    }
+
     /// Keypoint indices of block `b`, best score first.
     fn block(&self, b: usize) -> &[u32] {
         &self.members[self.starts[b] as usize..self.starts[b + 1] as usize]
@@ -280,15 +314,19 @@ impl CellIndex {
         ) else {
             return votes;
         };
-        let sims = photo.dot(&landmarks.t());
-        for row in sims.rows() {
-            let (best, s) =
-                row.iter().enumerate().fold(
-                    (0, f32::MIN),
-                    |acc, (j, &s)| if s > acc.1 { (j, s) } else { acc },
-                );
-            if s >= VOTE_SIMILARITY {
-                *votes.entry(owner[best]).or_insert(0) += 1;
+        // A few photo rows at a time: the similarities stay a few MB whatever the photo.
+        for chunk in photo.axis_chunks_iter(Axis(0), VOTE_ROWS) {
+            for row in chunk.dot(&landmarks.t()).rows() {
+                let (best, s) = row.iter().enumerate().fold((0, f32::MIN), |acc, (j, &s)| {
+                    if s > acc.1 {
+                        (j, s)
+                    } else {
+                        acc
+                    }
+                });
+                if s >= VOTE_SIMILARITY {
+                    *votes.entry(owner[best]).or_insert(0) += 1;
+                }
             }
         }
         votes
@@ -344,14 +382,12 @@ mod tests {
         // One window's four blocks hold the budget.
         assert_eq!(list.windows.len(), 1);
         assert_eq!(list.features.len(), 120);
+        let inside = |v: f32, lo: f64| (lo..lo + first.side).contains(&f64::from(v));
         assert!(list
             .features
             .keypoints
             .iter()
-            .all(|&[x, y]| first.contains(MapPx {
-                x: f64::from(x),
-                y: f64::from(y)
-            })));
+            .all(|&[x, y]| inside(x, first.x0) && inside(y, first.y0)));
         // A larger budget takes the next windows, each block once.
         let list = cells.shortlist(&book, &f, &query, 300).unwrap();
         assert!(list.features.len() >= 300 && list.features.len() <= f.len());
@@ -361,6 +397,35 @@ mod tests {
         assert_eq!(seen.len(), list.features.len());
         // A level no larger than the budget is matched whole.
         assert!(cells.shortlist(&book, &f, &query, f.len()).is_none());
+    }
+
+    #[test]
+    fn a_region_reads_only_its_blocks_and_finds_every_keypoint_in_it() {
+        let (f, book) = level();
+        let cells = CellIndex::build(&f, (400, 400), 100, 10, &book);
+        let sorted = |f: Features| {
+            let mut k = f.keypoints;
+            k.sort_by(|a, b| a.partial_cmp(b).unwrap());
+            k
+        };
+        for (x, y, r) in [
+            (150.0, 150.0, 60.0),
+            (0.0, 0.0, 30.0),
+            (390.0, 20.0, 250.0),
+            (-50.0, 200.0, 80.0),
+            (200.0, 200.0, 1e9),
+            (900.0, 900.0, 10.0),
+        ] {
+            let centre = MapPx { x, y };
+            let r2 = (r * r) as f32;
+            let all =
+                f.filter(|_, [kx, ky]| (kx - x as f32).powi(2) + (ky - y as f32).powi(2) <= r2);
+            assert_eq!(
+                sorted(cells.within(&f, centre, r)),
+                sorted(all),
+                "{x} {y} {r}"
+            );
+        }
     }
 
     #[test]
