@@ -251,7 +251,7 @@ pub fn build(
         .as_ref()
         .map(TerrainConfig::load)
         .transpose()?;
-    if !(config.shortlist_footprints > 0.0) {
+    if config.shortlist_footprints.is_nan() || config.shortlist_footprints <= 0.0 {
         return Err(EngineError::Invalid(format!(
             "the shortlist must hold a positive number of photo footprints, got {}",
             config.shortlist_footprints
