@@ -57,23 +57,15 @@ impl FakeAutopilot {
     pub fn start(dir: &Path, autopilot: &str, extra: &[&str]) -> Self {
         let port = free_udp_port();
         let record = dir.join(format!("fake-{port}.jsonl"));
-        let mut child = Command::new(python())
+        let mut command = Command::new(python());
+        command
             .arg(repo_root().join("tests/mavlink/fake_autopilot.py"))
             .args(["--listen", &format!("udpin:127.0.0.1:{port}")])
             .args(["--autopilot", autopilot, "--duration", "60"])
             .arg("--record")
             .arg(&record)
-            .args(extra)
-            .stdout(Stdio::piped())
-            .spawn()
-            .expect("start the fake autopilot");
-        let stdout = child.stdout.take().expect("stdout");
-        let process = Process(child);
-        let mut line = String::new();
-        BufReader::new(stdout)
-            .read_line(&mut line)
-            .expect("fake autopilot output");
-        assert_eq!(line.trim(), "ready", "fake autopilot did not start");
+            .args(extra);
+        let process = start_until_ready(&mut command, "the fake autopilot");
         Self {
             _process: process,
             port,
@@ -115,19 +107,30 @@ pub fn free_tcp_port() -> u16 {
 /// The RTSP camera serving `rtsp://127.0.0.1:PORT/cam` with `args` (`--video FILE` or
 /// `--mjpeg`, `--started FILE`), once it listens.
 pub fn start_rtsp_camera(port: u16, args: &[&std::ffi::OsStr]) -> Process {
-    let mut child = Command::new(SYSTEM_PYTHON)
+    let mut command = Command::new(SYSTEM_PYTHON);
+    command
         .arg(repo_root().join("tests/camera/rtsp_server.py"))
         .args(["--port", &port.to_string()])
-        .args(args)
+        .args(args);
+    start_until_ready(
+        &mut command,
+        "the RTSP camera (python3-gi and gir1.2-gst-rtsp-server-1.0 installed?)",
+    )
+}
+
+/// Starts `command`, a peer that prints `ready` on its first line once it listens, and
+/// waits for that line.
+fn start_until_ready(command: &mut Command, what: &str) -> Process {
+    let mut child = command
         .stdout(Stdio::piped())
         .spawn()
-        .expect("start the RTSP camera (python3-gi and gir1.2-gst-rtsp-server-1.0 installed?)");
+        .unwrap_or_else(|e| panic!("start {what}: {e}"));
     let stdout = child.stdout.take().expect("stdout");
     let process = Process(child);
     let mut line = String::new();
     BufReader::new(stdout)
         .read_line(&mut line)
-        .expect("RTSP camera output");
-    assert_eq!(line.trim(), "ready", "the RTSP camera did not start");
+        .unwrap_or_else(|e| panic!("{what}: no output: {e}"));
+    assert_eq!(line.trim(), "ready", "{what} did not start");
     process
 }

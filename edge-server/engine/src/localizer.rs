@@ -485,10 +485,11 @@ impl Localizer {
         trace.times.decode += t.elapsed();
 
         // How far the photo reaches on the ground from its centre, in level pixels.
-        let reach_px = self.warp(&photo, photo.geom.attitude.yaw, 1.0).reach_px();
+        let nominal = self.warp(&photo, photo.geom.attitude.yaw, 1.0);
+        let reach_px = nominal.reach_px();
         let scope = match req.prior {
             None => Scope::Shortlist {
-                keypoints: self.shortlist_keypoints(&photo),
+                keypoints: self.shortlist_keypoints(nominal.pixels()),
             },
             Some(prior) => Scope::Region(self.prior_region(prior, reach_px, photo.level)?),
         };
@@ -806,10 +807,9 @@ impl Localizer {
         .map_err(|e| NoFixReason::DegenerateGeometry(e.to_string()))
     }
 
-    /// Map keypoints a search without a prior matches (see
-    /// [`LocalizerParams::shortlist_footprints`]).
-    fn shortlist_keypoints(&self, photo: &Photo) -> usize {
-        let footprint = self.warp(photo, photo.geom.attitude.yaw, 1.0).pixels();
+    /// Map keypoints a search without a prior matches for a photo whose footprint is
+    /// `footprint` level pixels (see [`LocalizerParams::shortlist_footprints`]).
+    fn shortlist_keypoints(&self, footprint: f64) -> usize {
         let density = self.index.params.keypoints_per_mpx as f64 / 1e6;
         // Saturates: infinitely many footprints are every keypoint.
         (self.params.shortlist_footprints * footprint * density) as usize
