@@ -12,7 +12,7 @@ use parking_lot::Mutex;
 
 use wildfix_protocol::{
     decode_assignment, decode_fix, encode, keys, Assignment, DroneId, Fix, Frame, WorkerId,
-    MAX_AGE_AT_SEND_US,
+    MAX_AGE_AT_SEND_US, MAX_TIMEOUT_MS,
 };
 use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::Subscriber;
@@ -238,13 +238,17 @@ impl EdgeLink {
     }
 
     /// Stamps `frame`'s age at send (now minus its capture time, both on this drone's clock:
-    /// the edge never compares the two clocks), sends it and waits for its answer, at most the
-    /// link's timeout.
+    /// the edge never compares the two clocks) and the link's timeout (the edge gives up on
+    /// the frame when this drone does), sends it and waits for its answer, at most that
+    /// timeout.
     pub fn send(&mut self, frame: &mut Frame) -> Exchange {
         let age_us = UnixMicros::now().0.saturating_sub(frame.capture_time_us);
         frame.age_at_send_us = u32::try_from(age_us)
             .unwrap_or(u32::MAX)
             .min(MAX_AGE_AT_SEND_US);
+        frame.timeout_ms = u32::try_from(self.timeout.as_millis())
+            .unwrap_or(u32::MAX)
+            .clamp(1, MAX_TIMEOUT_MS);
         let start = Instant::now();
         let answer = self.query(frame, start);
         Exchange {

@@ -7,7 +7,7 @@ use image::codecs::jpeg::JpegEncoder;
 use image::{imageops, DynamicImage, GrayImage};
 use wildfix_protocol::{
     jpeg, Altitude, AltitudeSource, Attitude, Degrees, DroneId, Frame, Metres, MAX_IMAGE_PIXELS,
-    MAX_IMAGE_SIDE,
+    MAX_IMAGE_SIDE, MAX_TIMEOUT_MS,
 };
 
 use crate::source::Capture;
@@ -127,8 +127,9 @@ pub fn build_frame(
         drone_id: drone_id.clone(),
         seq,
         capture_time_us,
-        // Stamped by the link when the frame is sent.
+        // Both stamped by the link when the frame is sent.
         age_at_send_us: 0,
+        timeout_ms: MAX_TIMEOUT_MS,
         width: jpeg.width,
         height: jpeg.height,
         hfov: meta.hfov_deg.map(Degrees),

@@ -211,6 +211,7 @@ pub fn drop_text(reason: DropReason) -> &'static str {
         DropReason::EdgeUnavailable => "edge unavailable",
         DropReason::Timeout => "timeout",
         DropReason::OverRate => "over the rate the coordinator grants",
+        DropReason::Cancelled => "cancelled: the drone had moved on",
     }
 }
 

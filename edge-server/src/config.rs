@@ -29,11 +29,9 @@ pub struct ServiceConfig {
     /// answer nobody waits for.
     pub stale_after_ms: u64,
     /// Frames waiting for a worker at most; at the bound a newcomer pushes out the oldest
-    /// frame of the drone with the most queued (answered queue-full).
+    /// frame of the drone with the most queued (answered queue-full). One frame of a drone
+    /// waits at most: a newer one cancels its older ones, queued or running.
     pub queue_bound: usize,
-    /// Frames of one drone waiting at most; a newer frame pushes its oldest out (answered
-    /// queue-full), so a drone that floods cannot take the others' slots.
-    pub per_drone_queue: usize,
     /// Frames per second this worker announces it can serve; `None`: measured (engine
     /// threads over the mean engine time).
     pub capacity_fps: Option<f32>,
@@ -57,7 +55,6 @@ impl Default for ServiceConfig {
             workers: 0,
             stale_after_ms: 1500,
             queue_bound: 16,
-            per_drone_queue: 2,
             capacity_fps: None,
             status_period_ms: 1000,
             watchdog_ms: 10_000,
@@ -86,9 +83,9 @@ impl ServiceConfig {
                 "give an endpoint to listen on (--listen tcp/0.0.0.0:7447) or a router to connect to (--connect)".into(),
             ));
         }
-        if self.queue_bound == 0 || self.per_drone_queue == 0 {
+        if self.queue_bound == 0 {
             return Err(ServiceError::Config(
-                "queue_bound and per_drone_queue must be at least 1".into(),
+                "queue_bound must be at least 1".into(),
             ));
         }
         if self

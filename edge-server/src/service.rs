@@ -22,7 +22,7 @@ use std::time::{Duration, Instant};
 // consistent data.
 use parking_lot::Mutex;
 use wildfix_dataset::summary::{percentile, sorted};
-use wildfix_engine::localizer::Localizer;
+use wildfix_engine::localizer::{Cancel, Localizer, PhotoRequest};
 use wildfix_engine::tracking::{Tracker, TrackerParams};
 use wildfix_protocol::{
     decode_assignment, decode_frame, encode, keys, DroneClock, DroneId, DropReason, EdgeStatus,
@@ -56,18 +56,65 @@ const UNMEASURED_FPS_PER_THREAD: f32 = 2.0;
 /// Engine time a drone used counts half after this long in the fair queue: drones are judged
 /// on the last few seconds.
 const USAGE_HALF_LIFE: Duration = Duration::from_secs(1);
+/// Frames of one drone waiting at most: a drone sends one frame at a time, so a newer one
+/// means it gave up on the older (which is answered `Dropped{Cancelled}`).
+const PER_DRONE_QUEUE: usize = 1;
+/// Time kept for the answer's way back to the drone (a 4G/5G link's one-way delay and
+/// more): the search ends this long before the drone stops waiting.
+const REPLY_MARGIN: Duration = Duration::from_millis(100);
+
+/// When a frame stops being worth working on, by the edge's clock.
+#[derive(Debug, Clone, Copy)]
+struct Expiry {
+    /// Older than `stale_after` since its capture: of no use to the drone's navigation.
+    stale: Instant,
+    /// Its drone will have stopped waiting (its timeout, less [`REPLY_MARGIN`]).
+    given_up: Instant,
+}
+
+impl Expiry {
+    /// The frame's expiry, from its receipt, its age at send and its timeout (both measured
+    /// on the drone's clock alone).
+    fn of(frame: &Frame, received: Instant, stale_after: Duration) -> Self {
+        let age_at_send = Duration::from_micros(u64::from(frame.age_at_send_us));
+        let wait = Duration::from_millis(u64::from(frame.timeout_ms));
+        Self {
+            stale: received + stale_after.saturating_sub(age_at_send),
+            given_up: received + wait.saturating_sub(REPLY_MARGIN),
+        }
+    }
+
+    /// When the engine must have answered.
+    fn deadline(self) -> Instant {
+        self.stale.min(self.given_up)
+    }
+
+    /// Why the frame is not worth working on at `now`, if it is not.
+    fn passed(self, now: Instant) -> Option<DropReason> {
+        if now >= self.stale {
+            Some(DropReason::Stale)
+        } else if now >= self.given_up {
+            Some(DropReason::Cancelled)
+        } else {
+            None
+        }
+    }
+}
 
 /// A frame waiting for a worker, with the query to answer.
 struct Job {
     query: Query,
     frame: Frame,
     received: Instant,
+    expiry: Expiry,
 }
 
 /// One drone's track; frames of a drone are localized one at a time through its lock.
 struct Track {
     tracker: Mutex<Tracker>,
     last_seen: Mutex<Instant>,
+    /// The cancel flag of the drone's frame in the engine, raised when a newer one arrives.
+    running: Mutex<Option<Cancel>>,
 }
 
 /// Counters behind the status heartbeat.
@@ -181,7 +228,7 @@ impl EdgeServer {
             session,
             stale_after: config.stale_after(),
             stopping: AtomicBool::new(false),
-            queue: FairQueue::new(config.per_drone_queue, config.queue_bound, USAGE_HALF_LIFE),
+            queue: FairQueue::new(PER_DRONE_QUEUE, config.queue_bound, USAGE_HALF_LIFE),
             stats: Mutex::new(Stats::default()),
             tracks: Mutex::new(HashMap::new()),
             grants: Arc::default(),
@@ -485,13 +532,11 @@ fn admit(shared: &Shared, query: Query) {
     );
     // Already too old when it left the drone, or beyond the coordinator's grant: answered at
     // once, at no engine cost.
-    let refusal = if age(&frame, received) > shared.stale_after {
-        Some(DropReason::Stale)
-    } else if shared.grants.lock().over_grant(&drone, received).is_some() {
-        Some(DropReason::OverRate)
-    } else {
-        None
-    };
+    let expiry = Expiry::of(&frame, received, shared.stale_after);
+    let refusal = expiry.passed(received).or_else(|| {
+        (shared.grants.lock().over_grant(&drone, received).is_some())
+            .then_some(DropReason::OverRate)
+    });
     if let Some(reason) = refusal {
         let fix = convert::dropped(
             &frame,
@@ -502,29 +547,35 @@ fn admit(shared: &Shared, query: Query) {
         answer(shared, &query, &fix);
         return;
     }
+    // The newest frame wins: the drone gave up on the one it has in the engine.
+    if let Some(track) = shared.tracks.lock().get(&drone) {
+        if let Some(running) = track.running.lock().take() {
+            running.cancel();
+        }
+    }
     let job = Job {
         query,
         frame,
         received,
+        expiry,
     };
-    // An older frame made way: the drone's own (a newer position is worth more to it), or at
-    // the total bound one of the drone with the most queued.
+    // An older frame made way: the drone's own (it moved on), or at the total bound one of
+    // the drone with the most queued.
     let Admitted::Displaced(refused) = shared.queue.push(&drone, job) else {
         return;
+    };
+    let reason = if refused.frame.drone_id == drone {
+        DropReason::Cancelled
+    } else {
+        DropReason::QueueFull
     };
     let fix = convert::dropped(
         &refused.frame,
         &shared.worker_id,
-        DropReason::QueueFull,
+        reason,
         convert::latency(refused.received.elapsed(), None, refused.received.elapsed()),
     );
     answer(shared, &refused.query, &fix);
-}
-
-/// The frame's age by the edge's clock: since it was received, plus its age when the drone
-/// sent it (measured on the drone's clock alone).
-fn age(frame: &Frame, received: Instant) -> Duration {
-    received.elapsed() + Duration::from_micros(u64::from(frame.age_at_send_us))
 }
 
 fn shutting_down(shared: &Shared, frame: &Frame, received: Instant) -> Fix {
@@ -556,7 +607,7 @@ fn work(shared: &Shared, index: usize) {
         let start = Instant::now();
         *shared.busy_since[index].lock() = Some(start);
         let drone = job.frame.drone_id.clone();
-        let fix = process(shared, job.frame, job.received);
+        let fix = process(shared, job.frame, job.received, job.expiry);
         *shared.busy_since[index].lock() = None;
         shared.queue.finished(&drone, start.elapsed());
         answer(shared, &job.query, &fix);
@@ -597,17 +648,17 @@ fn watch(shared: &Shared, key: &str, limit: Duration, stop: &Receiver<()>) {
     }
 }
 
-fn process(shared: &Shared, frame: Frame, received: Instant) -> Fix {
+fn process(shared: &Shared, frame: Frame, received: Instant, expiry: Expiry) -> Fix {
     let queued = received.elapsed();
     if shared.stopping.load(Ordering::SeqCst) {
         return shutting_down(shared, &frame, received);
     }
-    let age = age(&frame, received);
-    if age > shared.stale_after {
+    // Stale, or its drone gave up while it waited: not run.
+    if let Some(reason) = expiry.passed(Instant::now()) {
         return convert::dropped(
             &frame,
             &shared.worker_id,
-            DropReason::Stale,
+            reason,
             convert::latency(queued, None, received.elapsed()),
         );
     }
@@ -615,8 +666,13 @@ fn process(shared: &Shared, frame: Frame, received: Instant) -> Fix {
     // The drone's own time base: consistent per drone, which is all velocity needs.
     let t = frame.capture_time_us as f64 / 1e6;
     let track = track_of(shared, &drone_id);
-    // The frame is worth answering until it would be stale: the search ends there.
-    let request = convert::photo_request(frame, Instant::now() + (shared.stale_after - age));
+    // The search ends when the answer stops being of use, or at the drone's newer frame.
+    let cancel = Cancel::default();
+    let request = PhotoRequest {
+        cancel: cancel.clone(),
+        ..convert::photo_request(frame, expiry.deadline())
+    };
+    *track.running.lock() = Some(cancel.clone());
     let localized = catch_unwind(AssertUnwindSafe(|| {
         let mut tracker = track.tracker.lock();
         let outcome = tracker.localize(&shared.localizer, &request, t);
@@ -624,6 +680,13 @@ fn process(shared: &Shared, frame: Frame, received: Instant) -> Fix {
         let status = convert::sanitized(convert::fix_status(&outcome, velocity));
         (outcome, status)
     }));
+    {
+        // A newer frame of the drone may have taken the slot already.
+        let mut running = track.running.lock();
+        if running.as_ref() == Some(&cancel) {
+            *running = None;
+        }
+    }
     let (outcome, status) = match localized {
         Ok((outcome, status)) => (Some(outcome), status),
         Err(_) => {
@@ -664,6 +727,7 @@ fn track_of(shared: &Shared, drone: &DroneId) -> Arc<Track> {
             Arc::new(Track {
                 tracker: Mutex::new(Tracker::new(TrackerParams::default())),
                 last_seen: Mutex::new(now),
+                running: Mutex::new(None),
             })
         })
         .clone();

@@ -109,6 +109,9 @@ pub enum DropReason {
     Timeout,
     /// The drone sends faster than the rate the coordinator granted it.
     OverRate,
+    /// The drone had moved on before it was answered: its own timeout passed, or a newer
+    /// frame of it arrived (a drone sends one frame at a time).
+    Cancelled,
 }
 
 /// Server-side time spent on one frame, in microseconds.
@@ -154,6 +157,7 @@ impl DropReason {
             Self::EdgeUnavailable => "edge_unavailable",
             Self::Timeout => "timeout",
             Self::OverRate => "over_rate",
+            Self::Cancelled => "cancelled",
         }
     }
 }

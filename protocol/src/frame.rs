@@ -21,6 +21,8 @@ pub const MAX_PRIOR_RADIUS_M: f64 = 1_000_000.0;
 /// Largest accepted age of a frame when it is sent, in microseconds (an hour); a sender with
 /// an older frame says this much (it is stale long before).
 pub const MAX_AGE_AT_SEND_US: u32 = 3_600_000_000;
+/// Longest answer timeout a frame may state, in milliseconds (a minute).
+pub const MAX_TIMEOUT_MS: u32 = 60_000;
 
 /// How the altitude above ground was obtained; decides how much the server trusts it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -132,6 +134,10 @@ pub struct Frame {
     /// [`MAX_AGE_AT_SEND_US`]: send time minus capture time, both on the drone's clock, so its
     /// offset cancels. The edge judges staleness by its own receive time plus this.
     pub age_at_send_us: u32,
+    /// How long the drone waits for this frame's answer after sending it, in milliseconds,
+    /// 1..=[`MAX_TIMEOUT_MS`]: its query timeout. The edge stops working on the frame when
+    /// the drone will have given up on it.
+    pub timeout_ms: u32,
     /// Image width in pixels; must match the JPEG header.
     pub width: u32,
     /// Image height in pixels; must match the JPEG header.
@@ -169,6 +175,13 @@ impl Frame {
                 expected: "at most an hour",
             });
         }
+        if self.timeout_ms == 0 || self.timeout_ms > MAX_TIMEOUT_MS {
+            return Err(ProtocolError::OutOfRange {
+                field: "timeout_ms",
+                value: f64::from(self.timeout_ms),
+                expected: "1 ms to a minute",
+            });
+        }
         check_image_size(self.width, self.height)?;
         let info = jpeg::parse_header(&self.jpeg)?;
         check_image_size(info.width, info.height)?;
@@ -198,6 +211,7 @@ impl fmt::Debug for Frame {
             .field("seq", &self.seq)
             .field("capture_time_us", &self.capture_time_us)
             .field("age_at_send_us", &self.age_at_send_us)
+            .field("timeout_ms", &self.timeout_ms)
             .field("width", &self.width)
             .field("height", &self.height)
             .field("hfov", &self.hfov)
@@ -242,6 +256,7 @@ pub(crate) mod tests {
             seq: 42,
             capture_time_us: 1_700_000_000_000_000,
             age_at_send_us: 35_000,
+            timeout_ms: 2000,
             width: 640,
             height: 480,
             hfov: Some(Degrees(84.0)),

@@ -33,7 +33,7 @@ pub use fix::{
 pub use fleet::{DroneSummary, FleetReport, LastFix, MAX_LISTED_WORKERS};
 pub use frame::{
     Altitude, AltitudeSource, Attitude, Frame, MAX_AGE_AT_SEND_US, MAX_ALTITUDE_AGL_M,
-    MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE, MAX_PRIOR_RADIUS_M,
+    MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE, MAX_PRIOR_RADIUS_M, MAX_TIMEOUT_MS,
 };
 pub use ids::{DroneId, WorkerId, MAX_ID_LEN};
 pub use status::{

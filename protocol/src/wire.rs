@@ -25,7 +25,8 @@ use crate::{Assignment, EdgeStatus, Fix, FleetReport, Frame, ProtocolError};
 /// v4: `Attitude::yaw` optional (no sigma sentinel); positions decode range-checked.
 /// v5: `NoFixCode::Deadline`.
 /// v6: `Fix::worker_id`.
-pub const PROTOCOL_VERSION: u16 = 6;
+/// v7: `Frame::timeout_ms`, `DropReason::Cancelled`.
+pub const PROTOCOL_VERSION: u16 = 7;
 /// First two bytes of every message.
 pub const MAGIC: [u8; 2] = *b"WF";
 /// Length of the envelope before the postcard body.
@@ -277,7 +278,11 @@ mod tests {
             reason: "prior outside loaded tiles".into(),
         };
         assert_eq!(decode_fix(&encode(&fix).unwrap()).unwrap(), fix);
-        for reason in [DropReason::Stale, DropReason::OverRate] {
+        for reason in [
+            DropReason::Stale,
+            DropReason::OverRate,
+            DropReason::Cancelled,
+        ] {
             fix.status = FixStatus::Dropped { reason };
             assert_eq!(decode_fix(&encode(&fix).unwrap()).unwrap(), fix);
         }
@@ -292,7 +297,7 @@ mod tests {
     #[test]
     fn envelope_layout() {
         let bytes = encode(&sample_status()).unwrap();
-        assert_eq!(&bytes[..HEADER_LEN], &[b'W', b'F', 0, 6, 3]);
+        assert_eq!(&bytes[..HEADER_LEN], &[b'W', b'F', 0, 7, 3]);
         let frame = sample_frame();
         let bytes = encode(&frame).unwrap();
         assert_eq!(bytes[4], MessageKind::Frame as u8);
@@ -358,7 +363,7 @@ mod tests {
         );
         assert_eq!(
             err.to_string(),
-            "protocol version mismatch: got v1, this side speaks v6"
+            "protocol version mismatch: got v1, this side speaks v7"
         );
     }
 
@@ -513,6 +518,7 @@ mod proptests {
             seq in any::<u64>(),
             capture_time_us in any::<u64>(),
             age_at_send_us in 0..=crate::MAX_AGE_AT_SEND_US,
+            timeout_ms in 1..=crate::MAX_TIMEOUT_MS,
             (width, height) in (1u16..=6000, 1u16..=6000)
                 .prop_filter("within pixel limit", |(w, h)| u64::from(*w) * u64::from(*h) <= 40_000_000),
             sof in prop::sample::select(vec![0xC0u8, 0xC1, 0xC2]),
@@ -536,6 +542,7 @@ mod proptests {
                 seq,
                 capture_time_us,
                 age_at_send_us,
+                timeout_ms,
                 width: width.into(),
                 height: height.into(),
                 hfov: hfov.map(Degrees),

@@ -258,6 +258,7 @@ pub fn nadir_frame(drone: &str, seq: u64, (width, height): (u32, u32), jpeg: Vec
         seq,
         capture_time_us: 0,
         age_at_send_us: 0,
+        timeout_ms: 2000,
         width,
         height,
         hfov: None,

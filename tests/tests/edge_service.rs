@@ -522,6 +522,107 @@ fn drone_clocks_far_off_are_served_and_their_offsets_reported() {
     server.shutdown();
 }
 
+/// Sends `frame` and returns at once; the answer is read from what it returns.
+fn send(
+    session: &Session,
+    frame: &Frame,
+) -> zenoh::handlers::FifoChannelHandler<zenoh::query::Reply> {
+    session
+        .get(keys::frame(&frame.drone_id))
+        .payload(encode(frame).expect("encode"))
+        .consolidation(ConsolidationMode::None)
+        .timeout(Duration::from_secs(60))
+        .wait()
+        .expect("get")
+}
+
+#[test]
+fn frames_their_drone_gave_up_on_are_cancelled_not_finished() {
+    let _serial = serial();
+    let fx = fixture();
+    let endpoint = free_loopback_endpoint().expect("port");
+    let server = start_edge(&endpoint, "edge-c");
+    let session = raw_session(&endpoint);
+    let drone = DroneId::new("mover").expect("id");
+    let at = fx
+        .sims
+        .iter()
+        .position(|s| s.localizable)
+        .expect("a localizable frame");
+    let frame = |seq| Frame {
+        seq,
+        ..skewed_frame(&fx.captures[at], &drone, 0, Duration::ZERO)
+    };
+    // Its drone waits 1 ms: given up before any engine thread could take it, so not run.
+    let hasty = Frame {
+        timeout_ms: 1,
+        ..frame(0)
+    };
+    let fix = ask(&session, &hasty, Duration::from_secs(10));
+    assert_eq!(
+        fix.status,
+        FixStatus::Dropped {
+            reason: DropReason::Cancelled
+        }
+    );
+    assert_eq!(
+        fix.latency.decode_us + fix.latency.extract_us,
+        0,
+        "not run: {fix:?}"
+    );
+    // Without a heading a new drone's frame is searched at every heading: long. The drone's
+    // newer frame while it runs means the drone moved on: the older one ends there.
+    let mut slow = frame(1);
+    slow.attitude.yaw = None;
+    let started = Instant::now();
+    let slow_replies = send(&session, &slow);
+    // Well inside the whole search (0.7 s on this project's 2-core VM).
+    std::thread::sleep(Duration::from_millis(100));
+    let newer = ask(&session, &frame(2), Duration::from_secs(60));
+    let slow_fix = decode_fix(
+        &slow_replies
+            .recv()
+            .expect("an answer")
+            .result()
+            .expect("a fix, not a refusal")
+            .payload()
+            .to_bytes(),
+    )
+    .expect("fix");
+    let slow_took = started.elapsed();
+    assert_eq!(
+        (slow_fix.seq, slow_fix.status),
+        (
+            1,
+            FixStatus::Dropped {
+                reason: DropReason::Cancelled
+            }
+        ),
+        "after {slow_took:?}"
+    );
+    assert!(
+        matches!(newer.status, FixStatus::Fix(_)),
+        "the newer frame is served: {newer:?}"
+    );
+    // Uncancelled, the same search runs on to its end.
+    let alone = ask(
+        &session,
+        &Frame {
+            drone_id: DroneId::new("patient").expect("id"),
+            ..slow.clone()
+        },
+        Duration::from_secs(60),
+    );
+    let alone_took = Duration::from_micros(alone.latency.total_us);
+    let cancelled_took = Duration::from_micros(slow_fix.latency.total_us);
+    assert!(
+        cancelled_took < alone_took,
+        "cancelled after {cancelled_took:?}, a whole search takes {alone_took:?}"
+    );
+    drop(session);
+    server.shutdown();
+}
+
 #[test]
 fn an_engine_job_over_the_watchdog_withdraws_the_token_until_it_ends() {
     let _serial = serial();

@@ -9,7 +9,7 @@ use image::{GrayImage, Luma, RgbImage};
 use wildfix_dataset::{read_photo_metadata, PhotoMeta};
 use wildfix_engine::batch::{self, BatchOptions, Localized};
 use wildfix_engine::engine::{self, EngineConfig, MethodKind};
-use wildfix_engine::localizer::{Localizer, PhotoRequest};
+use wildfix_engine::localizer::{Cancel, Localizer, PhotoRequest};
 use wildfix_engine::map::{Map, MapSpec};
 use wildfix_engine::tracking::{Tracker, TrackerParams};
 use wildfix_engine::{EngineError, NoFixReason};
@@ -191,6 +191,29 @@ fn the_deadline_ends_the_search_with_its_reason() {
 }
 
 #[test]
+fn a_cancelled_request_is_not_run_and_says_so() {
+    let dir = repo().join("data/sample/real");
+    let metas = read_photo_metadata(&dir.join("photo_metadata.csv")).unwrap();
+    let bytes = std::fs::read(dir.join(&metas[0].filename)).unwrap();
+    let cancel = Cancel::default();
+    let request = PhotoRequest {
+        cancel: cancel.clone(),
+        ..PhotoRequest::from_meta(&metas[0], bytes)
+    };
+    // The same flag raised through a clone, before the search starts: not even decoded.
+    cancel.cancel();
+    let out = localizer().localize(&request);
+    assert_eq!(out.result, Err(NoFixReason::Cancelled { attempts: 0 }));
+    assert_eq!(out.times.decode, std::time::Duration::ZERO);
+    // A fresh flag is not raised: the photo is fixed as usual.
+    let out = localizer().localize(&PhotoRequest {
+        cancel: Cancel::default(),
+        ..request
+    });
+    assert!(out.result.is_ok(), "{:?}", out.result);
+}
+
+#[test]
 fn ground_truth_never_influences_the_estimate() {
     let with = real_rows(false);
     let without = real_rows(true);
@@ -258,7 +281,7 @@ fn bad_photos_end_as_reasoned_no_fixes() {
         roll_deg: Some(0.0),
         hfov_deg: None,
         prior: None,
-        deadline: None,
+        ..PhotoRequest::default()
     };
     let l = localizer();
     // Corrupt JPEG: a valid header cut short.

@@ -6,6 +6,7 @@
 //! gives a weak answer, nearby headings are tried: the thesis' compass was off by ~15 deg.
 
 use std::borrow::Cow;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -49,6 +50,45 @@ pub struct PhotoRequest {
     /// When an answer stops being useful (the frame's budget): the search ends there and
     /// answers with what it found, or [`NoFixReason::Deadline`]. `None`: no limit.
     pub deadline: Option<Instant>,
+    /// Raised by the caller when the answer is no longer wanted at all (its drone moved on
+    /// to a newer frame): the search ends at its next check with [`NoFixReason::Cancelled`].
+    pub cancel: Cancel,
+}
+
+/// A flag that ends a photo's search early, checked where the deadline is; clones share it.
+#[derive(Debug, Clone, Default)]
+pub struct Cancel(Arc<AtomicBool>);
+
+impl Cancel {
+    /// Asks the search holding this flag (or a clone) to stop.
+    pub fn cancel(&self) {
+        self.0.store(true, Ordering::Relaxed);
+    }
+
+    /// Whether [`Cancel::cancel`] was called.
+    pub fn is_cancelled(&self) -> bool {
+        self.0.load(Ordering::Relaxed)
+    }
+}
+
+/// Two requests are equal only when they share one flag.
+impl PartialEq for Cancel {
+    fn eq(&self, other: &Self) -> bool {
+        Arc::ptr_eq(&self.0, &other.0)
+    }
+}
+
+impl PhotoRequest {
+    /// Why the search must end now, if it must: cancelled, or past its deadline.
+    fn ended(&self, attempts: usize) -> Option<NoFixReason> {
+        if self.cancel.is_cancelled() {
+            Some(NoFixReason::Cancelled { attempts })
+        } else if self.deadline.is_some_and(|d| Instant::now() >= d) {
+            Some(NoFixReason::Deadline { attempts })
+        } else {
+            None
+        }
+    }
 }
 
 impl PhotoRequest {
@@ -63,6 +103,7 @@ impl PhotoRequest {
             hfov_deg: meta.hfov_deg,
             prior: meta.prior,
             deadline: None,
+            cancel: Cancel::default(),
         }
     }
 }
@@ -371,7 +412,11 @@ impl Localizer {
     pub fn localize(&self, request: &PhotoRequest) -> Outcome {
         let start = Instant::now();
         let mut trace = Trace::default();
-        let result = self.on_terrain(request, &mut trace);
+        // Not even decoded when it ended before it started.
+        let result = match request.ended(0) {
+            Some(ended) => Err(ended),
+            None => self.on_terrain(request, &mut trace),
+        };
         trace.times.total = start.elapsed();
         Outcome {
             result,
@@ -505,21 +550,16 @@ impl Localizer {
                 .iter()
                 .flat_map(|&f| headings[..nearest].iter().map(move |&h| (h, f))),
         );
-        let Search { attempts, cut } =
-            self.search(&photo, candidates, scope, req.deadline, trace)?;
+        let Search { attempts, cut } = self.search(&photo, candidates, scope, req, trace)?;
         let best = (0..attempts.len()).max_by_key(|&i| attempts[i].inliers());
         let found = best.map_or(0, |i| attempts[i].inliers());
         if let Some(i) = best.filter(|&i| !attempts[i].corr.shortlist.is_empty()) {
             trace.shortlist = self.areas(photo.level, &attempts[i].corr.shortlist);
         }
         // No attempt at all (a deadline already past) is never a fix, whatever the bar.
-        let best_i = match best {
-            Some(i) if found >= self.params.min_inliers => i,
-            _ if cut => {
-                return Err(NoFixReason::Deadline {
-                    attempts: attempts.len(),
-                })
-            }
+        let best_i = match (best, cut) {
+            (Some(i), _) if found >= self.params.min_inliers => i,
+            (_, Some(ended)) => return Err(ended),
             _ => {
                 return Err(NoFixReason::TooFewInliers {
                     found,
@@ -546,7 +586,7 @@ impl Localizer {
         // Refine: re-normalise with the heading and scale the match revealed and match only
         // around the place found, so descriptors compare at their best. Not needed when the
         // match confirmed what was assumed; past the deadline the match is judged as it is.
-        let refined = if past(req.deadline) {
+        let refined = if req.ended(0).is_some() {
             None
         } else {
             self.refine(
@@ -666,7 +706,7 @@ impl Localizer {
     }
 
     /// One attempt per `(heading, scale factor)` candidate, in order, until one is strong or
-    /// the photo's deadline has passed (then the search is cut, and says so), its work
+    /// the request ended (deadline or cancel: then the search is cut, and says why), its work
     /// budget is spent, or the scale retries are due for a photo no heading matched at all.
     /// Candidates whose normalised photo would exceed the size matched are skipped.
     fn search(
@@ -674,7 +714,7 @@ impl Localizer {
         photo: &Photo,
         candidates: impl Iterator<Item = (Heading, f64)>,
         scope: Scope,
-        deadline: Option<Instant>,
+        req: &PhotoRequest,
         trace: &mut Trace,
     ) -> Result<Search, NoFixReason> {
         let mut attempts: Vec<Attempt> = Vec::new();
@@ -685,10 +725,10 @@ impl Localizer {
             if work >= self.params.max_search_pixels || hopeless {
                 break;
             }
-            if past(deadline) {
+            if let Some(ended) = req.ended(attempts.len()) {
                 return Ok(Search {
                     attempts,
-                    cut: true,
+                    cut: Some(ended),
                 });
             }
             let Some(attempt) =
@@ -715,7 +755,7 @@ impl Localizer {
         }
         Ok(Search {
             attempts,
-            cut: false,
+            cut: None,
         })
     }
 
@@ -1092,15 +1132,10 @@ struct Trace {
     shortlist: Vec<Area>,
 }
 
-/// The attempts a search made, and whether the deadline cut it short.
+/// The attempts a search made, and why it was cut short, if it was.
 struct Search {
     attempts: Vec<Attempt>,
-    cut: bool,
-}
-
-/// Whether `deadline` has passed.
-fn past(deadline: Option<Instant>) -> bool {
-    deadline.is_some_and(|d| Instant::now() >= d)
+    cut: Option<NoFixReason>,
 }
 
 /// The full photo-pixel -> mosaic-pixel homography of an attempt (identity when it has no model).

@@ -137,10 +137,14 @@ impl OnnxModel {
             reason: e.to_string(),
         };
         // Every photo has its own input shape (its footprint, rotated by its heading), and
-        // ORT's memory patterns are planned per shape: of no use here, so off.
+        // ORT's memory patterns are planned per shape: of no use here, so off. Spinning is
+        // off too: idle pool threads that spin take the cores from the other engine threads
+        // and the other workers on the machine (load run p95 0.8-1.3 s -> 0.5-0.65 s, one
+        // photo's extraction a few ms slower; docs/BENCHMARKS.md).
         let session = Session::builder(env)
             .and_then(|b| Ok(b.with_intra_threads(threads)?))
             .and_then(|b| Ok(b.with_memory_pattern(false)?))
+            .and_then(|b| Ok(b.with_intra_op_spinning(false)?))
             .and_then(|mut b| b.commit_from_memory(&bytes))
             .map_err(model_err)?;
         Ok(Self {

@@ -51,6 +51,11 @@ pub enum NoFixReason {
         /// Heading/scale attempts made before it.
         attempts: usize,
     },
+    /// The caller cancelled the search: the answer was no longer wanted.
+    Cancelled {
+        /// Heading/scale attempts made before it.
+        attempts: usize,
+    },
 }
 
 impl fmt::Display for NoFixReason {
@@ -72,6 +77,9 @@ impl fmt::Display for NoFixReason {
             Self::Internal(why) => write!(f, "internal error: {why}"),
             Self::Deadline { attempts } => {
                 write!(f, "deadline reached after {attempts} search attempts")
+            }
+            Self::Cancelled { attempts } => {
+                write!(f, "cancelled after {attempts} search attempts")
             }
         }
     }

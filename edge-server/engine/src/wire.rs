@@ -4,11 +4,11 @@
 
 use std::time::Instant;
 
-use crate::localizer::PhotoRequest;
+use crate::localizer::{Cancel, PhotoRequest};
 use crate::{NoFixReason, Outcome};
 use wildfix_geo::EastNorth;
 use wildfix_protocol::{
-    Degrees, FixStatus, Frame, NoFixCode, Position, Velocity, MAX_REASON_BYTES,
+    Degrees, DropReason, FixStatus, Frame, NoFixCode, Position, Velocity, MAX_REASON_BYTES,
 };
 
 /// The engine request for a decoded (hence validated) frame, to be answered by `deadline`.
@@ -22,6 +22,7 @@ pub fn photo_request(frame: Frame, deadline: Instant) -> PhotoRequest {
         hfov_deg: frame.hfov.map(|d| d.0),
         prior: frame.prior,
         deadline: Some(deadline),
+        cancel: Cancel::default(),
         bytes: frame.jpeg,
     }
 }
@@ -38,7 +39,8 @@ pub fn no_fix_code(reason: &NoFixReason) -> NoFixCode {
         }
         NoFixReason::DegenerateGeometry(_) => NoFixCode::Implausible,
         NoFixReason::Internal(_) => NoFixCode::Internal,
-        NoFixReason::Deadline { .. } => NoFixCode::Deadline,
+        // A cancelled search has its own status (`fix_status`); by code it ran out of time.
+        NoFixReason::Deadline { .. } | NoFixReason::Cancelled { .. } => NoFixCode::Deadline,
     }
 }
 
@@ -65,6 +67,9 @@ pub fn fix_status(outcome: &Outcome, velocity: Option<EastNorth>) -> FixStatus {
             inliers: u32::try_from(fix.inliers).unwrap_or(u32::MAX),
             confidence: fix.confidence.clamp(0.0, 1.0) as f32,
         }),
+        Err(NoFixReason::Cancelled { .. }) => FixStatus::Dropped {
+            reason: DropReason::Cancelled,
+        },
         Err(reason) => FixStatus::NoFix {
             code: no_fix_code(reason),
             reason: reason_text(&reason.to_string()),
