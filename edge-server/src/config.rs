@@ -32,6 +32,10 @@ pub struct ServiceConfig {
     /// frame of the drone with the most queued (answered queue-full). One frame of a drone
     /// waits at most: a newer one cancels its older ones, queued or running.
     pub queue_bound: usize,
+    /// No longer used: one frame of a drone waits at most (its newer frame cancels the
+    /// older). Accepted, with a warning, so that files written for older releases still load.
+    #[serde(skip_serializing)]
+    pub per_drone_queue: Option<usize>,
     /// Frames per second this worker announces it can serve; `None`: measured (engine
     /// threads over the mean engine time).
     pub capacity_fps: Option<f32>,
@@ -55,6 +59,7 @@ impl Default for ServiceConfig {
             workers: 0,
             stale_after_ms: 1500,
             queue_bound: 16,
+            per_drone_queue: None,
             capacity_fps: None,
             status_period_ms: 1000,
             watchdog_ms: 10_000,
@@ -70,6 +75,12 @@ impl ServiceConfig {
     pub fn load(path: &Path) -> Result<Self, ServiceError> {
         let config: Self = read_json5(path)?;
         config.validate()?;
+        if config.per_drone_queue.is_some() {
+            tracing::warn!(
+                "{}: per_drone_queue is no longer used (a drone's newer frame cancels its older one)",
+                path.display()
+            );
+        }
         Ok(config)
     }
 
@@ -152,6 +163,9 @@ mod tests {
         assert_eq!(c.zenoh.connect, ["tcp/10.0.0.1:7447"]);
         assert!(json5::from_str::<ServiceConfig>("{ queue: 4 }").is_err());
         assert!(json5::from_str::<ServiceConfig>("{ worker_id: 'bad id' }").is_err());
+        // A file of an older release still loads.
+        let old: ServiceConfig = json5::from_str("{ per_drone_queue: 2 }").unwrap();
+        assert_eq!(old.per_drone_queue, Some(2));
         assert!(ServiceConfig {
             queue_bound: 0,
             ..c.clone()

@@ -59,16 +59,17 @@ const USAGE_HALF_LIFE: Duration = Duration::from_secs(1);
 /// Frames of one drone waiting at most: a drone sends one frame at a time, so a newer one
 /// means it gave up on the older (which is answered `Dropped{Cancelled}`).
 const PER_DRONE_QUEUE: usize = 1;
-/// Time kept for the answer's way back to the drone (a 4G/5G link's one-way delay and
-/// more): the search ends this long before the drone stops waiting.
-const REPLY_MARGIN: Duration = Duration::from_millis(100);
+/// The search ends this long before the drone stops waiting: the drone's timeout started
+/// when it sent the frame, so its way here and the answer's way back (a 4G/5G round trip
+/// and more) come off it.
+const REPLY_MARGIN: Duration = Duration::from_millis(200);
 
 /// When a frame stops being worth working on, by the edge's clock.
 #[derive(Debug, Clone, Copy)]
 struct Expiry {
     /// Older than `stale_after` since its capture: of no use to the drone's navigation.
     stale: Instant,
-    /// Its drone will have stopped waiting (its timeout, less [`REPLY_MARGIN`]).
+    /// Its drone will have stopped waiting (its timeout from receipt, less [`REPLY_MARGIN`]).
     given_up: Instant,
 }
 
@@ -107,14 +108,14 @@ struct Job {
     frame: Frame,
     received: Instant,
     expiry: Expiry,
+    /// Raised when a newer frame of the drone arrives, queued or running.
+    cancel: Cancel,
 }
 
 /// One drone's track; frames of a drone are localized one at a time through its lock.
 struct Track {
     tracker: Mutex<Tracker>,
     last_seen: Mutex<Instant>,
-    /// The cancel flag of the drone's frame in the engine, raised when a newer one arrives.
-    running: Mutex<Option<Cancel>>,
 }
 
 /// Counters behind the status heartbeat.
@@ -159,6 +160,10 @@ struct Shared {
     queue: FairQueue<Job>,
     stats: Mutex<Stats>,
     tracks: Mutex<HashMap<DroneId, Arc<Track>>>,
+    /// The cancel flag of each drone's newest frame while it is queued or running (so at
+    /// most `queue_bound` + engine threads of them): the dispatcher raises it when the
+    /// drone's next frame is admitted, whatever the engine threads are doing.
+    newest: Mutex<HashMap<DroneId, Cancel>>,
     /// Shared with the assignment subscriber's callback.
     grants: Arc<Mutex<Grants>>,
     clocks: Mutex<ClockOffsets>,
@@ -231,6 +236,7 @@ impl EdgeServer {
             queue: FairQueue::new(PER_DRONE_QUEUE, config.queue_bound, USAGE_HALF_LIFE),
             stats: Mutex::new(Stats::default()),
             tracks: Mutex::new(HashMap::new()),
+            newest: Mutex::default(),
             grants: Arc::default(),
             clocks: Mutex::new(ClockOffsets::default()),
             busy_since: (0..config.worker_threads())
@@ -547,23 +553,24 @@ fn admit(shared: &Shared, query: Query) {
         answer(shared, &query, &fix);
         return;
     }
-    // The newest frame wins: the drone gave up on the one it has in the engine.
-    if let Some(track) = shared.tracks.lock().get(&drone) {
-        if let Some(running) = track.running.lock().take() {
-            running.cancel();
-        }
+    // The newest frame wins: the drone gave up on its older one, queued or in the engine.
+    let cancel = Cancel::default();
+    if let Some(older) = shared.newest.lock().insert(drone.clone(), cancel.clone()) {
+        older.cancel();
     }
     let job = Job {
         query,
         frame,
         received,
         expiry,
+        cancel,
     };
     // An older frame made way: the drone's own (it moved on), or at the total bound one of
     // the drone with the most queued.
     let Admitted::Displaced(refused) = shared.queue.push(&drone, job) else {
         return;
     };
+    forget_newest(shared, &refused.frame.drone_id, &refused.cancel);
     let reason = if refused.frame.drone_id == drone {
         DropReason::Cancelled
     } else {
@@ -606,11 +613,19 @@ fn work(shared: &Shared, index: usize) {
     while let Some(job) = shared.queue.pop() {
         let start = Instant::now();
         *shared.busy_since[index].lock() = Some(start);
-        let drone = job.frame.drone_id.clone();
-        let fix = process(shared, job.frame, job.received, job.expiry);
+        let Job {
+            query,
+            frame,
+            received,
+            expiry,
+            cancel,
+        } = job;
+        let drone = frame.drone_id.clone();
+        let fix = process(shared, frame, received, expiry, &cancel);
+        forget_newest(shared, &drone, &cancel);
         *shared.busy_since[index].lock() = None;
         shared.queue.finished(&drone, start.elapsed());
-        answer(shared, &job.query, &fix);
+        answer(shared, &query, &fix);
     }
 }
 
@@ -648,13 +663,31 @@ fn watch(shared: &Shared, key: &str, limit: Duration, stop: &Receiver<()>) {
     }
 }
 
-fn process(shared: &Shared, frame: Frame, received: Instant, expiry: Expiry) -> Fix {
+/// Forgets `drone`'s newest-frame flag once its frame has ended, unless a newer frame
+/// replaced it already.
+fn forget_newest(shared: &Shared, drone: &DroneId, cancel: &Cancel) {
+    let mut newest = shared.newest.lock();
+    if newest.get(drone) == Some(cancel) {
+        newest.remove(drone);
+    }
+}
+
+fn process(
+    shared: &Shared,
+    frame: Frame,
+    received: Instant,
+    expiry: Expiry,
+    cancel: &Cancel,
+) -> Fix {
     let queued = received.elapsed();
     if shared.stopping.load(Ordering::SeqCst) {
         return shutting_down(shared, &frame, received);
     }
-    // Stale, or its drone gave up while it waited: not run.
-    if let Some(reason) = expiry.passed(Instant::now()) {
+    // Stale, or its drone gave up or moved on while it waited: not run.
+    let passed = expiry
+        .passed(Instant::now())
+        .or_else(|| cancel.is_cancelled().then_some(DropReason::Cancelled));
+    if let Some(reason) = passed {
         return convert::dropped(
             &frame,
             &shared.worker_id,
@@ -667,12 +700,10 @@ fn process(shared: &Shared, frame: Frame, received: Instant, expiry: Expiry) -> 
     let t = frame.capture_time_us as f64 / 1e6;
     let track = track_of(shared, &drone_id);
     // The search ends when the answer stops being of use, or at the drone's newer frame.
-    let cancel = Cancel::default();
     let request = PhotoRequest {
         cancel: cancel.clone(),
         ..convert::photo_request(frame, expiry.deadline())
     };
-    *track.running.lock() = Some(cancel.clone());
     let localized = catch_unwind(AssertUnwindSafe(|| {
         let mut tracker = track.tracker.lock();
         let outcome = tracker.localize(&shared.localizer, &request, t);
@@ -680,13 +711,6 @@ fn process(shared: &Shared, frame: Frame, received: Instant, expiry: Expiry) -> 
         let status = convert::sanitized(convert::fix_status(&outcome, velocity));
         (outcome, status)
     }));
-    {
-        // A newer frame of the drone may have taken the slot already.
-        let mut running = track.running.lock();
-        if running.as_ref() == Some(&cancel) {
-            *running = None;
-        }
-    }
     let (outcome, status) = match localized {
         Ok((outcome, status)) => (Some(outcome), status),
         Err(_) => {
@@ -705,7 +729,10 @@ fn process(shared: &Shared, frame: Frame, received: Instant, expiry: Expiry) -> 
         let mut stats = shared.stats.lock();
         stats.processed += 1;
         record(&mut stats.latencies_us, total);
-        record(&mut stats.engine_us, total.saturating_sub(queued));
+        // A search cut short by its drone's newer frame says nothing of what a frame costs.
+        if !cancel.is_cancelled() {
+            record(&mut stats.engine_us, total.saturating_sub(queued));
+        }
     }
     Fix {
         drone_id,
@@ -727,7 +754,6 @@ fn track_of(shared: &Shared, drone: &DroneId) -> Arc<Track> {
             Arc::new(Track {
                 tracker: Mutex::new(Tracker::new(TrackerParams::default())),
                 last_seen: Mutex::new(now),
-                running: Mutex::new(None),
             })
         })
         .clone();

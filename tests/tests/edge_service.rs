@@ -522,6 +522,30 @@ fn drone_clocks_far_off_are_served_and_their_offsets_reported() {
     server.shutdown();
 }
 
+/// `image` as a JPEG.
+fn jpeg_of(image: &image::GrayImage) -> Vec<u8> {
+    let mut jpeg = std::io::Cursor::new(Vec::new());
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 80)
+        .encode_image(image)
+        .expect("jpeg");
+    jpeg.into_inner()
+}
+
+/// A 640x480 frame of `drone` from 100 m without a heading, of texture found nowhere on the
+/// map: its search tries every heading and never stops early on a strong match.
+fn unfixable_frame(drone: &str, seq: u64) -> Frame {
+    let image = image::GrayImage::from_fn(640, 480, |x, y| {
+        // A hash per 4x4 cell: texture XFeat finds keypoints in.
+        let h = (x / 4).wrapping_mul(73_856_093) ^ (y / 4).wrapping_mul(19_349_663);
+        image::Luma([(h.wrapping_mul(2_654_435_761) >> 24) as u8])
+    });
+    let mut frame = tests::nadir_frame(drone, seq, (640, 480), jpeg_of(&image));
+    frame.attitude.yaw = None;
+    frame.timeout_ms = 60_000;
+    frame.capture_time_us = UnixMicros::now().0;
+    frame
+}
+
 /// Sends `frame` and returns at once; the answer is read from what it returns.
 fn send(
     session: &Session,
@@ -570,13 +594,11 @@ fn frames_their_drone_gave_up_on_are_cancelled_not_finished() {
         0,
         "not run: {fix:?}"
     );
-    // Without a heading a new drone's frame is searched at every heading: long. The drone's
-    // newer frame while it runs means the drone moved on: the older one ends there.
-    let mut slow = frame(1);
-    slow.attitude.yaw = None;
+    // A frame searched at every heading without a strong match: long. The drone's newer
+    // frame while it runs means the drone moved on: the older one ends there.
+    let slow = unfixable_frame("mover", 1);
     let started = Instant::now();
     let slow_replies = send(&session, &slow);
-    // Well inside the whole search (0.7 s on this project's 2-core VM).
     std::thread::sleep(Duration::from_millis(100));
     let newer = ask(&session, &frame(2), Duration::from_secs(60));
     let slow_fix = decode_fix(
@@ -607,17 +629,18 @@ fn frames_their_drone_gave_up_on_are_cancelled_not_finished() {
     // Uncancelled, the same search runs on to its end.
     let alone = ask(
         &session,
-        &Frame {
-            drone_id: DroneId::new("patient").expect("id"),
-            ..slow.clone()
-        },
+        &unfixable_frame("patient", 1),
         Duration::from_secs(60),
     );
-    let alone_took = Duration::from_micros(alone.latency.total_us);
-    let cancelled_took = Duration::from_micros(slow_fix.latency.total_us);
+    assert!(matches!(alone.status, FixStatus::NoFix { .. }), "{alone:?}");
+    // Here the whole search takes ~0.7 s and the cancelled one ends ~0.13 s after it began:
+    // it stopped at an attempt's end, having extracted features for fewer attempts.
     assert!(
-        cancelled_took < alone_took,
-        "cancelled after {cancelled_took:?}, a whole search takes {alone_took:?}"
+        slow_fix.latency.extract_us < alone.latency.extract_us
+            && slow_fix.latency.total_us < alone.latency.total_us,
+        "cancelled {:?}, a whole search {:?}",
+        slow_fix.latency,
+        alone.latency
     );
     drop(session);
     server.shutdown();
@@ -677,15 +700,11 @@ fn cheap_frame(drone: &DroneId, seq: u64) -> Frame {
     let image = image::GrayImage::from_fn(64, 48, |x, y| {
         image::Luma([((x * 31 + y * 17) % 251) as u8])
     });
-    let mut jpeg = std::io::Cursor::new(Vec::new());
-    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 80)
-        .encode_image(&image)
-        .expect("jpeg");
     Frame {
         drone_id: drone.clone(),
         seq,
         capture_time_us: UnixMicros::now().0,
-        jpeg: jpeg.into_inner(),
+        jpeg: jpeg_of(&image),
         altitude: Altitude {
             agl: Metres(5.0),
             source: AltitudeSource::Rangefinder,

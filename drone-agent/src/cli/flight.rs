@@ -56,7 +56,9 @@ pub struct FlightArgs {
     /// Byte budget of one frame's JPEG.
     #[arg(long, default_value_t = DEFAULT_MAX_BYTES)]
     max_bytes: usize,
-    /// Give up on a frame's answer after this long.
+    /// Give up on a frame's answer after this long. Sent with the frame: the edge stops
+    /// working on it then, less 200 ms for the way there and back (so below ~300 ms the
+    /// engine has no time left for it).
     #[arg(long, default_value_t = 2000)]
     timeout_ms: u64,
     /// Frames waiting to be sent at most; the oldest is dropped for a newer one.

@@ -95,7 +95,8 @@ pub struct LoadReport {
     pub no_fix: usize,
     /// Of `no_fix`, timeouts and edge-unavailable answers on the drone side.
     pub link_no_fix: usize,
-    /// Frames dropped by the edge (queue full, stale) or by the drone's own send queue.
+    /// Frames dropped by the edge (queue full, stale, cancelled) or by the drone's own send
+    /// queue.
     pub dropped: usize,
     /// Of `dropped`, those the edge dropped (they count as sent too).
     pub edge_dropped: usize,

@@ -17,17 +17,19 @@ use crate::map::MapPx;
 const WINDOW_BLOCKS: u32 = 2;
 /// Windows nearest by VLAD that the landmark votes re-rank. On the easy set against the
 /// WildNav map with 8 mirrored copies (439 windows over its four levels), the true window was
-/// within VLAD's first 40 for 16 of 18 photos.
-const RERANKED: usize = 64;
+/// within VLAD's first 40 for 16 of 18 photos; haze, cloud and season shift push it further
+/// down (hard set at 9x: 64 -> 128 shortlisted the true place for 27 of 36 photos instead of
+/// 24, fixed 24 instead of 22, for ~10 ms more per attempt; docs/BENCHMARKS.md).
+const RERANKED: usize = 128;
 /// A block's best-scored keypoints that vote: about a thirteenth of a 320-px block at 4000
-/// keypoints per MP, so the votes over [`RERANKED`] windows (at most 256 blocks, 8192
+/// keypoints per MP, so the votes over [`RERANKED`] windows (at most 512 blocks, 16384
 /// landmarks) cost about as much as the match of the shortlist itself.
 const LANDMARKS: usize = 32;
 /// Cosine similarity of a photo keypoint to a landmark that makes it a vote (the search
 /// matcher's own threshold is 0.75; a vote must be surer).
 const VOTE_SIMILARITY: f32 = 0.8;
 /// Photo keypoints whose similarities to the landmarks are computed at once (at most
-/// 256 x 8192 floats, 8 MB).
+/// 256 x 16384 floats, 16 MB).
 const VOTE_ROWS: usize = 256;
 
 /// A window's place on its level: top-left block and size, in level pixels.
