@@ -452,6 +452,11 @@ fn ask(session: &Session, frame: &Frame, patience: Duration) -> Fix {
         .timeout(patience)
         .wait()
         .expect("get");
+    first_fix(&replies)
+}
+
+/// The first reply of a frame's query, a fix.
+fn first_fix(replies: &zenoh::handlers::FifoChannelHandler<zenoh::query::Reply>) -> Fix {
     let reply = replies.recv().expect("an answer");
     decode_fix(
         &reply
@@ -601,16 +606,7 @@ fn frames_their_drone_gave_up_on_are_cancelled_not_finished() {
     let slow_replies = send(&session, &slow);
     std::thread::sleep(Duration::from_millis(100));
     let newer = ask(&session, &frame(2), Duration::from_secs(60));
-    let slow_fix = decode_fix(
-        &slow_replies
-            .recv()
-            .expect("an answer")
-            .result()
-            .expect("a fix, not a refusal")
-            .payload()
-            .to_bytes(),
-    )
-    .expect("fix");
+    let slow_fix = first_fix(&slow_replies);
     let slow_took = started.elapsed();
     assert_eq!(
         (slow_fix.seq, slow_fix.status),
