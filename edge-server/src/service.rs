@@ -25,8 +25,8 @@ use wildfix_dataset::summary::{percentile, sorted};
 use wildfix_engine::localizer::{Cancel, Localizer, PhotoRequest};
 use wildfix_engine::tracking::{Tracker, TrackerParams};
 use wildfix_protocol::{
-    decode_assignment, decode_frame, encode, keys, DroneClock, DroneId, DropReason, EdgeStatus,
-    Fix, FixStatus, Frame, GeoBox, LatencyPercentiles, NoFixCode, WorkerId, MAX_FRAME_BYTES,
+    decode_assignment, decode_frame, encode, keys, Area, DroneClock, DroneId, DropReason,
+    EdgeStatus, Fix, FixStatus, Frame, LatencyPercentiles, NoFixCode, WorkerId, MAX_FRAME_BYTES,
     MAX_LISTED_DRONES,
 };
 use zenoh::liveliness::LivelinessToken;
@@ -384,7 +384,7 @@ impl Drop for EdgeServer {
 struct StatusSource {
     shared: Arc<Shared>,
     config: ServiceConfig,
-    coverage: GeoBox,
+    coverage: Area,
     started: Instant,
     last: Mutex<(Instant, u64)>,
 }
@@ -599,9 +599,9 @@ fn shutting_down(shared: &Shared, frame: &Frame, received: Instant) -> Fix {
 }
 
 /// The part of the map this worker's engine holds.
-fn coverage(localizer: &Localizer) -> GeoBox {
+fn coverage(localizer: &Localizer) -> Area {
     let (nw, se) = localizer.index().map.bounds();
-    GeoBox {
+    Area {
         north_west: nw,
         south_east: se,
     }

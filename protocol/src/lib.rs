@@ -39,9 +39,8 @@ pub use ids::{DroneId, WorkerId, MAX_ID_LEN};
 pub use status::{
     Assignment, DroneClock, EdgeStatus, LatencyPercentiles, MAX_ASSIGNED_FPS, MAX_LISTED_DRONES,
 };
-pub use units::GeoBox;
 // The geo types every message is made of, so a protocol user needs no second import.
-pub use wildfix_geo::{Degrees, LatLon, Metres, Prior};
+pub use wildfix_geo::{Area, Degrees, LatLon, Metres, Prior};
 pub use wire::{
     decode, decode_assignment, decode_fix, decode_fleet, decode_frame, decode_status, encode,
     Message, MessageKind, MAX_FLEET_BYTES, MAX_FRAME_BYTES, MAX_SMALL_MESSAGE_BYTES,

@@ -4,7 +4,8 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{check_f32, check_len, ProtocolError};
-use crate::{DroneId, GeoBox, WorkerId};
+use crate::units::check_area;
+use crate::{Area, DroneId, WorkerId};
 
 /// Highest frame rate an [`Assignment`] may grant, in frames per second.
 pub const MAX_ASSIGNED_FPS: f32 = 120.0;
@@ -20,7 +21,7 @@ pub struct EdgeStatus {
     /// (or the configured figure). The coordinator shares this among the drones it assigns.
     pub capacity_fps: f32,
     /// The part of the map it holds; drones over it are assigned here first.
-    pub coverage: GeoBox,
+    pub coverage: Area,
     /// Frames processed per second, recent average.
     pub frames_per_s: f32,
     /// Frames waiting in the queue now.
@@ -65,7 +66,7 @@ impl EdgeStatus {
     pub fn validate(&self) -> Result<(), ProtocolError> {
         let non_negative = |v: f32| v >= 0.0;
         check_f32("capacity_fps", self.capacity_fps, non_negative, ">= 0")?;
-        self.coverage.check("coverage")?;
+        check_area(&self.coverage, "coverage")?;
         check_len("drones", &self.drones, MAX_LISTED_DRONES)?;
         check_len("clocks", &self.clocks, MAX_LISTED_DRONES)?;
         check_f32("frames_per_s", self.frames_per_s, non_negative, ">= 0")?;
@@ -109,7 +110,7 @@ pub(crate) mod tests {
         EdgeStatus {
             worker_id: WorkerId::new("edge-a1").unwrap(),
             capacity_fps: 20.0,
-            coverage: GeoBox {
+            coverage: Area {
                 north_west: wildfix_geo::LatLon::new(60.41, 22.44).unwrap(),
                 south_east: wildfix_geo::LatLon::new(60.40, 22.46).unwrap(),
             },

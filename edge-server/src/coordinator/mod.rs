@@ -397,7 +397,7 @@ pub fn render_fleet(report: &wildfix_protocol::FleetReport) -> String {
 mod tests {
     use super::*;
     use wildfix_protocol::{
-        DroneClock, DroneSummary, FleetReport, GeoBox, LatLon, LatencyPercentiles,
+        Area, DroneClock, DroneSummary, FleetReport, LatLon, LatencyPercentiles,
     };
 
     #[test]
@@ -412,7 +412,7 @@ mod tests {
             workers: vec![EdgeStatus {
                 worker_id: w.clone(),
                 capacity_fps: 4.0,
-                coverage: GeoBox {
+                coverage: Area {
                     north_west: corner,
                     south_east: corner,
                 },

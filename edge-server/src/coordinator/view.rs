@@ -386,7 +386,7 @@ fn per_capacity(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use wildfix_protocol::{Degrees, GeoBox, LatencyBreakdown, LatencyPercentiles, Position};
+    use wildfix_protocol::{Area, Degrees, LatencyBreakdown, LatencyPercentiles, Position};
 
     fn w(s: &str) -> WorkerId {
         WorkerId::new(s).unwrap()
@@ -394,13 +394,13 @@ mod tests {
     fn d(s: &str) -> DroneId {
         DroneId::new(s).unwrap()
     }
-    fn area(lat0: f64, lat1: f64) -> GeoBox {
-        GeoBox {
+    fn area(lat0: f64, lat1: f64) -> Area {
+        Area {
             north_west: LatLon::new(lat1, 22.0).unwrap(),
             south_east: LatLon::new(lat0, 23.0).unwrap(),
         }
     }
-    fn status(id: &str, capacity: f32, coverage: GeoBox, drones: &[&str]) -> EdgeStatus {
+    fn status(id: &str, capacity: f32, coverage: Area, drones: &[&str]) -> EdgeStatus {
         EdgeStatus {
             worker_id: w(id),
             capacity_fps: capacity,
@@ -430,7 +430,7 @@ mod tests {
         }
     }
     /// A view past its warm-up, with workers and online drones.
-    fn view(workers: &[(&str, f32, GeoBox)], drones: &[&str]) -> (SwarmView, Instant) {
+    fn view(workers: &[(&str, f32, Area)], drones: &[&str]) -> (SwarmView, Instant) {
         let t0 = Instant::now();
         let mut v = SwarmView::new(PolicyParams::default(), t0);
         for (id, cap, cov) in workers {
