@@ -6,6 +6,8 @@
 //! shortlist is the windows most like it, best first, taken until their blocks hold the
 //! keypoint budget: the matcher then sees those keypoints only.
 
+use std::collections::HashMap;
+
 use ndarray::{ArrayView1, ArrayView2, Axis};
 use serde::{Deserialize, Serialize};
 
@@ -28,6 +30,10 @@ const LANDMARKS: usize = 32;
 /// Cosine similarity of a photo keypoint to a landmark that makes it a vote (the search
 /// matcher's own threshold is 0.75; a vote must be surer).
 const VOTE_SIMILARITY: f32 = 0.8;
+/// Side of an offset bin, level pixels (see [`offset_bin`]): about what a heading 7.5 deg off
+/// (half the search's step) or a scale 20% off shifts a keypoint 300 px from the photo's
+/// centre. Within a window's blocks, chance votes scatter over ~640 px of offsets.
+const OFFSET_BIN_PX: f32 = 64.0;
 /// Photo keypoints whose similarities to the landmarks are computed at once (at most
 /// 256 x 16384 floats, 16 MB).
 const VOTE_ROWS: usize = 256;
@@ -186,9 +192,11 @@ impl CellIndex {
     ///
     /// Two stages: the [`RERANKED`] windows whose VLAD is nearest the photo's, then those in
     /// the order of the photo keypoints that find a close match among their blocks'
-    /// [`LANDMARKS`] best keypoints. VLAD alone, orderless, ranks look-alike textures (the
+    /// [`LANDMARKS`] best keypoints *and agree on where the photo lies* (a coarse Hough
+    /// vote, [`consistent_votes`]). VLAD alone, orderless, ranks look-alike textures (the
     /// same fields, a mirror image) close to the true place; the votes tell them apart, at
-    /// a fraction of a full match's cost.
+    /// a fraction of a full match's cost. Counting every vote a window got let a
+    /// look-alike's scattered chance votes outnumber a hard view's few true ones.
     pub fn shortlist(
         &self,
         codebook: &Codebook,
@@ -207,15 +215,18 @@ impl CellIndex {
         order.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]));
         order.truncate(RERANKED);
         let votes = self.votes(level_features, query, &order);
-        let window_votes = |w: usize| {
-            let (c, r) = self.windows[w];
-            window_blocks(c, r, self.cols, self.rows)
-                .iter()
-                .map(|b| votes.get(b).copied().unwrap_or(0))
-                .sum::<usize>()
-        };
+        let agreeing: HashMap<usize, usize> = order
+            .iter()
+            .map(|&w| {
+                let (c, r) = self.windows[w];
+                let bins = window_blocks(c, r, self.cols, self.rows)
+                    .into_iter()
+                    .flat_map(|b| votes.get(&b).into_iter().flatten().copied());
+                (w, consistent_votes(bins))
+            })
+            .collect();
         // Stable: equal votes keep the VLAD order.
-        order.sort_by_key(|&w| std::cmp::Reverse(window_votes(w)));
+        order.sort_by_key(|w| std::cmp::Reverse(agreeing[w]));
 
         let mut taken = vec![false; self.starts.len() - 1];
         let mut picked = Vec::new();
@@ -280,15 +291,15 @@ impl CellIndex {
         &self.members[self.starts[b] as usize..self.starts[b + 1] as usize]
     }
 
-    /// Per block of `windows`: how many of the photo's keypoints have their nearest landmark
-    /// (of all those windows' blocks) there, at a cosine similarity of at least
-    /// [`VOTE_SIMILARITY`].
+    /// Per block of `windows`: the photo's keypoints whose nearest landmark (of all those
+    /// windows' blocks) is there, at a cosine similarity of at least [`VOTE_SIMILARITY`], as
+    /// the offset bins of the photo placements they imply ([`offset_bin`]).
     fn votes(
         &self,
         level_features: &Features,
         query: &Features,
         windows: &[usize],
-    ) -> std::collections::HashMap<usize, usize> {
+    ) -> HashMap<usize, Vec<(i32, i32)>> {
         let mut blocks: Vec<usize> = windows
             .iter()
             .flat_map(|&w| {
@@ -301,11 +312,11 @@ impl CellIndex {
         let (mut owner, mut rows) = (Vec::new(), Vec::new());
         for &b in &blocks {
             for &i in self.block(b).iter().take(LANDMARKS) {
-                owner.push(b);
+                owner.push((b, i as usize));
                 rows.extend_from_slice(level_features.descriptor(i as usize));
             }
         }
-        let mut votes = std::collections::HashMap::new();
+        let mut votes: HashMap<usize, Vec<(i32, i32)>> = HashMap::new();
         let dim = level_features.dim;
         if owner.is_empty() || query.dim != dim {
             return votes;
@@ -317,8 +328,8 @@ impl CellIndex {
             return votes;
         };
         // A few photo rows at a time: the similarities stay a few MB whatever the photo.
-        for chunk in photo.axis_chunks_iter(Axis(0), VOTE_ROWS) {
-            for row in chunk.dot(&landmarks.t()).rows() {
+        for (k, chunk) in photo.axis_chunks_iter(Axis(0), VOTE_ROWS).enumerate() {
+            for (j, row) in chunk.dot(&landmarks.t()).rows().into_iter().enumerate() {
                 let (best, s) = row.iter().enumerate().fold((0, f32::MIN), |acc, (j, &s)| {
                     if s > acc.1 {
                         (j, s)
@@ -327,12 +338,38 @@ impl CellIndex {
                     }
                 });
                 if s >= VOTE_SIMILARITY {
-                    *votes.entry(owner[best]).or_insert(0) += 1;
+                    let (block, landmark) = owner[best];
+                    let bin = offset_bin(
+                        level_features.keypoints[landmark],
+                        query.keypoints[k * VOTE_ROWS + j],
+                    );
+                    votes.entry(block).or_default().push(bin);
                 }
             }
         }
         votes
     }
+}
+
+/// The bin, [`OFFSET_BIN_PX`] on a side, of the offset from a photo keypoint to the map
+/// keypoint it resembles. The photo is normalised to the level's scale and the heading tried,
+/// so its true pairs share one offset, give or take what a wrong heading, scale or tilt
+/// shifts; chance pairs scatter.
+fn offset_bin(map: [f32; 2], photo: [f32; 2]) -> (i32, i32) {
+    let bin = |m: f32, p: f32| ((m - p) / OFFSET_BIN_PX).floor() as i32;
+    (bin(map[0], photo[0]), bin(map[1], photo[1]))
+}
+
+/// The most votes whose offset bins fall within one 2 x 2 group of bins: the placement most
+/// of them agree on (a group, so that a bin boundary does not split a cluster).
+fn consistent_votes(bins: impl Iterator<Item = (i32, i32)>) -> usize {
+    let mut groups: HashMap<(i32, i32), usize> = HashMap::new();
+    for (x, y) in bins {
+        for group in [(x, y), (x - 1, y), (x, y - 1), (x - 1, y - 1)] {
+            *groups.entry(group).or_default() += 1;
+        }
+    }
+    groups.into_values().max().unwrap_or(0)
 }
 
 /// Row-major indices of the blocks of the window whose top-left block is (`c`, `r`).
@@ -399,6 +436,64 @@ mod tests {
         assert_eq!(seen.len(), list.features.len());
         // A level no larger than the budget is matched whole.
         assert!(cells.shortlist(&book, &f, &query, f.len()).is_none());
+    }
+
+    #[test]
+    fn a_look_alike_with_more_but_scattered_votes_ranks_below_the_true_place() {
+        // One-hot descriptors: keypoint `i` resembles only keypoints with the same `i`.
+        let one_hot = |i: usize| {
+            let mut d = vec![0.0f32; 64];
+            d[i] = 1.0;
+            d
+        };
+        let spread = |i: usize| [(i * 37 % 190) as f32 + 5.0, (i * 71 % 190) as f32 + 5.0];
+        let mut level = Features::empty(64);
+        let mut photo = Features::empty(64);
+        for i in 0..40 {
+            let at = spread(i);
+            // The true place (0..15) lies at (600, 200) + the photo's layout; the look-alike
+            // (15..40) in the top-left window, laid out otherwise.
+            let map = if i < 15 {
+                [at[0] + 600.0, at[1] + 200.0]
+            } else {
+                spread(i * 7 + 3)
+            };
+            level.keypoints.push(map);
+            level.scores.push(1.0);
+            level.descriptors.extend(one_hot(i));
+            photo.keypoints.push(at);
+            photo.scores.push(1.0);
+            photo.descriptors.extend(one_hot(i));
+        }
+        let book = Codebook::train(&level.descriptors, 64, 8, 5).unwrap();
+        let cells = CellIndex::build(&level, (800, 400), 100, 1, &book);
+        let list = cells.shortlist(&book, &level, &photo, 10).unwrap();
+        // 25 votes for the look-alike, 15 for the true place: only the 15 agree.
+        let first = list.windows[0];
+        assert_eq!((first.x0, first.y0), (600.0, 200.0), "{:?}", list.windows);
+    }
+
+    #[test]
+    fn votes_count_only_where_they_agree_on_one_placement() {
+        // 12 true pairs: the photo lies 1000 px right and 500 px down, give or take 20 px,
+        // split over a bin boundary.
+        let truth = (0..12).map(|i| {
+            let p = [(i * 37 % 300) as f32, (i * 53 % 200) as f32];
+            let jitter = (i % 3) as f32 * 10.0 - 10.0;
+            offset_bin([p[0] + 1000.0 + jitter, p[1] + 500.0 - jitter], p)
+        });
+        assert_eq!(consistent_votes(truth.clone()), 12);
+        // 40 chance pairs of a look-alike: the same photo points, landmarks anywhere in a
+        // 640-px window.
+        let chance = (0..40).map(|i| {
+            let p = [(i * 37 % 300) as f32, (i * 53 % 200) as f32];
+            offset_bin([(i * 151 % 640) as f32, (i * 97 % 640) as f32], p)
+        });
+        let scattered = consistent_votes(chance.clone());
+        assert!(scattered < 12, "{scattered} chance votes agree");
+        // Both in one window: the agreeing ones decide.
+        assert!(consistent_votes(truth.chain(chance)) >= 12);
+        assert_eq!(consistent_votes(std::iter::empty()), 0);
     }
 
     #[test]
