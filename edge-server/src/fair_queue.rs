@@ -2,7 +2,9 @@
 //! served is the one of the drone that used the least engine time recently (an exponentially
 //! decayed sum of the engine time of its frames, reported by the engine threads). A drone
 //! that floods raises its own usage and waits behind the others; a drone that sends now and
-//! then finds its usage decayed and goes first.
+//! then finds its usage decayed and goes first. Relocalizations (frames without a prior, a
+//! search of the whole map's shortlist) run on at most all engine threads but one, so a
+//! tracked drone's frame always finds a thread free of them.
 
 use std::collections::{HashMap, VecDeque};
 use std::time::{Duration, Instant};
@@ -25,6 +27,15 @@ pub enum Admitted<T> {
     Displaced(T),
 }
 
+/// What an item will cost the engine, as far as the scheduler knows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Class {
+    /// A frame with a prior (tracked drone, or its own): a short search.
+    Tracked,
+    /// A frame without one: it searches the retrieval shortlist, many times the cost.
+    Relocalization,
+}
+
 /// Engine time used recently, decaying by half every `half_life`.
 #[derive(Debug, Clone, Copy)]
 struct Usage {
@@ -41,7 +52,7 @@ impl Usage {
 
 struct Drone<T> {
     /// Queued items with their arrival number (ties in usage go to the oldest).
-    items: VecDeque<(u64, T)>,
+    items: VecDeque<(u64, Class, T)>,
     usage: Usage,
     /// Items handed to an engine thread and not reported finished yet.
     running: usize,
@@ -51,6 +62,8 @@ struct State<T> {
     drones: HashMap<DroneId, Drone<T>>,
     arrivals: u64,
     len: usize,
+    /// Relocalizations handed out and not reported finished.
+    relocalizing: usize,
     closed: bool,
 }
 
@@ -61,30 +74,41 @@ pub struct FairQueue<T> {
     per_drone_bound: usize,
     total_bound: usize,
     half_life: Duration,
+    /// Relocalizations running at once at most.
+    max_relocalizing: usize,
 }
 
 impl<T> FairQueue<T> {
     /// A queue holding at most `per_drone_bound` items of one drone and `total_bound` in all
-    /// (both at least 1), judging drones by their engine time of the last few `half_life`s.
-    pub fn new(per_drone_bound: usize, total_bound: usize, half_life: Duration) -> Self {
+    /// (both at least 1), judging drones by their engine time of the last few `half_life`s,
+    /// for `consumers` engine threads: relocalizations are handed to `consumers - 1` of them
+    /// at once at most (1 with a single thread, which then cannot keep one free).
+    pub fn new(
+        per_drone_bound: usize,
+        total_bound: usize,
+        half_life: Duration,
+        consumers: usize,
+    ) -> Self {
         Self {
             state: Mutex::new(State {
                 drones: HashMap::new(),
                 arrivals: 0,
                 len: 0,
+                relocalizing: 0,
                 closed: false,
             }),
             ready: Condvar::new(),
             per_drone_bound: per_drone_bound.max(1),
             total_bound: total_bound.max(1),
             half_life: half_life.max(Duration::from_millis(1)),
+            max_relocalizing: consumers.saturating_sub(1).max(1),
         }
     }
 
     /// Adds `item` of `drone`. At its own bound the drone's oldest item makes way; at the
     /// total bound the newcomer is not refused: the drone with the most queued (then the most
     /// recent usage) gives up its oldest.
-    pub fn push(&self, drone: &DroneId, item: T) -> Admitted<T> {
+    pub fn push(&self, drone: &DroneId, item: T, class: Class) -> Admitted<T> {
         let now = Instant::now();
         let mut state = self.state.lock();
         let half_life = self.half_life;
@@ -116,7 +140,7 @@ impl<T> FairQueue<T> {
         let displaced = victim
             .and_then(|v| state.drones.get_mut(&v))
             .and_then(|d| d.items.pop_front())
-            .map(|(_, item)| item);
+            .map(|(_, _, item)| item);
         state.arrivals += 1;
         let arrival = state.arrivals;
         state
@@ -131,7 +155,7 @@ impl<T> FairQueue<T> {
                 running: 0,
             })
             .items
-            .push_back((arrival, item));
+            .push_back((arrival, class, item));
         match displaced {
             Some(old) => Admitted::Displaced(old),
             None => {
@@ -145,7 +169,8 @@ impl<T> FairQueue<T> {
     /// The next item, waiting for one; `None` once the queue is closed and empty. It is the
     /// oldest item of the drone with the least recent usage, preferring drones with nothing
     /// running (a drone's frames are localized one at a time, so a second engine thread would
-    /// only wait for the first). Report its engine time with [`FairQueue::finished`].
+    /// only wait for the first), skipping relocalizations while as many run as may. Report
+    /// its engine time with [`FairQueue::finished`].
     pub fn pop(&self) -> Option<T> {
         let mut state = self.state.lock();
         loop {
@@ -165,28 +190,42 @@ impl<T> FairQueue<T> {
             (
                 d.running > 0,
                 d.usage.at(now, self.half_life),
-                d.items.front().map_or(u64::MAX, |(arrival, _)| *arrival),
+                d.items.front().map_or(u64::MAX, |(arrival, _, _)| *arrival),
             )
         };
+        let relocalize = state.relocalizing < self.max_relocalizing;
         let drone = state
             .drones
             .values_mut()
-            .filter(|d| !d.items.is_empty())
+            .filter(|d| {
+                d.items
+                    .front()
+                    .is_some_and(|(_, class, _)| relocalize || *class == Class::Tracked)
+            })
             .min_by(|a, b| {
                 key(a)
                     .partial_cmp(&key(b))
                     .unwrap_or(std::cmp::Ordering::Equal)
             })?;
-        let (_, item) = drone.items.pop_front()?;
+        let (_, class, item) = drone.items.pop_front()?;
         drone.running += 1;
         state.len -= 1;
+        if class == Class::Relocalization {
+            state.relocalizing += 1;
+        }
         Some(item)
     }
 
-    /// An engine thread is done with an item of `drone` it popped, after `engine_time`.
-    pub fn finished(&self, drone: &DroneId, engine_time: Duration) {
+    /// An engine thread is done with an item of `drone` and `class` it popped, after
+    /// `engine_time`.
+    pub fn finished(&self, drone: &DroneId, class: Class, engine_time: Duration) {
         let now = Instant::now();
         let mut state = self.state.lock();
+        if class == Class::Relocalization {
+            state.relocalizing = state.relocalizing.saturating_sub(1);
+            // A consumer may be waiting with only relocalizations queued.
+            self.ready.notify_one();
+        }
         if let Some(d) = state.drones.get_mut(drone) {
             d.running = d.running.saturating_sub(1);
             d.usage = Usage {
@@ -217,13 +256,15 @@ mod tests {
     }
 
     const LONG: Duration = Duration::from_secs(3600);
+    const T: Class = Class::Tracked;
+    const R: Class = Class::Relocalization;
 
     /// Pops `n` items, reporting each as taking `cost` of engine time.
     fn serve(q: &FairQueue<(&'static str, i32)>, n: usize, cost: Duration) -> Vec<&'static str> {
         (0..n)
             .map(|_| {
                 let (drone, _) = q.pop().unwrap();
-                q.finished(&id(drone), cost);
+                q.finished(&id(drone), T, cost);
                 drone
             })
             .collect()
@@ -231,9 +272,9 @@ mod tests {
 
     #[test]
     fn a_low_use_drone_is_served_before_a_heavy_one() {
-        let q = FairQueue::new(8, 64, LONG);
+        let q = FairQueue::new(8, 64, LONG, 2);
         for i in 0..4 {
-            q.push(&id("heavy"), ("heavy", i));
+            q.push(&id("heavy"), ("heavy", i), T);
         }
         // The heavy drone has used the engine for a while...
         assert_eq!(
@@ -242,9 +283,9 @@ mod tests {
         );
         // ...so a newcomer and a light drone go before its last queued frame, whatever the
         // arrival order.
-        q.push(&id("light"), ("light", 0));
-        q.push(&id("new"), ("new", 0));
-        q.push(&id("light"), ("light", 1));
+        q.push(&id("light"), ("light", 0), T);
+        q.push(&id("new"), ("new", 0), T);
+        q.push(&id("light"), ("light", 1), T);
         assert_eq!(
             serve(&q, 4, Duration::from_millis(100)),
             ["light", "new", "light", "heavy"]
@@ -254,10 +295,10 @@ mod tests {
 
     #[test]
     fn drones_with_a_frame_running_wait_for_the_others() {
-        let q = FairQueue::new(8, 64, LONG);
-        q.push(&id("a"), ("a", 0));
-        q.push(&id("a"), ("a", 1));
-        q.push(&id("b"), ("b", 0));
+        let q = FairQueue::new(8, 64, LONG, 2);
+        q.push(&id("a"), ("a", 0), T);
+        q.push(&id("a"), ("a", 1), T);
+        q.push(&id("b"), ("b", 0), T);
         // a's first frame is running: the second engine thread takes b's, not a's second.
         assert_eq!(q.pop(), Some(("a", 0)));
         assert_eq!(q.pop(), Some(("b", 0)));
@@ -266,11 +307,38 @@ mod tests {
     }
 
     #[test]
+    fn relocalizations_leave_one_thread_to_tracked_drones() {
+        // Three engine threads: two relocalizations at once at most.
+        let q = FairQueue::new(1, 64, LONG, 3);
+        for d in ["lost1", "lost2", "lost3"] {
+            q.push(&id(d), (d, 0), R);
+        }
+        assert_eq!(q.pop(), Some(("lost1", 0)));
+        assert_eq!(q.pop(), Some(("lost2", 0)));
+        // The third thread waits for a tracked frame rather than take the third search...
+        q.push(&id("tracked"), ("tracked", 0), T);
+        assert_eq!(q.pop(), Some(("tracked", 0)));
+        q.finished(&id("tracked"), T, Duration::from_millis(50));
+        // ...and gets the search once a relocalization is done.
+        let q = std::sync::Arc::new(q);
+        let third = {
+            let q = q.clone();
+            std::thread::spawn(move || q.pop())
+        };
+        q.finished(&id("lost1"), R, Duration::from_millis(500));
+        assert_eq!(third.join().unwrap(), Some(("lost3", 0)));
+        // One engine thread cannot keep one free: it takes the search.
+        let single = FairQueue::new(1, 64, LONG, 1);
+        single.push(&id("lost"), 1, R);
+        assert_eq!(single.pop(), Some(1));
+    }
+
+    #[test]
     fn a_drone_at_its_bound_displaces_its_own_oldest() {
-        let q = FairQueue::new(2, 64, LONG);
-        q.push(&id("a"), 1);
-        q.push(&id("a"), 2);
-        assert_eq!(q.push(&id("a"), 3), Admitted::Displaced(1));
+        let q = FairQueue::new(2, 64, LONG, 2);
+        q.push(&id("a"), 1, T);
+        q.push(&id("a"), 2, T);
+        assert_eq!(q.push(&id("a"), 3, T), Admitted::Displaced(1));
         assert_eq!(q.len(), 2);
         q.close();
         assert_eq!(q.pop(), Some(2));
@@ -280,20 +348,23 @@ mod tests {
 
     #[test]
     fn a_newcomer_at_the_total_bound_displaces_the_largest_consumer() {
-        let q = FairQueue::new(2, 4, LONG);
-        q.push(&id("big"), ("big", 0));
+        let q = FairQueue::new(2, 4, LONG, 2);
+        q.push(&id("big"), ("big", 0), T);
         assert_eq!(q.pop(), Some(("big", 0)));
-        q.finished(&id("big"), Duration::from_secs(2));
-        q.push(&id("big"), ("big", 1));
-        q.push(&id("big"), ("big", 2));
-        q.push(&id("small"), ("small", 0));
-        q.push(&id("small"), ("small", 1));
+        q.finished(&id("big"), T, Duration::from_secs(2));
+        q.push(&id("big"), ("big", 1), T);
+        q.push(&id("big"), ("big", 2), T);
+        q.push(&id("small"), ("small", 0), T);
+        q.push(&id("small"), ("small", 1), T);
         // Both have two queued; the one that used the engine more gives way.
-        assert_eq!(q.push(&id("c"), ("c", 0)), Admitted::Displaced(("big", 1)));
+        assert_eq!(
+            q.push(&id("c"), ("c", 0), T),
+            Admitted::Displaced(("big", 1))
+        );
         assert_eq!(q.len(), 4);
         // Now the most queued gives way, whatever its usage.
         assert_eq!(
-            q.push(&id("d"), ("d", 0)),
+            q.push(&id("d"), ("d", 0), T),
             Admitted::Displaced(("small", 0))
         );
         q.close();
@@ -304,29 +375,29 @@ mod tests {
     #[test]
     fn old_usage_decays() {
         let half_life = Duration::from_millis(40);
-        let q = FairQueue::new(8, 64, half_life);
-        q.push(&id("early"), ("early", 0));
+        let q = FairQueue::new(8, 64, half_life, 2);
+        q.push(&id("early"), ("early", 0), T);
         q.pop();
-        q.finished(&id("early"), Duration::from_millis(400));
+        q.finished(&id("early"), T, Duration::from_millis(400));
         // Ten half-lives later its 400 ms count for less than 1 ms.
         std::thread::sleep(half_life * 10);
-        q.push(&id("recent"), ("recent", 0));
+        q.push(&id("recent"), ("recent", 0), T);
         q.pop();
-        q.finished(&id("recent"), Duration::from_millis(50));
-        q.push(&id("recent"), ("recent", 1));
-        q.push(&id("early"), ("early", 1));
+        q.finished(&id("recent"), T, Duration::from_millis(50));
+        q.push(&id("recent"), ("recent", 1), T);
+        q.push(&id("early"), ("early", 1), T);
         assert_eq!(q.pop(), Some(("early", 1)));
     }
 
     #[test]
     fn pop_waits_for_a_producer() {
-        let q = std::sync::Arc::new(FairQueue::new(1, 4, LONG));
+        let q = std::sync::Arc::new(FairQueue::new(1, 4, LONG, 2));
         let consumer = {
             let q = q.clone();
             std::thread::spawn(move || q.pop())
         };
         std::thread::sleep(Duration::from_millis(20));
-        q.push(&id("a"), 7);
+        q.push(&id("a"), 7, T);
         assert_eq!(consumer.join().unwrap(), Some(7));
     }
 }

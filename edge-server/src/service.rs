@@ -38,7 +38,7 @@ use zenoh::{Session, Wait};
 use crate::admission::{ClockOffsets, Grants};
 use crate::config::ServiceConfig;
 use crate::convert;
-use crate::fair_queue::{Admitted, FairQueue};
+use crate::fair_queue::{Admitted, Class, FairQueue};
 use crate::ServiceError;
 use wildfix_geo::UnixMicros;
 
@@ -110,12 +110,17 @@ struct Job {
     expiry: Expiry,
     /// Raised when a newer frame of the drone arrives, queued or running.
     cancel: Cancel,
+    /// Whether it will search with a prior, as judged at admission.
+    class: Class,
 }
 
 /// One drone's track; frames of a drone are localized one at a time through its lock.
 struct Track {
     tracker: Mutex<Tracker>,
     last_seen: Mutex<Instant>,
+    /// The class of its last admitted frame: the guess for the next one while its tracker
+    /// is busy.
+    relocalizing: AtomicBool,
 }
 
 /// Counters behind the status heartbeat.
@@ -233,7 +238,12 @@ impl EdgeServer {
             session,
             stale_after: config.stale_after(),
             stopping: AtomicBool::new(false),
-            queue: FairQueue::new(PER_DRONE_QUEUE, config.queue_bound, USAGE_HALF_LIFE),
+            queue: FairQueue::new(
+                PER_DRONE_QUEUE,
+                config.queue_bound,
+                USAGE_HALF_LIFE,
+                config.worker_threads(),
+            ),
             stats: Mutex::new(Stats::default()),
             tracks: Mutex::new(HashMap::new()),
             newest: Mutex::default(),
@@ -558,16 +568,18 @@ fn admit(shared: &Shared, query: Query) {
     if let Some(older) = shared.newest.lock().insert(drone.clone(), cancel.clone()) {
         older.cancel();
     }
+    let class = class_of(shared, &frame);
     let job = Job {
         query,
         frame,
         received,
         expiry,
         cancel,
+        class,
     };
     // An older frame made way: the drone's own (it moved on), or at the total bound one of
     // the drone with the most queued.
-    let Admitted::Displaced(refused) = shared.queue.push(&drone, job) else {
+    let Admitted::Displaced(refused) = shared.queue.push(&drone, job, class) else {
         return;
     };
     forget_newest(shared, &refused.frame.drone_id, &refused.cancel);
@@ -583,6 +595,30 @@ fn admit(shared: &Shared, query: Query) {
         convert::latency(refused.received.elapsed(), None, refused.received.elapsed()),
     );
     answer(shared, &refused.query, &fix);
+}
+
+/// Whether `frame` will be searched with a prior (its own, or its drone's track at its
+/// time) or relocalize. A tracker busy with the drone's previous frame is not waited for:
+/// the frame is judged as that one was.
+fn class_of(shared: &Shared, frame: &Frame) -> Class {
+    let track = track_of(shared, &frame.drone_id);
+    let relocalizing = frame.prior.is_none()
+        && track.tracker.try_lock().map_or_else(
+            || track.relocalizing.load(Ordering::SeqCst),
+            |tracker| tracker.prior(track_time(frame)).is_none(),
+        );
+    track.relocalizing.store(relocalizing, Ordering::SeqCst);
+    if relocalizing {
+        Class::Relocalization
+    } else {
+        Class::Tracked
+    }
+}
+
+/// The frame's capture time on its drone's clock, in seconds: consistent per drone, which
+/// is all a track's velocity needs.
+fn track_time(frame: &Frame) -> f64 {
+    frame.capture_time_us as f64 / 1e6
 }
 
 fn shutting_down(shared: &Shared, frame: &Frame, received: Instant) -> Fix {
@@ -619,12 +655,13 @@ fn work(shared: &Shared, index: usize) {
             received,
             expiry,
             cancel,
+            class,
         } = job;
         let drone = frame.drone_id.clone();
         let fix = process(shared, frame, received, expiry, &cancel);
         forget_newest(shared, &drone, &cancel);
         *shared.busy_since[index].lock() = None;
-        shared.queue.finished(&drone, start.elapsed());
+        shared.queue.finished(&drone, class, start.elapsed());
         answer(shared, &query, &fix);
     }
 }
@@ -696,8 +733,7 @@ fn process(
         );
     }
     let (drone_id, seq) = (frame.drone_id.clone(), frame.seq);
-    // The drone's own time base: consistent per drone, which is all velocity needs.
-    let t = frame.capture_time_us as f64 / 1e6;
+    let t = track_time(&frame);
     let track = track_of(shared, &drone_id);
     // The search ends when the answer stops being of use, or at the drone's newer frame.
     let request = PhotoRequest {
@@ -754,6 +790,7 @@ fn track_of(shared: &Shared, drone: &DroneId) -> Arc<Track> {
             Arc::new(Track {
                 tracker: Mutex::new(Tracker::new(TrackerParams::default())),
                 last_seen: Mutex::new(now),
+                relocalizing: AtomicBool::new(false),
             })
         })
         .clone();
