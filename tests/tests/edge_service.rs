@@ -18,7 +18,7 @@ use wildfix_net::free_loopback_endpoint;
 use wildfix_protocol::wire::MAGIC;
 use wildfix_protocol::{
     decode_fix, decode_status, encode, keys, Altitude, AltitudeSource, Assignment, DroneId,
-    DropReason, Fix, FixStatus, Frame, MessageKind, Metres, WorkerId, MAX_FRAME_BYTES,
+    DropReason, Fix, FixStatus, Frame, MessageKind, Metres, Prior, WorkerId, MAX_FRAME_BYTES,
 };
 use wildfix_sim::SimPhoto;
 use zenoh::query::ConsolidationMode;
@@ -637,6 +637,66 @@ fn frames_their_drone_gave_up_on_are_cancelled_not_finished() {
         "cancelled {:?}, a whole search {:?}",
         slow_fix.latency,
         alone.latency
+    );
+    drop(session);
+    server.shutdown();
+}
+
+#[test]
+fn a_tracked_drone_does_not_wait_behind_other_drones_relocalizing() {
+    let _serial = serial();
+    let fx = fixture();
+    let endpoint = free_loopback_endpoint().expect("port");
+    // Two engine threads: one relocalization at a time, the other thread kept for tracks.
+    let server = start_configured(&ServiceConfig {
+        workers: 2,
+        ..edge_config(&endpoint, "edge-t")
+    });
+    let session = raw_session(&endpoint);
+    // Two new drones whose frames search the shortlist at every heading (~0.7 s each).
+    let first = send(&session, &unfixable_frame("lost-1", 1));
+    std::thread::sleep(Duration::from_millis(50));
+    let second = send(&session, &unfixable_frame("lost-2", 1));
+    std::thread::sleep(Duration::from_millis(100));
+    // A drone with a prior arrives while both wait for the engine.
+    let at = fx
+        .sims
+        .iter()
+        .position(|s| s.localizable)
+        .expect("a localizable frame");
+    let tracked = Frame {
+        prior: Some(Prior {
+            centre: fx.sims[at].position,
+            radius: Metres(50.0),
+        }),
+        ..skewed_frame(
+            &fx.captures[at],
+            &DroneId::new("tracked").expect("id"),
+            0,
+            Duration::ZERO,
+        )
+    };
+    let tracked = ask(&session, &tracked, Duration::from_secs(60));
+    let (first, second) = (first_fix(&first), first_fix(&second));
+    assert!(matches!(tracked.status, FixStatus::Fix(_)), "{tracked:?}");
+    assert!(
+        matches!(first.status, FixStatus::NoFix { .. })
+            && matches!(second.status, FixStatus::NoFix { .. }),
+        "both searches end: {first:?} {second:?}"
+    );
+    // The second search waited for the first; the tracked frame waited for neither.
+    let ran = |f: &Fix| f.latency.total_us - f.latency.queue_us;
+    assert!(
+        second.latency.queue_us > ran(&first) / 2,
+        "the second relocalization waited {} us for the first's {} us",
+        second.latency.queue_us,
+        ran(&first)
+    );
+    assert!(
+        tracked.latency.queue_us < second.latency.queue_us,
+        "tracked waited {} us, the second relocalization {} us",
+        tracked.latency.queue_us,
+        second.latency.queue_us
     );
     drop(session);
     server.shutdown();
