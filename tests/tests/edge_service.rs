@@ -40,6 +40,16 @@ struct Fixture {
     localizer: Arc<Localizer>,
 }
 
+impl Fixture {
+    /// The index of the flight's first localizable frame.
+    fn first_localizable(&self) -> usize {
+        self.sims
+            .iter()
+            .position(|s| s.localizable)
+            .expect("a localizable frame")
+    }
+}
+
 /// The engine and a 50-frame flight, built once for all tests.
 fn fixture() -> &'static Fixture {
     static FIXTURE: OnceLock<Fixture> = OnceLock::new();
@@ -475,11 +485,7 @@ fn drone_clocks_far_off_are_served_and_their_offsets_reported() {
     let endpoint = free_loopback_endpoint().expect("port");
     let server = start_edge(&endpoint, "edge-t");
     let session = raw_session(&endpoint);
-    let at = fx
-        .sims
-        .iter()
-        .position(|s| s.localizable)
-        .expect("a localizable frame");
+    let at = fx.first_localizable();
     let cases = [("behind-3s", -3_000_000i64), ("ahead-1h", 3_600_000_000)];
     for (name, offset_us) in cases {
         let drone = DroneId::new(name).expect("id");
@@ -573,11 +579,7 @@ fn frames_their_drone_gave_up_on_are_cancelled_not_finished() {
     let server = start_edge(&endpoint, "edge-c");
     let session = raw_session(&endpoint);
     let drone = DroneId::new("mover").expect("id");
-    let at = fx
-        .sims
-        .iter()
-        .position(|s| s.localizable)
-        .expect("a localizable frame");
+    let at = fx.first_localizable();
     let frame = |seq| Frame {
         seq,
         ..skewed_frame(&fx.captures[at], &drone, 0, Duration::ZERO)
@@ -659,11 +661,7 @@ fn a_tracked_drone_does_not_wait_behind_other_drones_relocalizing() {
     let second = send(&session, &unfixable_frame("lost-2", 1));
     std::thread::sleep(Duration::from_millis(100));
     // A drone with a prior arrives while both wait for the engine.
-    let at = fx
-        .sims
-        .iter()
-        .position(|s| s.localizable)
-        .expect("a localizable frame");
+    let at = fx.first_localizable();
     let tracked = Frame {
         prior: Some(Prior {
             centre: fx.sims[at].position,
