@@ -156,11 +156,13 @@ impl<T> FairQueue<T> {
             })
             .items
             .push_back((arrival, class, item));
+        // Displacing or not, a consumer may be waiting for just such an item (one held back
+        // from relocalizations while theirs are all busy).
+        self.ready.notify_one();
         match displaced {
             Some(old) => Admitted::Displaced(old),
             None => {
                 state.len += 1;
-                self.ready.notify_one();
                 Admitted::Queued
             }
         }
@@ -193,7 +195,8 @@ impl<T> FairQueue<T> {
                 d.items.front().map_or(u64::MAX, |(arrival, _, _)| *arrival),
             )
         };
-        let relocalize = state.relocalizing < self.max_relocalizing;
+        // Once closed, whatever is left is handed out: the consumers are about to stop.
+        let relocalize = state.closed || state.relocalizing < self.max_relocalizing;
         let drone = state
             .drones
             .values_mut()
@@ -240,7 +243,8 @@ impl<T> FairQueue<T> {
         self.state.lock().len
     }
 
-    /// Wakes every waiting consumer; they get what is left, then `None`.
+    /// Wakes every waiting consumer; they get what is left (relocalizations no longer held
+    /// back), then `None`.
     pub fn close(&self) {
         self.state.lock().closed = true;
         self.ready.notify_all();
@@ -325,12 +329,38 @@ mod tests {
             let q = q.clone();
             std::thread::spawn(move || q.pop())
         };
+        std::thread::sleep(Duration::from_millis(20));
         q.finished(&id("lost1"), R, Duration::from_millis(500));
         assert_eq!(third.join().unwrap(), Some(("lost3", 0)));
         // One engine thread cannot keep one free: it takes the search.
         let single = FairQueue::new(1, 64, LONG, 1);
         single.push(&id("lost"), 1, R);
         assert_eq!(single.pop(), Some(1));
+    }
+
+    #[test]
+    fn a_tracked_frame_displacing_a_held_back_search_wakes_a_waiting_consumer() {
+        // Two engine threads: one runs a relocalization, one waits with only another queued.
+        let q = std::sync::Arc::new(FairQueue::new(1, 64, LONG, 2));
+        q.push(&id("lost"), ("lost", 0), R);
+        assert_eq!(q.pop(), Some(("lost", 0)));
+        q.push(&id("found"), ("found", 0), R);
+        let (tx, rx) = std::sync::mpsc::channel();
+        {
+            let q = q.clone();
+            std::thread::spawn(move || tx.send(q.pop()));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+        // The drone found its track: its newer frame has a prior and pushes the older out.
+        assert_eq!(
+            q.push(&id("found"), ("found", 1), T),
+            Admitted::Displaced(("found", 0))
+        );
+        assert_eq!(
+            rx.recv_timeout(Duration::from_secs(10)),
+            Ok(Some(("found", 1)))
+        );
+        q.close();
     }
 
     #[test]

@@ -118,9 +118,10 @@ struct Job {
 struct Track {
     tracker: Mutex<Tracker>,
     last_seen: Mutex<Instant>,
-    /// The class of its last admitted frame: the guess for the next one while its tracker
-    /// is busy.
-    relocalizing: AtomicBool,
+    /// Whether its last search that ran to its end gave no fix (so too before its first):
+    /// its next frame without a prior of its own relocalizes, whatever the track's prior
+    /// says, as the tracker falls back to a search when the prior gives nothing.
+    lost: AtomicBool,
 }
 
 /// Counters behind the status heartbeat.
@@ -598,16 +599,16 @@ fn admit(shared: &Shared, query: Query) {
 }
 
 /// Whether `frame` will be searched with a prior (its own, or its drone's track at its
-/// time) or relocalize. A tracker busy with the drone's previous frame is not waited for:
-/// the frame is judged as that one was.
+/// time, the drone's last search having fixed it) or relocalize. A tracker busy with the
+/// drone's previous frame is not waited for: a drone fixed last time counts as tracked.
 fn class_of(shared: &Shared, frame: &Frame) -> Class {
     let track = track_of(shared, &frame.drone_id);
     let relocalizing = frame.prior.is_none()
-        && track.tracker.try_lock().map_or_else(
-            || track.relocalizing.load(Ordering::SeqCst),
-            |tracker| tracker.prior(track_time(frame)).is_none(),
-        );
-    track.relocalizing.store(relocalizing, Ordering::SeqCst);
+        && (track.lost.load(Ordering::SeqCst)
+            || track
+                .tracker
+                .try_lock()
+                .is_some_and(|tracker| tracker.prior(track_time(frame)).is_none()));
     if relocalizing {
         Class::Relocalization
     } else {
@@ -657,12 +658,33 @@ fn work(shared: &Shared, index: usize) {
             cancel,
             class,
         } = job;
-        let drone = frame.drone_id.clone();
+        let running = Running {
+            queue: &shared.queue,
+            drone: frame.drone_id.clone(),
+            class,
+            start,
+        };
         let fix = process(shared, frame, received, expiry, &cancel);
-        forget_newest(shared, &drone, &cancel);
+        forget_newest(shared, &running.drone, &cancel);
         *shared.busy_since[index].lock() = None;
-        shared.queue.finished(&drone, class, start.elapsed());
+        drop(running);
         answer(shared, &query, &fix);
+    }
+}
+
+/// A job an engine thread took off the queue: reported finished when dropped, so even a
+/// thread that panics gives its relocalization slot back.
+struct Running<'a> {
+    queue: &'a FairQueue<Job>,
+    drone: DroneId,
+    class: Class,
+    start: Instant,
+}
+
+impl Drop for Running<'_> {
+    fn drop(&mut self) {
+        self.queue
+            .finished(&self.drone, self.class, self.start.elapsed());
     }
 }
 
@@ -743,6 +765,10 @@ fn process(
     let localized = catch_unwind(AssertUnwindSafe(|| {
         let mut tracker = track.tracker.lock();
         let outcome = tracker.localize(&shared.localizer, &request, t);
+        // A search cut short by the drone's next frame says nothing of its track.
+        if !cancel.is_cancelled() {
+            track.lost.store(outcome.result.is_err(), Ordering::SeqCst);
+        }
         let velocity = outcome.result.is_ok().then(|| tracker.velocity()).flatten();
         let status = convert::sanitized(convert::fix_status(&outcome, velocity));
         (outcome, status)
@@ -790,7 +816,7 @@ fn track_of(shared: &Shared, drone: &DroneId) -> Arc<Track> {
             Arc::new(Track {
                 tracker: Mutex::new(Tracker::new(TrackerParams::default())),
                 last_seen: Mutex::new(now),
-                relocalizing: AtomicBool::new(false),
+                lost: AtomicBool::new(true),
             })
         })
         .clone();

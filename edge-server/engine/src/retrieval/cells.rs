@@ -330,9 +330,9 @@ impl CellIndex {
         // A few photo rows at a time: the similarities stay a few MB whatever the photo.
         for (k, chunk) in photo.axis_chunks_iter(Axis(0), VOTE_ROWS).enumerate() {
             for (j, row) in chunk.dot(&landmarks.t()).rows().into_iter().enumerate() {
-                let (best, s) = row.iter().enumerate().fold((0, f32::MIN), |acc, (j, &s)| {
+                let (best, s) = row.iter().enumerate().fold((0, f32::MIN), |acc, (l, &s)| {
                     if s > acc.1 {
-                        (j, s)
+                        (l, s)
                     } else {
                         acc
                     }
