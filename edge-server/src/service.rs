@@ -602,13 +602,17 @@ fn admit(shared: &Shared, query: Query) {
 /// time, the drone's last search having fixed it) or relocalize. A tracker busy with the
 /// drone's previous frame is not waited for: a drone fixed last time counts as tracked.
 fn class_of(shared: &Shared, frame: &Frame) -> Class {
-    let track = track_of(shared, &frame.drone_id);
+    // Looked up, not created: a client making up drone ids costs no state here (a new
+    // drone has no track yet, so it relocalizes).
+    let track = shared.tracks.lock().get(&frame.drone_id).cloned();
     let relocalizing = frame.prior.is_none()
-        && (track.lost.load(Ordering::SeqCst)
-            || track
-                .tracker
-                .try_lock()
-                .is_some_and(|tracker| tracker.prior(track_time(frame)).is_none()));
+        && track.is_none_or(|track| {
+            track.lost.load(Ordering::SeqCst)
+                || track
+                    .tracker
+                    .try_lock()
+                    .is_some_and(|tracker| tracker.prior(track_time(frame)).is_none())
+        });
     if relocalizing {
         Class::Relocalization
     } else {
