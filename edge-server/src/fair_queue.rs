@@ -2,9 +2,10 @@
 //! served is the one of the drone that used the least engine time recently (an exponentially
 //! decayed sum of the engine time of its frames, reported by the engine threads). A drone
 //! that floods raises its own usage and waits behind the others; a drone that sends now and
-//! then finds its usage decayed and goes first. Relocalizations (frames without a prior, a
-//! search of the whole map's shortlist) run on at most all engine threads but one, so a
-//! tracked drone's frame always finds a thread free of them.
+//! then finds its usage decayed and goes first. Items classed as relocalizations (frames
+//! without a prior: a search of the map's retrieval shortlist) run on at most all engine
+//! threads but one, so an item classed as tracked finds a thread free of them (the class is
+//! the caller's guess, made when the item is pushed).
 
 use std::collections::{HashMap, VecDeque};
 use std::time::{Duration, Instant};

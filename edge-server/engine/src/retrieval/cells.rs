@@ -215,18 +215,14 @@ impl CellIndex {
         order.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]));
         order.truncate(RERANKED);
         let votes = self.votes(level_features, query, &order);
-        let agreeing: HashMap<usize, usize> = order
-            .iter()
-            .map(|&w| {
-                let (c, r) = self.windows[w];
-                let bins = window_blocks(c, r, self.cols, self.rows)
-                    .into_iter()
-                    .flat_map(|b| votes.get(&b).into_iter().flatten().copied());
-                (w, consistent_votes(bins))
-            })
-            .collect();
-        // Stable: equal votes keep the VLAD order.
-        order.sort_by_key(|w| std::cmp::Reverse(agreeing[w]));
+        // Stable, each window scored once: equal votes keep the VLAD order.
+        order.sort_by_cached_key(|&w| {
+            let (c, r) = self.windows[w];
+            let bins = window_blocks(c, r, self.cols, self.rows)
+                .into_iter()
+                .flat_map(|b| votes.get(&b).into_iter().flatten().copied());
+            std::cmp::Reverse(consistent_votes(bins))
+        });
 
         let mut taken = vec![false; self.starts.len() - 1];
         let mut picked = Vec::new();
