@@ -598,12 +598,20 @@ impl Localizer {
                 trace,
             )?
         };
-        let chosen = match &refined {
-            Some(r) if r.inliers() >= found => r,
-            _ => &attempts[best_i],
-        };
         let t = Instant::now();
-        let verdict = self.judge(&photo, chosen, found, second);
+        let searched = &attempts[best_i];
+        let verdict = match &refined {
+            // A refined match whose shape fails is judged no further than the search's: with
+            // more inliers it may get a full homography, whose perspective then fits canopy
+            // parallax (seen from 50-60 m) where the search's affine did not.
+            Some(r) if r.inliers() >= found => match self.judge(&photo, r, found, second) {
+                Err(NoFixReason::DegenerateGeometry(_)) => {
+                    self.judge(&photo, searched, found, second)
+                }
+                verdict => verdict,
+            },
+            _ => self.judge(&photo, searched, found, second),
+        };
         trace.times.ransac += t.elapsed();
         verdict
     }

@@ -42,7 +42,9 @@ pub const MAX_LEVELS: usize = 8;
 /// Extraction settings stored with the cache.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct IndexParams {
-    /// Ground sampling distance of each pyramid level, finest first, m/px.
+    /// Ground sampling distance of each pyramid level, finest first, m/px. Empty when asking
+    /// for an index: chosen from the imagery's resolution ([`levels_for`]) as it is built;
+    /// a built index's own params always list them.
     pub levels: Vec<Metres>,
     /// Keypoints per million mosaic pixels (at every level).
     pub keypoints_per_mpx: usize,
@@ -53,21 +55,52 @@ pub struct IndexParams {
 impl Default for IndexParams {
     fn default() -> Self {
         Self {
-            // 0.35 m/px suits 60-170 m AGL with a 640-px-wide 80 deg camera; each coarser
-            // level doubles the altitude, to ~1.5 km at 2.8 m/px.
-            levels: vec![Metres(0.35), Metres(0.7), Metres(1.4), Metres(2.8)],
+            levels: Vec::new(),
             keypoints_per_mpx: 4000,
             retrieval: RetrievalParams::default(),
         }
     }
 }
 
+/// The finest rung of the default pyramid's ladder, m/px: a 640-px-wide 80 deg camera at
+/// 60-100 m AGL. Each rung doubles the altitude served.
+const LADDER_FINEST: Metres = Metres(0.175);
+/// The default pyramid's coarsest level, m/px: photos from ~1.5 km AGL.
+const LADDER_COARSEST: Metres = Metres(2.8);
+
+/// The default pyramid for imagery of `imagery` m/px: the rungs 0.175 x 2^k m/px from the
+/// first at or above the imagery's resolution (a finer level would hold only interpolated
+/// pixels) to 2.8 m/px, or that first rung alone when the imagery is coarser still. For the
+/// WildNav tiles (0.135 m/px) 0.175 to 2.8; for 0.27-0.30 m/px imagery 0.35 to 2.8.
+pub fn levels_for(imagery: Metres) -> Vec<Metres> {
+    let rung = |k: i32| Metres(LADDER_FINEST.0 * 2f64.powi(k));
+    // Rounding must not push imagery at a rung's own resolution onto the next one.
+    let first = (0..)
+        .find(|&k| rung(k).0 >= imagery.0 * (1.0 - 1e-6))
+        .expect("a rung reaches any finite resolution");
+    let mut levels = vec![rung(first)];
+    levels.extend(
+        (first + 1..)
+            .map(rung)
+            .take_while(|g| g.0 <= LADDER_COARSEST.0 * (1.0 + 1e-6)),
+    );
+    levels
+}
+
 impl IndexParams {
-    /// Checks the levels: 1..=[`MAX_LEVELS`] of them, finest first, each 0.02..=100 m/px and
-    /// at least 1.2x coarser than the one before.
+    /// These params with the levels chosen from `map`'s imagery when none are given.
+    pub fn for_map(mut self, map: &Map) -> Result<Self, EngineError> {
+        if self.levels.is_empty() {
+            self.levels = levels_for(map.native_gsd()?);
+        }
+        Ok(self)
+    }
+
+    /// Checks the levels: none (chosen from the imagery) or 1..=[`MAX_LEVELS`] of them,
+    /// finest first, each 0.02..=100 m/px and at least 1.2x coarser than the one before.
     pub fn validate(&self) -> Result<(), EngineError> {
         let bad = |why: String| Err(EngineError::Invalid(format!("map levels: {why}")));
-        if self.levels.is_empty() || self.levels.len() > MAX_LEVELS {
+        if self.levels.len() > MAX_LEVELS {
             return bad(format!(
                 "1 to {MAX_LEVELS} levels, got {}",
                 self.levels.len()
@@ -166,6 +199,7 @@ impl MapIndex {
         mut progress: impl FnMut(usize, usize),
     ) -> Result<Self, EngineError> {
         params.validate()?;
+        let params = params.for_map(map)?;
         let grids: Vec<Georef> = params.levels.iter().map(|&g| map.georef(g)).collect();
         let total: usize = grids.iter().map(|g| windows(g.width, g.height).len()).sum();
         let mut done = 0;
@@ -574,6 +608,31 @@ mod tests {
     }
 
     #[test]
+    fn default_levels_start_at_the_imagerys_resolution() {
+        let gsds = |imagery| {
+            levels_for(Metres(imagery))
+                .iter()
+                .map(|g| g.0)
+                .collect::<Vec<_>>()
+        };
+        // WildNav's tiles, the sample's half-resolution ones, a rung exactly, 30 cm imagery.
+        assert_eq!(gsds(0.135), [0.175, 0.35, 0.7, 1.4, 2.8]);
+        assert_eq!(gsds(0.27), [0.35, 0.7, 1.4, 2.8]);
+        assert_eq!(gsds(0.35), [0.35, 0.7, 1.4, 2.8]);
+        assert_eq!(gsds(0.3), [0.35, 0.7, 1.4, 2.8]);
+        // Finer than the ladder: it starts at its finest; coarser than its top: one level.
+        assert_eq!(gsds(0.05), [0.175, 0.35, 0.7, 1.4, 2.8]);
+        assert_eq!(gsds(4.0), [5.6]);
+        for imagery in [0.01, 0.135, 1.0, 2.8, 30.0] {
+            let params = IndexParams {
+                levels: levels_for(Metres(imagery)),
+                ..IndexParams::default()
+            };
+            assert!(params.validate().is_ok(), "{imagery}");
+        }
+    }
+
+    #[test]
     fn level_lists_are_checked() {
         let with = |levels: &[f64]| IndexParams {
             levels: levels.iter().map(|&g| Metres(g)).collect(),
@@ -581,7 +640,8 @@ mod tests {
         };
         assert!(IndexParams::default().validate().is_ok());
         assert!(with(&[0.5]).validate().is_ok());
-        for bad in [&[][..], &[0.7, 0.35], &[0.35, 0.36], &[0.0], &[f64::NAN]] {
+        let nine = [0.1, 0.2, 0.4, 0.8, 1.6, 3.2, 6.4, 12.8, 25.6];
+        for bad in [&nine[..], &[0.7, 0.35], &[0.35, 0.36], &[0.0], &[f64::NAN]] {
             let err = with(bad).validate().unwrap_err().to_string();
             assert!(err.contains("map levels"), "{err}");
         }

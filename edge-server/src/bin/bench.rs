@@ -18,7 +18,7 @@ use wildfix_engine::engine::{self, EngineConfig, MatcherKind, MethodKind};
 use wildfix_engine::localizability::{CellClass, Coverage, Localizability};
 use wildfix_engine::localizer::{Localizer, LocalizerParams, PhotoRequest};
 use wildfix_engine::map::{Map, MapSpec, Source, TileSet};
-use wildfix_engine::map_index::{IndexParams, MapIndex};
+use wildfix_engine::map_index::{levels_for, IndexParams, MapIndex};
 use wildfix_engine::method::DeepFeatures;
 use wildfix_engine::photo::DEFAULT_HFOV_DEG;
 use wildfix_engine::{EngineError, Outcome, StageTimes};
@@ -864,7 +864,7 @@ fn run_set(
             let outcome = exhaustive(
                 map,
                 IndexParams {
-                    levels: IndexParams::default().levels[..1].to_vec(),
+                    levels: levels_for(map.native_gsd()?)[..1].to_vec(),
                     ..IndexParams::default()
                 },
                 &PhotoRequest::from_meta(meta, bytes),

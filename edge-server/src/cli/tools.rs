@@ -34,8 +34,10 @@ use super::progress;
 pub struct IndexArgs {
     /// Ground resolutions of the map's pyramid levels, metres per pixel, finest first
     /// (comma-separated, each at least 1.2x the one before); a photo is matched at the level
-    /// nearest its own resolution.
-    #[arg(long, value_delimiter = ',', default_values_t = IndexParams::default().levels.iter().map(|g| g.0).collect::<Vec<_>>(), conflicts_with = "gsd")]
+    /// nearest its own resolution. Default: from the imagery's resolution, 0.175 x 2^k m/px
+    /// from the first at or above it up to 2.8 (0.175 to 2.8 for the WildNav tiles' 0.135
+    /// m/px, 0.35 to 2.8 for 0.27-0.35 m/px imagery).
+    #[arg(long, value_delimiter = ',', conflicts_with = "gsd")]
     levels: Vec<f64>,
     /// Finest level's resolution, metres per pixel; the coarser levels follow at 2x and 4x
     /// it (the short form of `--levels G,2G,4G`).

@@ -143,6 +143,20 @@ impl Source {
         }
     }
 
+    /// Ground resolution of the source's own pixels, metres (its finest tile's, for tiles;
+    /// a GeoTIFF's full resolution, not an overview's).
+    fn native_gsd(&self) -> Result<Metres, EngineError> {
+        Ok(Metres(match self {
+            Self::Tiles(t) => t.native_gsd()?.0,
+            Self::GeoTiff(g) => g
+                .georef
+                .pixel_metres(&crs::Crs::from_epsg(g.georef.epsg)?)?,
+            Self::WebTiles(w) => w
+                .georef()
+                .pixel_metres(&crs::Crs::from_epsg(crs::WEB_MERCATOR)?)?,
+        }))
+    }
+
     /// One line for logs and `build-map`'s report.
     pub fn describe(&self) -> String {
         match self {
@@ -231,6 +245,17 @@ impl Map {
         let boxes: Vec<(LatLon, LatLon)> = self.sources.iter().map(Source::bounds).collect();
         let ring: Vec<LatLon> = boxes.iter().flat_map(|&(a, b)| [a, b]).collect();
         ring_bounds(&ring)
+    }
+
+    /// Ground resolution of the finest imagery among the sources, metres per pixel: what the
+    /// finest pyramid level need not go below ([`crate::map_index::levels_for`]).
+    pub fn native_gsd(&self) -> Result<Metres, EngineError> {
+        self.sources
+            .iter()
+            .map(Source::native_gsd)
+            .try_fold(Metres(f64::INFINITY), |finest, g| {
+                g.map(|g| Metres(finest.0.min(g.0)))
+            })
     }
 
     /// The mosaic grid at `gsd` metres per pixel spanning all sources.

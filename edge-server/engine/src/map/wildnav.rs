@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use super::Georef;
 use crate::EngineError;
 use wildfix_dataset::{listed_path, PathPolicy};
-use wildfix_geo::{Area, LatLon};
+use wildfix_geo::{Area, LatLon, Metres};
 
 /// One tile of `map.csv`: an image file and the lat/lon of its top-left and bottom-right corners.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -107,6 +107,25 @@ impl TileSet {
     /// Path of a tile's image.
     pub fn tile_path(&self, tile: &Tile) -> PathBuf {
         self.dir.join(&tile.file)
+    }
+
+    /// Ground resolution of the finest tile, metres per pixel, from its image's header and
+    /// its corners (the mean of its east-west and north-south pixel sizes).
+    pub fn native_gsd(&self) -> Result<Metres, EngineError> {
+        self.tiles
+            .iter()
+            .try_fold(Metres(f64::INFINITY), |finest, tile| {
+                let path = self.tile_path(tile);
+                let (w, h) = image::image_dimensions(&path).map_err(|e| EngineError::Image {
+                    path: path.clone(),
+                    reason: e.to_string(),
+                })?;
+                let corner = LatLon::new(tile.top_left.lat_deg(), tile.bottom_right.lon_deg())
+                    .expect("valid by construction");
+                let across = tile.top_left.haversine(corner).0 / f64::from(w.max(1));
+                let down = corner.haversine(tile.bottom_right).0 / f64::from(h.max(1));
+                Ok(Metres(finest.0.min((across + down) / 2.0)))
+            })
     }
 
     /// True when `p` lies on imagery (inside some tile, not in a hole or outside the map).
