@@ -373,6 +373,8 @@ struct Attempt {
     scale_factor: f64,
     corr: Correspondences,
     fit: Option<HomographyFit>,
+    /// Whether `fit` is a full homography rather than its affine part.
+    full: bool,
 }
 
 impl Attempt {
@@ -599,19 +601,11 @@ impl Localizer {
             )?
         };
         let t = Instant::now();
-        let searched = &attempts[best_i];
-        let verdict = match &refined {
-            // A refined match whose shape fails is judged no further than the search's: with
-            // more inliers it may get a full homography, whose perspective then fits canopy
-            // parallax (seen from 50-60 m) where the search's affine did not.
-            Some(r) if r.inliers() >= found => match self.judge(&photo, r, found, second) {
-                Err(NoFixReason::DegenerateGeometry(_)) => {
-                    self.judge(&photo, searched, found, second)
-                }
-                verdict => verdict,
-            },
-            _ => self.judge(&photo, searched, found, second),
+        let chosen = match &refined {
+            Some(r) if r.inliers() >= found => r,
+            _ => &attempts[best_i],
         };
+        let verdict = self.judge(&photo, chosen, found, second);
         trace.times.ransac += t.elapsed();
         verdict
     }
@@ -920,13 +914,23 @@ impl Localizer {
         trace.times.retrieve += corr.retrieve;
         trace.times.matching += corr.matching;
         let t = Instant::now();
+        let centre = normalised.from_photo().apply(photo.centre());
         let fit = ransac_homography(&corr.pairs, &self.params.ransac).and_then(|f| {
-            if f.inliers.len() >= self.params.homography_min_inliers {
-                Some(f)
+            // Perspective the attitude does not explain, in a rectified photo with this much
+            // support, is relief (tree tops seen from 50-60 m), not the ground's plane: the
+            // plane's affine part is the model then.
+            let full = f.inliers.len() >= self.params.homography_min_inliers
+                && centre.is_some_and(|c| {
+                    perspective(&normalised, &shape_at(&f.homography, c))
+                        <= self.params.max_perspective
+                });
+            if full {
+                Some((f, true))
             } else {
-                refit_affine(&corr.pairs, &f, self.params.ransac.threshold_px)
+                refit_affine(&corr.pairs, &f, self.params.ransac.threshold_px).map(|a| (a, false))
             }
         });
+        let (fit, full) = fit.map_or((None, false), |(f, full)| (Some(f), full));
         trace.times.ransac += t.elapsed();
         tracing::debug!(
             heading = heading.degrees(),
@@ -943,6 +947,7 @@ impl Localizer {
             scale_factor: factor,
             corr,
             fit,
+            full,
         }))
     }
 
@@ -979,8 +984,7 @@ impl Localizer {
         let photo_to_map = photo_to_map(best);
         let heading = self.checked_heading(photo, &photo_to_map)?;
         let scale = shape.scale * best.scale_factor;
-        let full = fit.inliers.len() >= self.params.homography_min_inliers;
-        let position = self.nadir_position(photo, scale, &photo_to_map, full)?;
+        let position = self.nadir_position(photo, scale, &photo_to_map, best.full)?;
         let (error_estimate, confidence) = self.quality(photo, fit, found, second, position)?;
         Ok(Fix {
             position,
@@ -1011,10 +1015,7 @@ impl Localizer {
         if shape.anisotropy > p.max_anisotropy {
             return degenerate(format!("shear/anisotropy {:.2}", shape.anisotropy));
         }
-        // Relative change of scale across the photo's diagonal.
-        let (nw, nh) = best.photo.image.dimensions();
-        let perspective =
-            shape.perspective * f64::from(nw).hypot(f64::from(nh)) / PERSPECTIVE_REFERENCE_PX;
+        let perspective = perspective(&best.photo, shape);
         if perspective > p.max_perspective {
             return degenerate(format!("perspective distortion {perspective:.2}"));
         }
@@ -1147,6 +1148,12 @@ struct Search {
 }
 
 /// The full photo-pixel -> mosaic-pixel homography of an attempt (identity when it has no model).
+/// A model's relative change of scale across the normalised photo's diagonal.
+fn perspective(photo: &NormalisedPhoto, shape: &HomographyShape) -> f64 {
+    let (w, h) = photo.image.dimensions();
+    shape.perspective * f64::from(w).hypot(f64::from(h)) / PERSPECTIVE_REFERENCE_PX
+}
+
 fn photo_to_map(a: &Attempt) -> Homography {
     let h = a
         .fit
