@@ -27,7 +27,7 @@ const MAGIC: &[u8; 8] = b"WFIXMAP\0";
 /// Version of the cache layout; bump on any change to [`MapIndex`]'s serialised form.
 /// 3: map sources of every kind with file stamps, and the localizability layer
 /// ([`MapIndex::localizability`]). 4: the retrieval index ([`MapIndex::retrieval`]).
-pub const FORMAT_VERSION: u32 = 4;
+pub const FORMAT_VERSION: u32 = 5;
 
 /// Side of the square windows the mosaic is cut into for extraction (the extractor sees
 /// images of bounded size), and their overlap, so no keypoint loses its context at a seam.

@@ -21,6 +21,7 @@ use wildfix_engine::map::{Map, MapSpec, Source, TileSet};
 use wildfix_engine::map_index::{levels_for, IndexParams, MapIndex};
 use wildfix_engine::method::DeepFeatures;
 use wildfix_engine::photo::DEFAULT_HFOV_DEG;
+use wildfix_engine::retrieval::lookup_work;
 use wildfix_engine::{EngineError, Outcome, StageTimes};
 use wildfix_geo::Prior;
 use wildfix_geo::{EastNorth, Fix, LatLon, Metres};
@@ -523,9 +524,9 @@ fn scale_table(
         index.save(&cache)?;
         let cache_mib = std::fs::metadata(&cache)?.len() as f64 / 1048576.0;
         if let Some(r) = &index.retrieval {
-            let query = r
-                .codebook
-                .describe(&index.finest().features.filter(|i, _| i < 1024));
+            let finest = &index.finest().features;
+            let photo = finest.filter(|i, _| i < 1024);
+            let query = r.codebook.describe(&photo);
             let repeats = (100.0 / (km2 * scale as f64)).ceil() as usize;
             let time = |n: usize| {
                 let t = Instant::now();
@@ -536,7 +537,23 @@ fn scale_table(
             };
             time(1); // warm
             let one = p_ms((0..5).map(|_| time(1)), 50.0);
-            scoring = Some((one, time(repeats)));
+            // A whole shortlist of the same keypoints: the scoring plus the landmark look-ups.
+            let shortlist = p_ms(
+                (0..5).map(|_| {
+                    let t = Instant::now();
+                    std::hint::black_box(r.shortlist(0, finest, &photo, 4 * photo.len()));
+                    ms(t.elapsed())
+                }),
+                50.0,
+            );
+            let landmarks = r.levels[0].landmarks();
+            let grown = (landmarks as f64 * 100.0 / (km2 * scale as f64)) as usize;
+            scoring = Some(Scoring {
+                one,
+                many: time(repeats),
+                lookups: (shortlist - one).max(0.0),
+                lookup_growth: lookup_work(grown) / lookup_work(landmarks),
+            });
         }
         let windows: usize = index
             .retrieval
@@ -634,22 +651,39 @@ fn scale_table(
     }
     // What grows with the area: the cache, the build, and in each shortlisted attempt the
     // windows scored (measured: the largest index's finest windows scored over and over, as
-    // many as 100 km² has). The votes, the match and a prior's region (read by block) are
-    // bounded whatever the area.
-    if let (Some(&(scale, area, p50, retrieve, mib, build)), Some(&(one, many))) =
+    // many as 100 km² has) and the landmark look-ups once the vocabulary is at its largest
+    // (their measured time times the growth of their dot products). The match and a prior's
+    // region (read by block) are bounded whatever the area.
+    if let (Some(&(scale, area, p50, retrieve, mib, build)), Some(s)) =
         (measured.last(), scoring.as_ref())
     {
         let k = 100.0 / area;
+        let more = s.many - s.one + s.lookups * (s.lookup_growth - 1.0);
         println!(
-            "\nextrapolated from {scale}x to 100 km² (x{k:.1} the area): scoring the finest windows {one:.2} -> {many:.1} ms per shortlisted attempt (measured), so p50 {:.0} ms per photo for one attempt (retrieval {retrieve:.1} -> {:.1} ms), each further attempt {:.1} ms more; cache {:.0} MiB, build-map {:.0} s",
-            p50 + many - one,
-            retrieve + many - one,
-            many - one,
+            "\nextrapolated from {scale}x to 100 km² (x{k:.1} the area): scoring the finest windows {:.2} -> {:.1} ms per shortlisted attempt (measured), landmark look-ups {:.1} ms x{:.1} (their dot products), so p50 {:.0} ms per photo for one attempt (retrieval {retrieve:.1} -> {:.1} ms), each further attempt {more:.1} ms more; cache {:.0} MiB, build-map {:.0} s",
+            s.one,
+            s.many,
+            s.lookups,
+            s.lookup_growth,
+            p50 + more,
+            retrieve + more,
             mib * k,
             build * k
         );
     }
     Ok(())
+}
+
+/// One shortlist's cost on the largest map measured, ms, and how it grows to 100 km².
+struct Scoring {
+    /// Scoring the finest level's windows once.
+    one: f64,
+    /// Scoring as many windows as 100 km² has.
+    many: f64,
+    /// The landmark look-ups of one shortlist (the whole shortlist less the scoring).
+    lookups: f64,
+    /// Their dot products at 100 km² over those measured.
+    lookup_growth: f64,
 }
 
 /// WildNav's Algorithm 1 cost model: for each photo, extract every tile's features afresh,

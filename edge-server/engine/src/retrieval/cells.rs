@@ -2,13 +2,15 @@
 //!
 //! The level is cut into square blocks; its keypoints are listed per block. A window is
 //! `WINDOW_BLOCKS` x `WINDOW_BLOCKS` blocks, one block apart, so every place lies well
-//! inside some window; its VLAD vector is built from its blocks' residual sums. A photo's
-//! shortlist is the windows most like it, best first, taken until their blocks hold the
-//! keypoint budget: the matcher then sees those keypoints only.
+//! inside some window; its VLAD vector is built from its blocks' residual sums. Each block's
+//! best keypoints are its landmarks, listed by their word of a vocabulary (an inverted file),
+//! so a photo keypoint finds the landmark it resembles among those of a few words, not among
+//! all of the map's. A photo's shortlist is the windows most like it, best first, taken until
+//! their blocks hold the keypoint budget: the matcher then sees those keypoints only.
 
 use std::collections::HashMap;
 
-use ndarray::{ArrayView1, ArrayView2, Axis};
+use ndarray::{Array2, ArrayView1, ArrayView2};
 use serde::{Deserialize, Serialize};
 
 use super::vlad::Codebook;
@@ -17,16 +19,14 @@ use crate::map::MapPx;
 
 /// Side of a window, in blocks.
 const WINDOW_BLOCKS: u32 = 2;
-/// Windows nearest by VLAD that the landmark votes re-rank. On the easy set against the
-/// WildNav map with 8 mirrored copies (439 windows over its four levels), the true window was
-/// within VLAD's first 40 for 16 of 18 photos; haze, cloud and season shift push it further
-/// down (hard set at 9x: 64 -> 128 shortlisted the true place for 27 of 36 photos instead of
-/// 24, fixed 24 instead of 22, for ~10 ms more per attempt; docs/BENCHMARKS.md).
-const RERANKED: usize = 128;
-/// A block's best-scored keypoints that vote: about a thirteenth of a 320-px block at 4000
-/// keypoints per MP, so the votes over [`RERANKED`] windows (at most 512 blocks, 16384
-/// landmarks) cost about as much as the match of the shortlist itself.
+/// A block's best-scored keypoints that vote (its landmarks): about a thirteenth of a 320-px
+/// block at 4000 keypoints per MP.
 const LANDMARKS: usize = 32;
+/// Words of the landmark vocabulary a photo keypoint looks its landmark up in: its nearest
+/// 16 (of 128 words on the WildNav map, 1024 on it with 8 mirrored copies), since a word's
+/// boundary may fall between a keypoint and its landmark. With 4 or 8 the hard and easy sets
+/// lost 1-3 photos each at 9x, with 32 no more were fixed (docs/BENCHMARKS.md).
+pub const PROBES: usize = 16;
 /// Cosine similarity of a photo keypoint to a landmark that makes it a vote (the search
 /// matcher's own threshold is 0.75; a vote must be surer).
 const VOTE_SIMILARITY: f32 = 0.8;
@@ -34,9 +34,6 @@ const VOTE_SIMILARITY: f32 = 0.8;
 /// (half the search's step) or a scale 20% off shifts a keypoint 300 px from the photo's
 /// centre. Within a window's blocks, chance votes scatter over ~640 px of offsets.
 const OFFSET_BIN_PX: f32 = 64.0;
-/// Photo keypoints whose similarities to the landmarks are computed at once (at most
-/// 256 x 16384 floats, 16 MB).
-const VOTE_ROWS: usize = 256;
 
 /// A window's place on its level: top-left block and size, in level pixels.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -68,6 +65,10 @@ pub struct CellIndex {
     vectors: Vec<f32>,
     /// Length of a vector.
     vector_len: usize,
+    /// Every block's landmarks (keypoint indices) by word of the landmark vocabulary:
+    /// word `w`'s are `landmarks[word_starts[w]..word_starts[w + 1]]`.
+    word_starts: Vec<u32>,
+    landmarks: Vec<u32>,
 }
 
 /// The map keypoints a photo is matched against, and the windows they came from.
@@ -80,33 +81,24 @@ pub struct Shortlist {
 }
 
 impl CellIndex {
-    /// Lists `features` (keypoints of a `width` x `height` level) by block and describes the
-    /// windows holding at least `min_keypoints`.
+    /// Lists `features` (keypoints of a `width` x `height` level) by block, describes the
+    /// windows holding at least `min_keypoints` with `codebook` and files each block's
+    /// landmarks under their word of `vocabulary`.
     pub fn build(
         features: &Features,
         (width, height): (u32, u32),
         block_px: u32,
         min_keypoints: usize,
         codebook: &Codebook,
+        vocabulary: &Codebook,
     ) -> Self {
-        let block_px = block_px.max(1);
-        let cols = width.div_ceil(block_px).max(1);
-        let rows = height.div_ceil(block_px).max(1);
-        let block_of = |[x, y]: [f32; 2]| {
-            let c = ((x.max(0.0) as u32) / block_px).min(cols - 1);
-            let r = ((y.max(0.0) as u32) / block_px).min(rows - 1);
-            (r * cols + c) as usize
-        };
-        let mut lists = vec![Vec::new(); (cols * rows) as usize];
-        for (i, &k) in features.keypoints.iter().enumerate() {
-            lists[block_of(k)].push(i as u32);
-        }
-        // Best first: a block's landmarks are the head of its list.
-        for list in &mut lists {
-            list.sort_by(|&a, &b| {
-                features.scores[b as usize].total_cmp(&features.scores[a as usize])
-            });
-        }
+        let grid = Grid::new((width, height), block_px);
+        let Grid {
+            block_px,
+            cols,
+            rows,
+        } = grid;
+        let lists = grid.lists(features);
         let sums: Vec<Vec<f32>> = lists
             .iter()
             .map(|m| codebook.residual_sums(features, m))
@@ -136,6 +128,7 @@ impl CellIndex {
             members.extend_from_slice(list);
         }
         starts.push(members.len() as u32);
+        let (word_starts, landmarks) = file_by_word(features, &heads(&lists), vocabulary);
         Self {
             block_px,
             cols,
@@ -145,6 +138,23 @@ impl CellIndex {
             windows,
             vectors,
             vector_len: codebook.vector_len(),
+            word_starts,
+            landmarks,
+        }
+    }
+
+    /// The landmarks of `features` (keypoints of a `width` x `height` level) in blocks of
+    /// `block_px`, as [`CellIndex::build`] files them.
+    pub fn landmarks_of(features: &Features, size: (u32, u32), block_px: u32) -> Vec<u32> {
+        heads(&Grid::new(size, block_px).lists(features))
+    }
+
+    /// The blocks' layout.
+    fn grid(&self) -> Grid {
+        Grid {
+            block_px: self.block_px,
+            cols: self.cols,
+            rows: self.rows,
         }
     }
 
@@ -153,10 +163,28 @@ impl CellIndex {
         self.windows.len()
     }
 
-    /// Whether this index describes `features` with `codebook` (a cache read back must).
-    pub fn fits(&self, features: &Features, codebook: &Codebook) -> bool {
+    /// Landmarks filed.
+    pub fn landmarks(&self) -> usize {
+        self.landmarks.len()
+    }
+
+    /// Whether this index describes `features` with `codebook` and files its landmarks by
+    /// `vocabulary` (a cache read back must).
+    pub fn fits(&self, features: &Features, codebook: &Codebook, vocabulary: &Codebook) -> bool {
         let blocks = self.cols.checked_mul(self.rows).map(|n| n as usize);
-        codebook.dim > 0
+        vocabulary.dim == codebook.dim
+            && self.word_starts.len() == vocabulary.words() + 1
+            && self.word_starts.first() == Some(&0)
+            && self.word_starts.windows(2).all(|w| w[0] <= w[1])
+            && self
+                .word_starts
+                .last()
+                .is_some_and(|&e| e as usize == self.landmarks.len())
+            && self
+                .landmarks
+                .iter()
+                .all(|&i| (i as usize) < features.len())
+            && codebook.dim > 0
             && codebook.centres.len() % codebook.dim == 0
             && self.vector_len == codebook.vector_len()
             && blocks.is_some_and(|n| self.starts.len() == n + 1)
@@ -186,20 +214,20 @@ impl CellIndex {
     }
 
     /// The windows of `level_features` most like `query`, best first, until their blocks
-    /// hold `budget` keypoints (or the [`RERANKED`] candidates run out). `None` when the
-    /// level has no more than `budget` keypoints in all (matching all of them costs less
-    /// than choosing), `budget` is 0, or no window is described.
+    /// hold `budget` keypoints. `None` when the level has no more than `budget` keypoints in
+    /// all (matching all of them costs less than choosing), `budget` is 0, or no window is
+    /// described.
     ///
-    /// Two stages: the [`RERANKED`] windows whose VLAD is nearest the photo's, then those in
-    /// the order of the photo keypoints that find a close match among their blocks'
-    /// [`LANDMARKS`] best keypoints *and agree on where the photo lies* (a coarse Hough
-    /// vote, [`consistent_votes`]). VLAD alone, orderless, ranks look-alike textures (the
-    /// same fields, a mirror image) close to the true place; the votes tell them apart, at
-    /// a fraction of a full match's cost. Counting every vote a window got let a
+    /// Windows are ranked by the photo keypoints that find a close match among their blocks'
+    /// landmarks *and agree on where the photo lies* (a coarse Hough vote,
+    /// [`consistent_votes`]), then by the similarity of their VLAD vector to the photo's.
+    /// VLAD alone, orderless, ranks look-alike textures (the same fields, a mirror image) close
+    /// to the true place; the votes tell them apart. Counting every vote a window got let a
     /// look-alike's scattered chance votes outnumber a hard view's few true ones.
     pub fn shortlist(
         &self,
         codebook: &Codebook,
+        vocabulary: &Codebook,
         level_features: &Features,
         query: &Features,
         budget: usize,
@@ -211,17 +239,22 @@ impl CellIndex {
         let vectors =
             ArrayView2::from_shape((self.windows.len(), self.vector_len), &self.vectors).ok()?;
         let scores = vectors.dot(&ArrayView1::from(&q));
+        let votes = self.votes(vocabulary, level_features, query);
+        let agreeing: Vec<usize> = self
+            .windows
+            .iter()
+            .map(|&(c, r)| {
+                let bins = window_blocks(c, r, self.cols, self.rows)
+                    .into_iter()
+                    .flat_map(|b| votes.get(&b).into_iter().flatten().copied());
+                consistent_votes(bins)
+            })
+            .collect();
         let mut order: Vec<usize> = (0..self.windows.len()).collect();
-        order.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]));
-        order.truncate(RERANKED);
-        let votes = self.votes(level_features, query, &order);
-        // Stable, each window scored once: equal votes keep the VLAD order.
-        order.sort_by_cached_key(|&w| {
-            let (c, r) = self.windows[w];
-            let bins = window_blocks(c, r, self.cols, self.rows)
-                .into_iter()
-                .flat_map(|b| votes.get(&b).into_iter().flatten().copied());
-            std::cmp::Reverse(consistent_votes(bins))
+        order.sort_by(|&a, &b| {
+            agreeing[b]
+                .cmp(&agreeing[a])
+                .then(scores[b].total_cmp(&scores[a]))
         });
 
         let mut taken = vec![false; self.starts.len() - 1];
@@ -287,64 +320,142 @@ impl CellIndex {
         &self.members[self.starts[b] as usize..self.starts[b + 1] as usize]
     }
 
-    /// Per block of `windows`: the photo's keypoints whose nearest landmark (of all those
-    /// windows' blocks) is there, at a cosine similarity of at least [`VOTE_SIMILARITY`], as
-    /// the offset bins of the photo placements they imply ([`offset_bin`]).
+    /// Per block: the photo's keypoints whose nearest landmark (among those filed under
+    /// their [`PROBES`] nearest words) is there, at a cosine similarity of at least
+    /// [`VOTE_SIMILARITY`], as the offset bins of the photo placements they imply
+    /// ([`offset_bin`]). The cost grows with the landmarks per word, not with the map.
     fn votes(
         &self,
+        vocabulary: &Codebook,
         level_features: &Features,
         query: &Features,
-        windows: &[usize],
     ) -> HashMap<usize, Vec<(i32, i32)>> {
-        let mut blocks: Vec<usize> = windows
-            .iter()
-            .flat_map(|&w| {
-                let (c, r) = self.windows[w];
-                window_blocks(c, r, self.cols, self.rows)
-            })
-            .collect();
-        blocks.sort_unstable();
-        blocks.dedup();
-        let (mut owner, mut rows) = (Vec::new(), Vec::new());
-        for &b in &blocks {
-            for &i in self.block(b).iter().take(LANDMARKS) {
-                owner.push((b, i as usize));
-                rows.extend_from_slice(level_features.descriptor(i as usize));
-            }
-        }
         let mut votes: HashMap<usize, Vec<(i32, i32)>> = HashMap::new();
         let dim = level_features.dim;
-        if owner.is_empty() || query.dim != dim {
-            return votes;
-        }
-        let (Ok(landmarks), Ok(photo)) = (
-            ArrayView2::from_shape((owner.len(), dim), &rows),
-            ArrayView2::from_shape((query.len(), dim), &query.descriptors),
-        ) else {
+        let Ok(photo) = ArrayView2::from_shape((query.len(), dim), &query.descriptors) else {
             return votes;
         };
-        // A few photo rows at a time: the similarities stay a few MB whatever the photo.
-        for (k, chunk) in photo.axis_chunks_iter(Axis(0), VOTE_ROWS).enumerate() {
-            for (j, row) in chunk.dot(&landmarks.t()).rows().into_iter().enumerate() {
-                let (best, s) = row.iter().enumerate().fold((0, f32::MIN), |acc, (l, &s)| {
-                    if s > acc.1 {
-                        (l, s)
-                    } else {
-                        acc
+        if query.is_empty() || query.dim != dim || vocabulary.dim != dim {
+            return votes;
+        }
+        // The photo keypoints probing each word, then one product per word.
+        let mut probing: Vec<Vec<usize>> = vec![Vec::new(); vocabulary.words()];
+        for (i, words) in vocabulary.nearest_words(photo, PROBES).iter().enumerate() {
+            words.iter().for_each(|&w| probing[w].push(i));
+        }
+        let mut best = vec![(f32::MIN, 0u32); query.len()];
+        for (w, photos) in probing.iter().enumerate() {
+            let filed =
+                &self.landmarks[self.word_starts[w] as usize..self.word_starts[w + 1] as usize];
+            if photos.is_empty() || filed.is_empty() {
+                continue;
+            }
+            let p = gather(query, photos.iter().copied());
+            let l = gather(level_features, filed.iter().map(|&i| i as usize));
+            for (row, &i) in p.dot(&l.t()).rows().into_iter().zip(photos) {
+                for (j, &s) in row.iter().enumerate() {
+                    if s > best[i].0 {
+                        best[i] = (s, filed[j]);
                     }
-                });
-                if s >= VOTE_SIMILARITY {
-                    let (block, landmark) = owner[best];
-                    let bin = offset_bin(
-                        level_features.keypoints[landmark],
-                        query.keypoints[k * VOTE_ROWS + j],
-                    );
-                    votes.entry(block).or_default().push(bin);
                 }
+            }
+        }
+        let grid = self.grid();
+        for (i, &(s, landmark)) in best.iter().enumerate() {
+            if s >= VOTE_SIMILARITY {
+                let at = level_features.keypoints[landmark as usize];
+                votes
+                    .entry(grid.block_of(at))
+                    .or_default()
+                    .push(offset_bin(at, query.keypoints[i]));
             }
         }
         votes
     }
+}
+
+/// How a level is cut into blocks.
+#[derive(Clone, Copy)]
+struct Grid {
+    block_px: u32,
+    cols: u32,
+    rows: u32,
+}
+
+impl Grid {
+    /// Blocks of `block_px` (at least 1) over a `width` x `height` level.
+    fn new((width, height): (u32, u32), block_px: u32) -> Self {
+        let block_px = block_px.max(1);
+        Self {
+            block_px,
+            cols: width.div_ceil(block_px).max(1),
+            rows: height.div_ceil(block_px).max(1),
+        }
+    }
+
+    /// The keypoint indices of `features` in each block, row-major, best score first.
+    fn lists(self, features: &Features) -> Vec<Vec<u32>> {
+        let mut lists = vec![Vec::new(); (self.cols * self.rows) as usize];
+        for (i, &k) in features.keypoints.iter().enumerate() {
+            lists[self.block_of(k)].push(i as u32);
+        }
+        for list in &mut lists {
+            list.sort_by(|&a, &b| {
+                features.scores[b as usize].total_cmp(&features.scores[a as usize])
+            });
+        }
+        lists
+    }
+
+    /// Row-major index of the block holding a keypoint (the edge blocks take what is beyond).
+    fn block_of(self, [x, y]: [f32; 2]) -> usize {
+        let c = ((x.max(0.0) as u32) / self.block_px).min(self.cols - 1);
+        let r = ((y.max(0.0) as u32) / self.block_px).min(self.rows - 1);
+        (r * self.cols + c) as usize
+    }
+}
+
+/// Each block's landmarks: the head of its list (best first).
+fn heads(lists: &[Vec<u32>]) -> Vec<u32> {
+    lists
+        .iter()
+        .flat_map(|l| l.iter().take(LANDMARKS).copied())
+        .collect()
+}
+
+/// The keypoints `ids` of `features` grouped by their nearest word of `vocabulary`: the
+/// starts of each word's run (one more than words) and the runs.
+fn file_by_word(features: &Features, ids: &[u32], vocabulary: &Codebook) -> (Vec<u32>, Vec<u32>) {
+    let words = if vocabulary.dim == features.dim {
+        let rows = gather(features, ids.iter().map(|&i| i as usize));
+        vocabulary.nearest_words(rows.view(), 1)
+    } else {
+        Vec::new()
+    };
+    let mut runs: Vec<Vec<u32>> = vec![Vec::new(); vocabulary.words()];
+    for (&id, w) in ids.iter().zip(&words) {
+        if let Some(&w) = w.first() {
+            runs[w].push(id);
+        }
+    }
+    let mut starts = Vec::with_capacity(runs.len() + 1);
+    let mut filed = Vec::with_capacity(ids.len());
+    for run in runs {
+        starts.push(filed.len() as u32);
+        filed.extend(run);
+    }
+    starts.push(filed.len() as u32);
+    (starts, filed)
+}
+
+/// The descriptors of the keypoints `ids` of `features`, one row each.
+fn gather(features: &Features, ids: impl Iterator<Item = usize>) -> Array2<f32> {
+    let flat: Vec<f32> = ids
+        .flat_map(|i| features.descriptor(i).iter().copied())
+        .collect();
+    let dim = features.dim;
+    Array2::from_shape_vec((flat.len().checked_div(dim).unwrap_or(0), dim), flat)
+        .expect("whole descriptors")
 }
 
 /// The bin, [`OFFSET_BIN_PX`] on a side, of the offset from a photo keypoint to the map
@@ -406,12 +517,12 @@ mod tests {
     #[test]
     fn a_photo_of_one_place_shortlists_the_windows_there_first() {
         let (f, book) = level();
-        let cells = CellIndex::build(&f, (400, 400), 100, 10, &book);
+        let cells = CellIndex::build(&f, (400, 400), 100, 10, &book, &book);
         assert_eq!((cells.cols, cells.rows, cells.windows()), (4, 4, 9));
-        assert!(cells.fits(&f, &book));
+        assert!(cells.fits(&f, &book, &book));
         // The photo shows the four blocks of the bottom-right window.
         let query = f.filter(|_, [x, y]| x >= 200.0 && y >= 200.0);
-        let list = cells.shortlist(&book, &f, &query, 120).unwrap();
+        let list = cells.shortlist(&book, &book, &f, &query, 120).unwrap();
         let first = list.windows[0];
         assert_eq!((first.x0, first.y0, first.side), (200.0, 200.0, 200.0));
         // One window's four blocks hold the budget.
@@ -424,14 +535,14 @@ mod tests {
             .iter()
             .all(|&[x, y]| inside(x, first.x0) && inside(y, first.y0)));
         // A larger budget takes the next windows, each block once.
-        let list = cells.shortlist(&book, &f, &query, 300).unwrap();
+        let list = cells.shortlist(&book, &book, &f, &query, 300).unwrap();
         assert!(list.features.len() >= 300 && list.features.len() <= f.len());
         let mut seen = list.features.keypoints.clone();
         seen.sort_by(|a, b| a.partial_cmp(b).unwrap());
         seen.dedup();
         assert_eq!(seen.len(), list.features.len());
         // A level no larger than the budget is matched whole.
-        assert!(cells.shortlist(&book, &f, &query, f.len()).is_none());
+        assert!(cells.shortlist(&book, &book, &f, &query, f.len()).is_none());
     }
 
     #[test]
@@ -462,11 +573,67 @@ mod tests {
             photo.descriptors.extend(one_hot(i));
         }
         let book = Codebook::train(&level.descriptors, 64, 8, 5).unwrap();
-        let cells = CellIndex::build(&level, (800, 400), 100, 1, &book);
-        let list = cells.shortlist(&book, &level, &photo, 10).unwrap();
+        let cells = CellIndex::build(&level, (800, 400), 100, 1, &book, &book);
+        let list = cells.shortlist(&book, &book, &level, &photo, 10).unwrap();
         // 25 votes for the look-alike, 15 for the true place: only the 15 agree.
         let first = list.windows[0];
         assert_eq!((first.x0, first.y0), (600.0, 200.0), "{:?}", list.windows);
+    }
+
+    #[test]
+    fn the_landmark_look_up_finds_the_place_among_hundreds_of_windows() {
+        use rand::rngs::SmallRng;
+        use rand::{Rng, SeedableRng};
+        let mut rng = SmallRng::seed_from_u64(3);
+        // `d` moved by `noise` at random, to unit length.
+        let mut unit = |d: &[f32], noise: f32| {
+            let v: Vec<f32> = d
+                .iter()
+                .map(|x| x + noise * (rng.random::<f32>() - 0.5))
+                .collect();
+            let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+            v.into_iter().map(|x| x / n).collect::<Vec<f32>>()
+        };
+        // 20 x 20 blocks of 100 px (361 windows), 30 keypoints each, random descriptors.
+        let mut level = Features::empty(16);
+        for i in 0..400 * 30 {
+            let (b, k) = (i / 30, i % 30);
+            let (c, r) = ((b % 20) as f32, (b / 20) as f32);
+            level.keypoints.push([
+                c * 100.0 + (k * 37 % 97) as f32,
+                r * 100.0 + (k * 53 % 97) as f32,
+            ]);
+            level.scores.push(1.0);
+            level.descriptors.extend(unit(&[0.0; 16], 1.0));
+        }
+        let book = Codebook::train(&level.descriptors, 16, 16, 5).unwrap();
+        let vocabulary = Codebook::train(&level.descriptors, 16, 64, 5).unwrap();
+        let cells = CellIndex::build(&level, (2000, 2000), 100, 10, &book, &vocabulary);
+        assert_eq!(cells.windows(), 361);
+        assert_eq!(cells.landmarks(), 400 * LANDMARKS.min(30));
+        assert!(cells.fits(&level, &book, &vocabulary));
+        // The photo: the window at blocks (13, 7)..(14, 8), moved and its descriptors perturbed.
+        let mut photo = Features::empty(16);
+        for i in 0..level.len() {
+            let [x, y] = level.keypoints[i];
+            if (1300.0..1500.0).contains(&x) && (700.0..900.0).contains(&y) {
+                photo.keypoints.push([x - 1250.0, y - 680.0]);
+                photo.scores.push(1.0);
+                photo.descriptors.extend(unit(level.descriptor(i), 0.1));
+            }
+        }
+        // Nearly every photo keypoint finds its own landmark through a few of 64 words.
+        let votes = cells.votes(&vocabulary, &level, &photo);
+        let home: usize = [153, 154, 173, 174].iter().map(|b| votes[b].len()).sum();
+        assert!(home * 10 >= photo.len() * 9, "{home} of {}", photo.len());
+        let list = cells
+            .shortlist(&book, &vocabulary, &level, &photo, 120)
+            .unwrap();
+        let first = list.windows[0];
+        assert_eq!((first.x0, first.y0), (1300.0, 700.0), "{:?}", list.windows);
+        // A codebook of other descriptors does not fit the filing.
+        let other = Codebook::train(&level.descriptors, 16, 32, 5).unwrap();
+        assert!(!cells.fits(&level, &book, &other));
     }
 
     #[test]
@@ -495,7 +662,7 @@ mod tests {
     #[test]
     fn a_region_reads_only_its_blocks_and_finds_every_keypoint_in_it() {
         let (f, book) = level();
-        let cells = CellIndex::build(&f, (400, 400), 100, 10, &book);
+        let cells = CellIndex::build(&f, (400, 400), 100, 10, &book, &book);
         let sorted = |f: Features| {
             let mut k = f.keypoints;
             k.sort_by(|a, b| a.partial_cmp(b).unwrap());
@@ -526,13 +693,13 @@ mod tests {
         let (f, book) = level();
         // Only the top-left block's keypoints: just the one window over it.
         let corner = f.filter(|_, [x, y]| x < 100.0 && y < 100.0);
-        let cells = CellIndex::build(&corner, (400, 400), 100, 10, &book);
+        let cells = CellIndex::build(&corner, (400, 400), 100, 10, &book, &book);
         assert_eq!(cells.windows(), 1);
-        assert!(!cells.fits(&f, &book));
+        assert!(!cells.fits(&f, &book, &book));
         let other = Codebook::train(&f.descriptors, 8, 4, 5).unwrap();
-        assert!(!cells.fits(&corner, &other));
+        assert!(!cells.fits(&corner, &other, &other));
         // A level smaller than a window still has one.
-        let tiny = CellIndex::build(&corner, (50, 60), 100, 10, &book);
+        let tiny = CellIndex::build(&corner, (50, 60), 100, 10, &book, &book);
         assert_eq!((tiny.cols, tiny.rows, tiny.windows()), (1, 1, 1));
     }
 }

@@ -43,28 +43,59 @@ impl Default for RetrievalParams {
     }
 }
 
-/// The codebook and each pyramid level's windows.
+/// Landmarks per word of the landmark vocabulary, about, on the finest level: what one
+/// photo keypoint's look-up costs per word it probes.
+const LANDMARKS_PER_WORD: usize = 64;
+/// Most words of the landmark vocabulary (its training then takes seconds of `build-map`):
+/// reached at ~25 km² of a 0.175 m/px finest level; on larger maps a look-up's cost grows
+/// with the landmarks per word (4x at 100 km²).
+const MAX_VOCABULARY: usize = 4096;
+
+/// Words of the landmark vocabulary for a finest level of `landmarks` landmarks: a power of
+/// two, about [`LANDMARKS_PER_WORD`] landmarks each, within 64..=[`MAX_VOCABULARY`] (and no
+/// more than the landmarks).
+pub fn vocabulary_words(landmarks: usize) -> usize {
+    (landmarks / LANDMARKS_PER_WORD)
+        .next_power_of_two()
+        .clamp(64, MAX_VOCABULARY)
+        .min(landmarks)
+}
+
+/// Dot products one photo keypoint's landmark look-up costs on a finest level of
+/// `landmarks` landmarks: one per word to find its nearest, then the landmarks of the words
+/// it probes. What grows with the map's area once the vocabulary is at its largest.
+pub fn lookup_work(landmarks: usize) -> f64 {
+    let words = vocabulary_words(landmarks).max(1) as f64;
+    words + cells::PROBES as f64 * landmarks as f64 / words
+}
+
+/// The codebook, the landmark vocabulary and each pyramid level's windows.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Retrieval {
     /// Settings used.
     pub params: RetrievalParams,
-    /// Words learnt from the finest level's descriptors.
+    /// VLAD's words, learnt from the finest level's descriptors.
     pub codebook: Codebook,
+    /// The words landmarks are filed under, learnt from the finest level's landmarks, more
+    /// of them the larger the map, so a look-up costs about the same on any map.
+    pub vocabulary: Codebook,
     /// One per pyramid level, finest first.
     pub levels: Vec<CellIndex>,
 }
 
 impl Retrieval {
-    /// Learns the codebook from the finest level and describes every level's windows;
-    /// `None` when the map has fewer keypoints than words.
+    /// Learns the codebook from the finest level and the vocabulary from its landmarks, and
+    /// describes every level's windows; `None` when the map has fewer keypoints than words.
     pub fn build(levels: &[Level], params: RetrievalParams) -> Option<Self> {
-        let finest = &levels.first()?.features;
+        let finest = levels.first()?;
+        let features = &finest.features;
         let codebook = Codebook::train(
-            &finest.descriptors,
-            finest.dim,
+            &features.descriptors,
+            features.dim,
             params.words,
             params.iterations,
         )?;
+        let vocabulary = Self::vocabulary(finest, &params)?;
         let cells = levels
             .iter()
             .map(|l| {
@@ -74,14 +105,31 @@ impl Retrieval {
                     params.block_px,
                     params.min_window_keypoints,
                     &codebook,
+                    &vocabulary,
                 )
             })
             .collect();
         Some(Self {
             params,
             codebook,
+            vocabulary,
             levels: cells,
         })
+    }
+
+    /// The landmark vocabulary of `finest` ([`vocabulary_words`] words).
+    fn vocabulary(finest: &Level, params: &RetrievalParams) -> Option<Codebook> {
+        let cells = CellIndex::landmarks_of(
+            &finest.features,
+            (finest.georef.width, finest.georef.height),
+            params.block_px,
+        );
+        let words = vocabulary_words(cells.len());
+        let descriptors: Vec<f32> = cells
+            .iter()
+            .flat_map(|&i| finest.features.descriptor(i as usize).iter().copied())
+            .collect();
+        Codebook::train(&descriptors, finest.features.dim, words, params.iterations)
     }
 
     /// Whether this index describes `levels` (a cache read back must).
@@ -91,7 +139,7 @@ impl Retrieval {
                 .levels
                 .iter()
                 .zip(levels)
-                .all(|(c, l)| c.fits(&l.features, &self.codebook))
+                .all(|(c, l)| c.fits(&l.features, &self.codebook, &self.vocabulary))
     }
 
     /// The shortlist of `query` on level `level` (see [`CellIndex::shortlist`]).
@@ -102,8 +150,12 @@ impl Retrieval {
         query: &Features,
         budget: usize,
     ) -> Option<Shortlist> {
-        self.levels
-            .get(level)?
-            .shortlist(&self.codebook, level_features, query, budget)
+        self.levels.get(level)?.shortlist(
+            &self.codebook,
+            &self.vocabulary,
+            level_features,
+            query,
+            budget,
+        )
     }
 }

@@ -9,7 +9,7 @@
 //! evenly spread seeds): twenty lines of ndarray products, deterministic for a given map, so
 //! no clustering crate (linfa's dependency tree) is pulled in for it.
 
-use ndarray::{Array2, ArrayView2, Axis};
+use ndarray::{Array2, ArrayView2};
 use serde::{Deserialize, Serialize};
 
 use crate::features::Features;
@@ -82,19 +82,46 @@ impl Codebook {
             .expect("centres hold words x dim floats")
     }
 
-    /// The nearest word of each row of `descriptors` (by squared distance: the largest
-    /// `2 c.x - |c|^2`).
-    fn assign(&self, descriptors: ArrayView2<'_, f32>) -> Vec<usize> {
+    /// Per row of `descriptors` and word, `2 c.x - |c|^2`: larger for a nearer word (the
+    /// squared distance less the row's own length).
+    fn closeness(&self, descriptors: ArrayView2<'_, f32>) -> Array2<f32> {
         let centres = self.centres();
-        let norms: Vec<f32> = centres.rows().into_iter().map(|c| c.dot(&c)).collect();
-        let dots = descriptors.dot(&centres.t());
-        dots.axis_iter(Axis(0))
+        let norms = ndarray::Array1::from_iter(centres.rows().into_iter().map(|c| c.dot(&c)));
+        let mut dots = descriptors.dot(&centres.t());
+        dots.rows_mut()
+            .into_iter()
+            .for_each(|mut row| row.zip_mut_with(&norms, |d, n| *d = 2.0 * *d - n));
+        dots
+    }
+
+    /// The nearest word of each row of `descriptors`.
+    fn assign(&self, descriptors: ArrayView2<'_, f32>) -> Vec<usize> {
+        self.closeness(descriptors)
+            .rows()
+            .into_iter()
             .map(|row| {
                 (0..row.len())
-                    .max_by(|&a, &b| {
-                        (2.0 * row[a] - norms[a]).total_cmp(&(2.0 * row[b] - norms[b]))
-                    })
+                    .max_by(|&a, &b| row[a].total_cmp(&row[b]))
                     .unwrap_or(0)
+            })
+            .collect()
+    }
+
+    /// The `n` nearest words of each row of `descriptors`, nearest first, `n` per row (fewer
+    /// when the codebook has fewer words).
+    pub fn nearest_words(&self, descriptors: ArrayView2<'_, f32>, n: usize) -> Vec<Vec<usize>> {
+        self.closeness(descriptors)
+            .rows()
+            .into_iter()
+            .map(|row| {
+                let mut words: Vec<usize> = (0..row.len()).collect();
+                let n = n.min(words.len());
+                if n > 0 && n < words.len() {
+                    words.select_nth_unstable_by(n - 1, |&a, &b| row[b].total_cmp(&row[a]));
+                }
+                words.truncate(n);
+                words.sort_by(|&a, &b| row[b].total_cmp(&row[a]));
+                words
             })
             .collect()
     }
@@ -172,6 +199,20 @@ mod tests {
             descriptors,
             dim: 4,
         }
+    }
+
+    #[test]
+    fn nearest_words_come_nearest_first_as_many_as_asked() {
+        // Words along +x, +y, -x; a row between +x and +y, nearer +x.
+        let book = Codebook {
+            dim: 2,
+            centres: vec![1.0, 0.0, 0.0, 1.0, -1.0, 0.0],
+        };
+        let rows = ndarray::arr2(&[[0.8f32, 0.6], [-1.0, 0.1]]);
+        let near = book.nearest_words(rows.view(), 2);
+        assert_eq!(near, vec![vec![0, 1], vec![2, 1]]);
+        assert_eq!(book.nearest_words(rows.view(), 9)[0], vec![0, 1, 2]);
+        assert_eq!(book.assign(rows.view()), vec![0, 2]);
     }
 
     #[test]
