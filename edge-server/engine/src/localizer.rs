@@ -238,6 +238,12 @@ const MIN_CALIBRATION_TILT_DEG: f64 = 10.0;
 /// scale retries and the refinement, which may enlarge it.
 const DECODE_MARGIN: f64 = 2.0;
 
+/// A photo's pyramid level is chosen as if it were at most this many pixels wide: the
+/// extractor's time and memory grow with the normalised photo, which the level sets, and the
+/// pipeline's budgets are those of a 640-px-wide photo. An 8000x6000 JPEG from 120 m would
+/// otherwise be matched at 0.175 m/px, ~1 MP, for 1.9x the memory of the same view at 640 px.
+const MATCHED_WIDTH_PX: f64 = 640.0;
+
 /// The localization engine for one map and one method.
 pub struct Localizer {
     index: Arc<MapIndex>,
@@ -648,12 +654,15 @@ impl Localizer {
         })
     }
 
-    /// The pyramid level nearest to the photo's own ground resolution whose normalised photo
-    /// stays within [`LocalizerParams::max_normalised_pixels`], coarser when it does not.
+    /// The pyramid level nearest to the photo's own ground resolution (that of a photo
+    /// [`MATCHED_WIDTH_PX`] wide, for a wider one) whose normalised photo stays within
+    /// [`LocalizerParams::max_normalised_pixels`], coarser when it does not.
     fn level_for(&self, geom: &PhotoGeometry, hfov: f64) -> Result<usize, NoFixReason> {
         let usable = &self.index.levels[..self.method.levels().min(self.index.levels.len())];
         let gsds: Vec<Metres> = usable.iter().map(Level::gsd).collect();
-        let photo_gsd = geom.camera.nadir_gsd(geom.altitude);
+        let native = geom.camera.nadir_gsd(geom.altitude);
+        let photo_gsd =
+            Metres(native.0 * (f64::from(geom.camera.width) / MATCHED_WIDTH_PX).max(1.0));
         let fits = |i: usize| {
             let altitude_px = geom.altitude.0 / gsds[i].0;
             Warp::new(&geom.camera, &geom.attitude, altitude_px).pixels()
@@ -667,7 +676,7 @@ impl Localizer {
                 "altitude {:.0} m with a {hfov:.0} deg field of view: the photo spans {:.0} m, \
                  {:.1} MP even at the map's coarsest level ({:.2} m/px), beyond the {:.1} MP matched",
                 geom.altitude.0,
-                f64::from(geom.camera.width) * photo_gsd.0,
+                f64::from(geom.camera.width) * native.0,
                 canvas / 1e6,
                 coarsest.0,
                 self.params.max_normalised_pixels / 1e6
