@@ -661,8 +661,7 @@ impl Localizer {
         let usable = &self.index.levels[..self.method.levels().min(self.index.levels.len())];
         let gsds: Vec<Metres> = usable.iter().map(Level::gsd).collect();
         let native = geom.camera.nadir_gsd(geom.altitude);
-        let photo_gsd =
-            Metres(native.0 * (f64::from(geom.camera.width) / MATCHED_WIDTH_PX).max(1.0));
+        let photo_gsd = level_resolution(&geom.camera, geom.altitude);
         let fits = |i: usize| {
             let altitude_px = geom.altitude.0 / gsds[i].0;
             Warp::new(&geom.camera, &geom.attitude, altitude_px).pixels()
@@ -1156,13 +1155,20 @@ struct Search {
     cut: Option<NoFixReason>,
 }
 
-/// The full photo-pixel -> mosaic-pixel homography of an attempt (identity when it has no model).
+/// The ground resolution a photo's pyramid level is chosen by: its own at the nadir, or
+/// that of its [`MATCHED_WIDTH_PX`]-wide twin when it is wider.
+fn level_resolution(camera: &crate::camera::Camera, altitude: Metres) -> Metres {
+    let wider = (f64::from(camera.width) / MATCHED_WIDTH_PX).max(1.0);
+    Metres(camera.nadir_gsd(altitude).0 * wider)
+}
+
 /// A model's relative change of scale across the normalised photo's diagonal.
 fn perspective(photo: &NormalisedPhoto, shape: &HomographyShape) -> f64 {
     let (w, h) = photo.image.dimensions();
     shape.perspective * f64::from(w).hypot(f64::from(h)) / PERSPECTIVE_REFERENCE_PX
 }
 
+/// The full photo-pixel -> mosaic-pixel homography of an attempt (identity when it has no model).
 fn photo_to_map(a: &Attempt) -> Homography {
     let h = a
         .fit
@@ -1190,5 +1196,23 @@ mod tests {
         assert_eq!(p.cell_error_factor(CellClass::NoImagery), 1.0);
         assert!(p.cell_error_factor(CellClass::Fair) > 1.0);
         assert!(p.cell_error_factor(CellClass::Poor) > p.cell_error_factor(CellClass::Fair));
+    }
+
+    #[test]
+    fn a_photo_wider_than_640_px_chooses_its_level_as_its_640_px_twin() {
+        let camera = |width, height| crate::camera::Camera {
+            width,
+            height,
+            hfov_deg: 80.0,
+        };
+        let at = Metres(120.0);
+        let small = level_resolution(&camera(640, 480), at);
+        // 120 m, 80 deg: 201 m across 640 px.
+        assert!((small.0 - 0.315).abs() < 0.001, "{small:?}");
+        let huge = level_resolution(&camera(8000, 6000), at);
+        assert!((huge.0 - small.0).abs() < 1e-9, "{huge:?}");
+        // A narrower photo keeps its own, coarser resolution.
+        let narrow = level_resolution(&camera(320, 240), at);
+        assert!((narrow.0 - 2.0 * small.0).abs() < 1e-9, "{narrow:?}");
     }
 }

@@ -71,13 +71,14 @@ const LADDER_COARSEST: Metres = Metres(2.8);
 /// The default pyramid for imagery of `imagery` m/px: the rungs 0.175 x 2^k m/px from the
 /// first at or above the imagery's resolution (a finer level would hold only interpolated
 /// pixels) to 2.8 m/px, or that first rung alone when the imagery is coarser still. For the
-/// WildNav tiles (0.135 m/px) 0.175 to 2.8; for 0.27-0.30 m/px imagery 0.35 to 2.8.
+/// WildNav tiles (0.135 m/px) 0.175 to 2.8; for 0.27-0.35 m/px imagery 0.35 to 2.8.
 pub fn levels_for(imagery: Metres) -> Vec<Metres> {
     let rung = |k: i32| Metres(LADDER_FINEST.0 * 2f64.powi(k));
-    // Rounding must not push imagery at a rung's own resolution onto the next one.
-    let first = (0..)
-        .find(|&k| rung(k).0 >= imagery.0 * (1.0 - 1e-6))
-        .expect("a rung reaches any finite resolution");
+    // Rounding must not push imagery at a rung's own resolution onto the next one; NaN
+    // starts at the finest rung, infinity at an infinite one (which `validate` refuses).
+    let first = ((imagery.0 / LADDER_FINEST.0).log2() - 1e-6)
+        .ceil()
+        .clamp(0.0, 60.0) as i32;
     let mut levels = vec![rung(first)];
     levels.extend(
         (first + 1..)
@@ -88,11 +89,20 @@ pub fn levels_for(imagery: Metres) -> Vec<Metres> {
 }
 
 impl IndexParams {
-    /// These params with the levels chosen from `map`'s imagery when none are given.
+    /// These params with the levels chosen from `map`'s imagery when none are given,
+    /// checked.
     pub fn for_map(mut self, map: &Map) -> Result<Self, EngineError> {
         if self.levels.is_empty() {
-            self.levels = levels_for(map.native_gsd()?);
+            let imagery = map.native_gsd()?;
+            if !(imagery.0.is_finite() && imagery.0 > 0.0) {
+                return Err(EngineError::Map(format!(
+                    "the imagery's resolution came out as {} m/px; give the levels (--levels)",
+                    imagery.0
+                )));
+            }
+            self.levels = levels_for(imagery);
         }
+        self.validate()?;
         Ok(self)
     }
 
@@ -198,7 +208,6 @@ impl MapIndex {
         params: IndexParams,
         mut progress: impl FnMut(usize, usize),
     ) -> Result<Self, EngineError> {
-        params.validate()?;
         let params = params.for_map(map)?;
         let grids: Vec<Georef> = params.levels.iter().map(|&g| map.georef(g)).collect();
         let total: usize = grids.iter().map(|g| windows(g.width, g.height).len()).sum();
@@ -623,6 +632,13 @@ mod tests {
         // Finer than the ladder: it starts at its finest; coarser than its top: one level.
         assert_eq!(gsds(0.05), [0.175, 0.35, 0.7, 1.4, 2.8]);
         assert_eq!(gsds(4.0), [5.6]);
+        // Nonsense resolutions end, and what they give is refused.
+        assert_eq!(gsds(f64::NAN), [0.175, 0.35, 0.7, 1.4, 2.8]);
+        let absurd = IndexParams {
+            levels: levels_for(Metres(f64::INFINITY)),
+            ..IndexParams::default()
+        };
+        assert!(absurd.validate().is_err());
         for imagery in [0.01, 0.135, 1.0, 2.8, 30.0] {
             let params = IndexParams {
                 levels: levels_for(Metres(imagery)),

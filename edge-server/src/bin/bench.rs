@@ -891,14 +891,15 @@ fn run_set(
 
     if args.exhaustive > 0 {
         let mut rows = Vec::new();
+        // WildNav matched each tile at one resolution: the finest level only.
+        let finest = levels_for(map.native_gsd()?)[..1].to_vec();
         for meta in metas.iter().take(args.exhaustive) {
             let bytes = std::fs::read(dir.join(&meta.filename))
                 .map_err(|e| EngineError::io(&meta.filename, e))?;
-            // WildNav matched each tile at one resolution: the finest level only.
             let outcome = exhaustive(
                 map,
                 IndexParams {
-                    levels: levels_for(map.native_gsd()?)[..1].to_vec(),
+                    levels: finest.clone(),
                     ..IndexParams::default()
                 },
                 &PhotoRequest::from_meta(meta, bytes),

@@ -10,7 +10,7 @@
 
 use std::collections::HashMap;
 
-use ndarray::{Array2, ArrayView1, ArrayView2};
+use ndarray::{Array2, ArrayView1, ArrayView2, Axis};
 use serde::{Deserialize, Serialize};
 
 use super::vlad::Codebook;
@@ -30,6 +30,9 @@ pub const PROBES: usize = 16;
 /// Cosine similarity of a photo keypoint to a landmark that makes it a vote (the search
 /// matcher's own threshold is 0.75; a vote must be surer).
 const VOTE_SIMILARITY: f32 = 0.8;
+/// Photo keypoints and landmarks whose similarities are computed at once (4 MB of them).
+const VOTE_ROWS: usize = 256;
+const VOTE_COLUMNS: usize = 4096;
 /// Side of an offset bin, level pixels (see [`offset_bin`]): about what a heading 7.5 deg off
 /// (half the search's step) or a scale 20% off shifts a keypoint 300 px from the photo's
 /// centre. Within a window's blocks, chance votes scatter over ~640 px of offsets.
@@ -69,6 +72,8 @@ pub struct CellIndex {
     /// word `w`'s are `landmarks[word_starts[w]..word_starts[w + 1]]`.
     word_starts: Vec<u32>,
     landmarks: Vec<u32>,
+    /// Their descriptors in the same order, row-major: a word's are one slice.
+    landmark_descriptors: Vec<f32>,
 }
 
 /// The map keypoints a photo is matched against, and the windows they came from.
@@ -129,6 +134,10 @@ impl CellIndex {
         }
         starts.push(members.len() as u32);
         let (word_starts, landmarks) = file_by_word(features, &heads(&lists), vocabulary);
+        let landmark_descriptors = landmarks
+            .iter()
+            .flat_map(|&i| features.descriptor(i as usize).iter().copied())
+            .collect();
         Self {
             block_px,
             cols,
@@ -140,6 +149,7 @@ impl CellIndex {
             vector_len: codebook.vector_len(),
             word_starts,
             landmarks,
+            landmark_descriptors,
         }
     }
 
@@ -169,39 +179,58 @@ impl CellIndex {
     }
 
     /// Whether this index describes `features` with `codebook` and files its landmarks by
-    /// `vocabulary` (a cache read back must).
+    /// `vocabulary` (a cache read back must): every list in range, the windows in order,
+    /// and the landmarks exactly each block's first [`LANDMARKS`], once each.
     pub fn fits(&self, features: &Features, codebook: &Codebook, vocabulary: &Codebook) -> bool {
         let blocks = self.cols.checked_mul(self.rows).map(|n| n as usize);
-        vocabulary.dim == codebook.dim
-            && self.word_starts.len() == vocabulary.words() + 1
-            && self.word_starts.first() == Some(&0)
-            && self.word_starts.windows(2).all(|w| w[0] <= w[1])
-            && self
-                .word_starts
-                .last()
-                .is_some_and(|&e| e as usize == self.landmarks.len())
-            && self
-                .landmarks
-                .iter()
-                .all(|&i| (i as usize) < features.len())
-            && codebook.dim > 0
+        let ordered = |a: &u32, b: &u32| a <= b;
+        codebook.dim > 0
+            && codebook.dim == features.dim
+            && vocabulary.dim == codebook.dim
             && codebook.centres.len() % codebook.dim == 0
             && self.vector_len == codebook.vector_len()
             && blocks.is_some_and(|n| self.starts.len() == n + 1)
             && self.starts.first() == Some(&0)
-            && self.starts.windows(2).all(|w| w[0] <= w[1])
+            && self.starts.is_sorted_by(ordered)
             && self
                 .starts
                 .last()
                 .is_some_and(|&e| e as usize == self.members.len())
             && self.vectors.len() == self.windows.len() * self.vector_len
-            && self.starts.len() == (self.cols * self.rows) as usize + 1
             && self.members.len() == features.len()
             && self.members.iter().all(|&i| (i as usize) < features.len())
             && self
                 .windows
                 .iter()
                 .all(|&(c, r)| c < self.cols && r < self.rows)
+            && self.windows.is_sorted_by(|a, b| (a.1, a.0) < (b.1, b.0))
+            && self.word_starts.len() == vocabulary.words() + 1
+            && self.word_starts.first() == Some(&0)
+            && self.word_starts.is_sorted_by(ordered)
+            && self
+                .word_starts
+                .last()
+                .is_some_and(|&e| e as usize == self.landmarks.len())
+            && self.landmark_descriptors.len() == self.landmarks.len() * features.dim
+            && self.files_the_heads()
+    }
+
+    /// Whether the landmarks are the blocks' heads, each once (what bounds a look-up's
+    /// work by the map's blocks). Only for lists already checked to be in range.
+    fn files_the_heads(&self) -> bool {
+        let mut head = vec![false; self.members.len()];
+        let mut expected = 0;
+        for b in 0..self.starts.len() - 1 {
+            for &i in self.block(b).iter().take(LANDMARKS) {
+                head[i as usize] = true;
+                expected += 1;
+            }
+        }
+        self.landmarks.len() == expected
+            && self.landmarks.iter().all(|&i| {
+                head.get_mut(i as usize)
+                    .is_some_and(|h| std::mem::replace(h, false))
+            })
     }
 
     /// Where window `w` lies.
@@ -240,16 +269,32 @@ impl CellIndex {
             ArrayView2::from_shape((self.windows.len(), self.vector_len), &self.vectors).ok()?;
         let scores = vectors.dot(&ArrayView1::from(&q));
         let votes = self.votes(vocabulary, level_features, query);
-        let agreeing: Vec<usize> = self
-            .windows
-            .iter()
-            .map(|&(c, r)| {
-                let bins = window_blocks(c, r, self.cols, self.rows)
-                    .into_iter()
-                    .flat_map(|b| votes.get(&b).into_iter().flatten().copied());
-                consistent_votes(bins)
-            })
+        // Only windows over a block with votes have any.
+        let mut agreeing = vec![None; self.windows.len()];
+        for &b in votes.keys() {
+            let (c, r) = (b as u32 % self.cols, b as u32 / self.cols);
+            for wr in r.saturating_sub(WINDOW_BLOCKS - 1)..=r {
+                for wc in c.saturating_sub(WINDOW_BLOCKS - 1)..=c {
+                    let Ok(w) = self
+                        .windows
+                        .binary_search_by_key(&(wr, wc), |&(c, r)| (r, c))
+                    else {
+                        continue;
+                    };
+                    agreeing[w].get_or_insert_with(|| {
+                        let bins = window_blocks(wc, wr, self.cols, self.rows)
+                            .into_iter()
+                            .flat_map(|b| votes.get(&b).into_iter().flatten().copied());
+                        consistent_votes(bins)
+                    });
+                }
+            }
+        }
+        let agreeing: Vec<usize> = agreeing
+            .into_iter()
+            .map(Option::unwrap_or_default)
             .collect();
+
         let mut order: Vec<usize> = (0..self.windows.len()).collect();
         order.sort_by(|&a, &b| {
             agreeing[b]
@@ -335,7 +380,11 @@ impl CellIndex {
         let Ok(photo) = ArrayView2::from_shape((query.len(), dim), &query.descriptors) else {
             return votes;
         };
-        if query.is_empty() || query.dim != dim || vocabulary.dim != dim {
+        if query.is_empty()
+            || query.dim != dim
+            || vocabulary.dim != dim
+            || self.word_starts.len() != vocabulary.words() + 1
+        {
             return votes;
         }
         // The photo keypoints probing each word, then one product per word.
@@ -345,17 +394,29 @@ impl CellIndex {
         }
         let mut best = vec![(f32::MIN, 0u32); query.len()];
         for (w, photos) in probing.iter().enumerate() {
-            let filed =
-                &self.landmarks[self.word_starts[w] as usize..self.word_starts[w + 1] as usize];
-            if photos.is_empty() || filed.is_empty() {
+            let (a, b) = (
+                self.word_starts[w] as usize,
+                self.word_starts[w + 1] as usize,
+            );
+            if photos.is_empty() || a == b {
                 continue;
             }
-            let p = gather(query, photos.iter().copied());
-            let l = gather(level_features, filed.iter().map(|&i| i as usize));
-            for (row, &i) in p.dot(&l.t()).rows().into_iter().zip(photos) {
-                for (j, &s) in row.iter().enumerate() {
-                    if s > best[i].0 {
-                        best[i] = (s, filed[j]);
+            let Ok(filed) =
+                ArrayView2::from_shape((b - a, dim), &self.landmark_descriptors[a * dim..b * dim])
+            else {
+                continue;
+            };
+            // A word may hold a whole texture's landmarks: blocks of rows and columns keep
+            // the similarities within VOTE_ROWS x VOTE_COLUMNS.
+            for rows in photos.chunks(VOTE_ROWS) {
+                let p = gather(query, rows.iter().copied());
+                for (k, columns) in filed.axis_chunks_iter(Axis(0), VOTE_COLUMNS).enumerate() {
+                    for (row, &i) in p.dot(&columns.t()).rows().into_iter().zip(rows) {
+                        for (j, &s) in row.iter().enumerate() {
+                            if s > best[i].0 {
+                                best[i] = (s, self.landmarks[a + k * VOTE_COLUMNS + j]);
+                            }
+                        }
                     }
                 }
             }
@@ -594,23 +655,24 @@ mod tests {
             let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
             v.into_iter().map(|x| x / n).collect::<Vec<f32>>()
         };
-        // 20 x 20 blocks of 100 px (361 windows), 30 keypoints each, random descriptors.
+        // 20 x 20 blocks of 100 px (361 windows), 40 keypoints each (the first 32 by score
+        // are its landmarks), random descriptors.
         let mut level = Features::empty(16);
-        for i in 0..400 * 30 {
-            let (b, k) = (i / 30, i % 30);
+        for i in 0..400 * 40 {
+            let (b, k) = (i / 40, i % 40);
             let (c, r) = ((b % 20) as f32, (b / 20) as f32);
             level.keypoints.push([
                 c * 100.0 + (k * 37 % 97) as f32,
                 r * 100.0 + (k * 53 % 97) as f32,
             ]);
-            level.scores.push(1.0);
+            level.scores.push(1.0 - k as f32 / 64.0);
             level.descriptors.extend(unit(&[0.0; 16], 1.0));
         }
         let book = Codebook::train(&level.descriptors, 16, 16, 5).unwrap();
         let vocabulary = Codebook::train(&level.descriptors, 16, 64, 5).unwrap();
         let cells = CellIndex::build(&level, (2000, 2000), 100, 10, &book, &vocabulary);
         assert_eq!(cells.windows(), 361);
-        assert_eq!(cells.landmarks(), 400 * LANDMARKS.min(30));
+        assert_eq!(cells.landmarks(), 400 * LANDMARKS);
         assert!(cells.fits(&level, &book, &vocabulary));
         // The photo: the window at blocks (13, 7)..(14, 8), moved and its descriptors perturbed.
         let mut photo = Features::empty(16);
@@ -625,15 +687,38 @@ mod tests {
         // Nearly every photo keypoint finds its own landmark through a few of 64 words.
         let votes = cells.votes(&vocabulary, &level, &photo);
         let home: usize = [153, 154, 173, 174].iter().map(|b| votes[b].len()).sum();
-        assert!(home * 10 >= photo.len() * 9, "{home} of {}", photo.len());
+        assert!(
+            home * 10 >= 4 * LANDMARKS * 9,
+            "{home} of {}",
+            4 * LANDMARKS
+        );
         let list = cells
             .shortlist(&book, &vocabulary, &level, &photo, 120)
             .unwrap();
         let first = list.windows[0];
         assert_eq!((first.x0, first.y0), (1300.0, 700.0), "{:?}", list.windows);
-        // A codebook of other descriptors does not fit the filing.
+        // A vocabulary of another size does not fit the filing, nor does a filing that is
+        // not each block's landmarks once each (a cache must not make a look-up unbounded).
         let other = Codebook::train(&level.descriptors, 16, 32, 5).unwrap();
         assert!(!cells.fits(&level, &book, &other));
+        let broken = |f: &dyn Fn(&mut CellIndex)| {
+            let mut c = cells.clone();
+            f(&mut c);
+            c.fits(&level, &book, &vocabulary)
+        };
+        assert!(broken(&|_| {}));
+        assert!(!broken(&|c| c.landmarks[5] = c.landmarks[4]));
+        assert!(!broken(&|c| c.landmarks[0] = c.members[35]));
+        assert!(!broken(&|c| c.landmarks[0] = u32::MAX));
+        assert!(!broken(&|c| {
+            c.landmarks.extend(c.landmarks.clone());
+            *c.word_starts.last_mut().unwrap() = c.landmarks.len() as u32;
+        }));
+        assert!(!broken(&|c| c.word_starts.swap(3, 4)));
+        assert!(!broken(&|c| {
+            c.landmark_descriptors.pop();
+        }));
+        assert!(!broken(&|c| c.windows.swap(0, 1)));
     }
 
     #[test]

@@ -134,7 +134,9 @@ impl Retrieval {
 
     /// Whether this index describes `levels` (a cache read back must).
     pub fn fits(&self, levels: &[Level]) -> bool {
-        self.levels.len() == levels.len()
+        self.codebook.is_sound(MAX_VOCABULARY)
+            && self.vocabulary.is_sound(MAX_VOCABULARY)
+            && self.levels.len() == levels.len()
             && self
                 .levels
                 .iter()

@@ -9,13 +9,15 @@
 //! evenly spread seeds): twenty lines of ndarray products, deterministic for a given map, so
 //! no clustering crate (linfa's dependency tree) is pulled in for it.
 
-use ndarray::{Array2, ArrayView2};
+use ndarray::{Array1, Array2, ArrayView1, ArrayView2, Axis};
 use serde::{Deserialize, Serialize};
 
 use crate::features::Features;
 
 /// Descriptors a codebook is learnt from at most (evenly strided over the map's).
 const MAX_TRAINING: usize = 20_000;
+/// Rows whose closeness to the words is computed at once (with 4096 words, 16 MB).
+const CLOSENESS_ROWS: usize = 1024;
 
 /// The visual words: `k` centres of `dim`-long descriptors.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -82,48 +84,55 @@ impl Codebook {
             .expect("centres hold words x dim floats")
     }
 
-    /// Per row of `descriptors` and word, `2 c.x - |c|^2`: larger for a nearer word (the
-    /// squared distance less the row's own length).
-    fn closeness(&self, descriptors: ArrayView2<'_, f32>) -> Array2<f32> {
+    /// `f` of each row of `descriptors`'s closeness to every word (`2 c.x - |c|^2`, larger
+    /// for a nearer word: the squared distance less the row's own length), in row order,
+    /// [`CLOSENESS_ROWS`] rows at a time so the products stay a few MB whatever the count.
+    fn per_row<T>(
+        &self,
+        descriptors: ArrayView2<'_, f32>,
+        mut f: impl FnMut(ArrayView1<'_, f32>) -> T,
+    ) -> Vec<T> {
         let centres = self.centres();
-        let norms = ndarray::Array1::from_iter(centres.rows().into_iter().map(|c| c.dot(&c)));
-        let mut dots = descriptors.dot(&centres.t());
-        dots.rows_mut()
-            .into_iter()
-            .for_each(|mut row| row.zip_mut_with(&norms, |d, n| *d = 2.0 * *d - n));
-        dots
+        let norms = Array1::from_iter(centres.rows().into_iter().map(|c| c.dot(&c)));
+        let mut out = Vec::with_capacity(descriptors.nrows());
+        for chunk in descriptors.axis_chunks_iter(Axis(0), CLOSENESS_ROWS) {
+            let mut dots = chunk.dot(&centres.t());
+            for mut row in dots.rows_mut() {
+                row.zip_mut_with(&norms, |d, n| *d = 2.0 * *d - n);
+                out.push(f(row.view()));
+            }
+        }
+        out
     }
 
     /// The nearest word of each row of `descriptors`.
     fn assign(&self, descriptors: ArrayView2<'_, f32>) -> Vec<usize> {
-        self.closeness(descriptors)
-            .rows()
-            .into_iter()
-            .map(|row| {
-                (0..row.len())
-                    .max_by(|&a, &b| row[a].total_cmp(&row[b]))
-                    .unwrap_or(0)
-            })
-            .collect()
+        self.per_row(descriptors, |row| {
+            (0..row.len())
+                .max_by(|&a, &b| row[a].total_cmp(&row[b]))
+                .unwrap_or(0)
+        })
     }
 
     /// The `n` nearest words of each row of `descriptors`, nearest first, `n` per row (fewer
     /// when the codebook has fewer words).
     pub fn nearest_words(&self, descriptors: ArrayView2<'_, f32>, n: usize) -> Vec<Vec<usize>> {
-        self.closeness(descriptors)
-            .rows()
-            .into_iter()
-            .map(|row| {
-                let mut words: Vec<usize> = (0..row.len()).collect();
-                let n = n.min(words.len());
-                if n > 0 && n < words.len() {
-                    words.select_nth_unstable_by(n - 1, |&a, &b| row[b].total_cmp(&row[a]));
-                }
-                words.truncate(n);
-                words.sort_by(|&a, &b| row[b].total_cmp(&row[a]));
-                words
-            })
-            .collect()
+        self.per_row(descriptors, |row| {
+            let mut words: Vec<usize> = (0..row.len()).collect();
+            let n = n.min(words.len());
+            if n > 0 && n < words.len() {
+                words.select_nth_unstable_by(n - 1, |&a, &b| row[b].total_cmp(&row[a]));
+            }
+            words.truncate(n);
+            words.sort_by(|&a, &b| row[b].total_cmp(&row[a]));
+            words
+        })
+    }
+
+    /// Whether the centres are whole words of `dim`, at most `max_words` of them (a cache
+    /// read back must: the products above are rows x words).
+    pub fn is_sound(&self, max_words: usize) -> bool {
+        self.dim > 0 && self.centres.len() % self.dim == 0 && self.words() <= max_words
     }
 
     /// Each word's sum of residuals (descriptor minus word) over the keypoints `members` of
@@ -213,6 +222,12 @@ mod tests {
         assert_eq!(near, vec![vec![0, 1], vec![2, 1]]);
         assert_eq!(book.nearest_words(rows.view(), 9)[0], vec![0, 1, 2]);
         assert_eq!(book.assign(rows.view()), vec![0, 2]);
+        assert!(book.is_sound(3) && !book.is_sound(2));
+        let torn = Codebook {
+            centres: vec![1.0; 5],
+            ..book
+        };
+        assert!(!torn.is_sound(3));
     }
 
     #[test]
