@@ -183,19 +183,12 @@ impl CellIndex {
     /// and the landmarks exactly each block's first [`LANDMARKS`], once each.
     pub fn fits(&self, features: &Features, codebook: &Codebook, vocabulary: &Codebook) -> bool {
         let blocks = self.cols.checked_mul(self.rows).map(|n| n as usize);
-        let ordered = |a: &u32, b: &u32| a <= b;
         codebook.dim > 0
             && codebook.dim == features.dim
             && vocabulary.dim == codebook.dim
             && codebook.centres.len() % codebook.dim == 0
             && self.vector_len == codebook.vector_len()
-            && blocks.is_some_and(|n| self.starts.len() == n + 1)
-            && self.starts.first() == Some(&0)
-            && self.starts.is_sorted_by(ordered)
-            && self
-                .starts
-                .last()
-                .is_some_and(|&e| e as usize == self.members.len())
+            && blocks.is_some_and(|n| runs(&self.starts, n, self.members.len()))
             && self.vectors.len() == self.windows.len() * self.vector_len
             && self.members.len() == features.len()
             && self.members.iter().all(|&i| (i as usize) < features.len())
@@ -204,13 +197,7 @@ impl CellIndex {
                 .iter()
                 .all(|&(c, r)| c < self.cols && r < self.rows)
             && self.windows.is_sorted_by(|a, b| (a.1, a.0) < (b.1, b.0))
-            && self.word_starts.len() == vocabulary.words() + 1
-            && self.word_starts.first() == Some(&0)
-            && self.word_starts.is_sorted_by(ordered)
-            && self
-                .word_starts
-                .last()
-                .is_some_and(|&e| e as usize == self.landmarks.len())
+            && runs(&self.word_starts, vocabulary.words(), self.landmarks.len())
             && self.landmark_descriptors.len() == self.landmarks.len() * features.dim
             && self.files_the_heads()
     }
@@ -433,6 +420,15 @@ impl CellIndex {
         }
         votes
     }
+}
+
+/// Whether `starts` cut a list of `len` into `count` runs: one more start than runs, from 0,
+/// never decreasing, ending at `len`.
+fn runs(starts: &[u32], count: usize, len: usize) -> bool {
+    starts.len() == count + 1
+        && starts.first() == Some(&0)
+        && starts.is_sorted()
+        && starts.last().is_some_and(|&e| e as usize == len)
 }
 
 /// How a level is cut into blocks.
