@@ -5,7 +5,8 @@
 //! then finds its usage decayed and goes first. Items classed as relocalizations (frames
 //! without a prior: a search of the map's retrieval shortlist) run on at most all engine
 //! threads but one, so an item classed as tracked finds a thread free of them (the class is
-//! the caller's guess, made when the item is pushed).
+//! the caller's guess, made when the item is pushed). A relocalization held back past its
+//! expiry is handed out at once, to be answered rather than run.
 
 use std::collections::{HashMap, VecDeque};
 use std::time::{Duration, Instant};
@@ -26,6 +27,12 @@ pub enum Admitted<T> {
     /// bound, else (at the total bound) the oldest of the drone with the most queued and the
     /// most recent usage.
     Displaced(T),
+}
+
+/// When an item stops being worth running (it is then only answered).
+pub trait Expiring {
+    /// Its expiry, if it has one.
+    fn expires(&self) -> Option<Instant>;
 }
 
 /// What an item will cost the engine, as far as the scheduler knows.
@@ -79,7 +86,7 @@ pub struct FairQueue<T> {
     max_relocalizing: usize,
 }
 
-impl<T> FairQueue<T> {
+impl<T: Expiring> FairQueue<T> {
     /// A queue holding at most `per_drone_bound` items of one drone and `total_bound` in all
     /// (both at least 1), judging drones by their engine time of the last few `half_life`s,
     /// for `consumers` engine threads: relocalizations are handed to `consumers - 1` of them
@@ -183,8 +190,25 @@ impl<T> FairQueue<T> {
             if state.closed {
                 return None;
             }
-            self.ready.wait(&mut state);
+            // A held-back relocalization may expire before a slot frees.
+            match Self::next_expiry(&state) {
+                Some(at) => {
+                    self.ready.wait_until(&mut state, at);
+                }
+                None => self.ready.wait(&mut state),
+            }
         }
+    }
+
+    /// The earliest expiry of a relocalization first in its drone's line.
+    fn next_expiry(state: &State<T>) -> Option<Instant> {
+        state
+            .drones
+            .values()
+            .filter_map(|d| d.items.front())
+            .filter(|(_, class, _)| *class == Class::Relocalization)
+            .filter_map(|(_, _, item)| item.expires())
+            .min()
     }
 
     fn take_next(&self, state: &mut State<T>) -> Option<T> {
@@ -196,15 +220,18 @@ impl<T> FairQueue<T> {
                 d.items.front().map_or(u64::MAX, |(arrival, _, _)| *arrival),
             )
         };
-        // Once closed, whatever is left is handed out: the consumers are about to stop.
+        // Once closed, whatever is left is handed out: the consumers are about to stop. An
+        // expired item is handed out too: it is answered, not run.
         let relocalize = state.closed || state.relocalizing < self.max_relocalizing;
         let drone = state
             .drones
             .values_mut()
             .filter(|d| {
-                d.items
-                    .front()
-                    .is_some_and(|(_, class, _)| relocalize || *class == Class::Tracked)
+                d.items.front().is_some_and(|(_, class, item)| {
+                    relocalize
+                        || *class == Class::Tracked
+                        || item.expires().is_some_and(|at| at <= now)
+                })
             })
             .min_by(|a, b| {
                 key(a)
@@ -258,6 +285,28 @@ mod tests {
 
     fn id(s: &str) -> DroneId {
         DroneId::new(s).unwrap()
+    }
+
+    impl Expiring for i32 {
+        fn expires(&self) -> Option<Instant> {
+            None
+        }
+    }
+
+    impl Expiring for (&'static str, i32) {
+        fn expires(&self) -> Option<Instant> {
+            None
+        }
+    }
+
+    /// An item expiring at a given time.
+    #[derive(Debug, PartialEq)]
+    struct Until(&'static str, Instant);
+
+    impl Expiring for Until {
+        fn expires(&self) -> Option<Instant> {
+            Some(self.1)
+        }
     }
 
     const LONG: Duration = Duration::from_secs(3600);
@@ -361,6 +410,33 @@ mod tests {
             rx.recv_timeout(Duration::from_secs(10)),
             Ok(Some(("found", 1)))
         );
+        q.close();
+    }
+
+    #[test]
+    fn a_held_back_relocalization_is_handed_out_once_it_expires() {
+        // Two engine threads: one runs a relocalization that never ends here.
+        let q = std::sync::Arc::new(FairQueue::new(1, 64, LONG, 2));
+        let far = Instant::now() + LONG;
+        q.push(&id("lost"), Until("lost", far), R);
+        assert_eq!(q.pop(), Some(Until("lost", far)));
+        // What the other thread gets, waiting at most 10 s.
+        let pop = || {
+            let (tx, rx) = std::sync::mpsc::channel();
+            let q = q.clone();
+            std::thread::spawn(move || tx.send(q.pop()));
+            rx.recv_timeout(Duration::from_secs(10))
+        };
+        // One already past its expiry is handed out at once, to be answered.
+        let past = Instant::now();
+        q.push(&id("late"), Until("late", past), R);
+        assert_eq!(pop(), Ok(Some(Until("late", past))));
+        q.finished(&id("late"), R, Duration::ZERO);
+        // One expiring soon: a waiting consumer gets it then, with no slot freed.
+        let soon = Instant::now() + Duration::from_millis(30);
+        q.push(&id("soon"), Until("soon", soon), R);
+        assert_eq!(pop(), Ok(Some(Until("soon", soon))));
+        assert!(Instant::now() >= soon);
         q.close();
     }
 

@@ -38,7 +38,7 @@ use zenoh::{Session, Wait};
 use crate::admission::{ClockOffsets, Grants};
 use crate::config::ServiceConfig;
 use crate::convert;
-use crate::fair_queue::{Admitted, Class, FairQueue};
+use crate::fair_queue::{Admitted, Class, Expiring, FairQueue};
 use crate::ServiceError;
 use wildfix_geo::UnixMicros;
 
@@ -636,6 +636,13 @@ fn shutting_down(shared: &Shared, frame: &Frame, received: Instant) -> Fix {
             reason: "edge shutting down".into(),
         },
         latency: convert::latency(Duration::ZERO, None, received.elapsed()),
+    }
+}
+
+/// Past its deadline a job is answered `Dropped` without running (see [`process`]).
+impl Expiring for Job {
+    fn expires(&self) -> Option<Instant> {
+        Some(self.expiry.deadline())
     }
 }
 
