@@ -5,8 +5,9 @@
 //! then finds its usage decayed and goes first. Items classed as relocalizations (frames
 //! without a prior: a search of the map's retrieval shortlist) run on at most all engine
 //! threads but one, so an item classed as tracked finds a thread free of them (the class is
-//! the caller's guess, made when the item is pushed). A relocalization held back past its
-//! expiry is handed out at once, to be answered rather than run.
+//! the caller's guess, made when the item is pushed). A relocalization first in its drone's
+//! line and held back past its expiry goes to the next idle consumer (one waiting wakes for
+//! it), to be answered rather than run.
 
 use std::collections::{HashMap, VecDeque};
 use std::time::{Duration, Instant};
@@ -432,11 +433,26 @@ mod tests {
         q.push(&id("late"), Until("late", past), R);
         assert_eq!(pop(), Ok(Some(Until("late", past))));
         q.finished(&id("late"), R, Duration::ZERO);
-        // One expiring soon: a waiting consumer gets it then, with no slot freed.
-        let soon = Instant::now() + Duration::from_millis(30);
+        // One expiring soon: a consumer gets it then, with no slot freed.
+        let soon = Instant::now() + Duration::from_millis(300);
         q.push(&id("soon"), Until("soon", soon), R);
         assert_eq!(pop(), Ok(Some(Until("soon", soon))));
         assert!(Instant::now() >= soon);
+        q.finished(&id("soon"), R, Duration::ZERO);
+        // A consumer already waiting when it is pushed wakes for its expiry.
+        let (tx, rx) = std::sync::mpsc::channel();
+        {
+            let q = q.clone();
+            std::thread::spawn(move || tx.send(q.pop()));
+        }
+        std::thread::sleep(Duration::from_millis(50));
+        let later = Instant::now() + Duration::from_millis(100);
+        q.push(&id("later"), Until("later", later), R);
+        assert_eq!(
+            rx.recv_timeout(Duration::from_secs(10)),
+            Ok(Some(Until("later", later)))
+        );
+        assert!(Instant::now() >= later);
         q.close();
     }
 
