@@ -30,8 +30,9 @@ pub const PROBES: usize = 16;
 /// Cosine similarity of a photo keypoint to a landmark that makes it a vote (the search
 /// matcher's own threshold is 0.75; a vote must be surer).
 const VOTE_SIMILARITY: f32 = 0.8;
-/// Photo keypoints and landmarks whose similarities are computed at once (4 MB of them).
+/// Photo keypoints whose similarities to a word's landmarks are computed at once ...
 const VOTE_ROWS: usize = 256;
+/// ... and landmarks: 4 MB of similarities at most, however many a word holds.
 const VOTE_COLUMNS: usize = 4096;
 /// Side of an offset bin, level pixels (see [`offset_bin`]): about what a heading 7.5 deg off
 /// (half the search's step) or a scale 20% off shifts a keypoint 300 px from the photo's
@@ -126,18 +127,9 @@ impl CellIndex {
                 vectors.extend(codebook.normalise(sum));
             }
         }
-        let mut starts = Vec::with_capacity(lists.len() + 1);
-        let mut members = Vec::with_capacity(features.len());
-        for list in &lists {
-            starts.push(members.len() as u32);
-            members.extend_from_slice(list);
-        }
-        starts.push(members.len() as u32);
         let (word_starts, landmarks) = file_by_word(features, &heads(&lists), vocabulary);
-        let landmark_descriptors = landmarks
-            .iter()
-            .flat_map(|&i| features.descriptor(i as usize).iter().copied())
-            .collect();
+        let landmark_descriptors = descriptors_of(features, &landmarks);
+        let (starts, members) = flatten(lists);
         Self {
             block_px,
             cols,
@@ -375,9 +367,9 @@ impl CellIndex {
             return votes;
         }
         // The photo keypoints probing each word, then one product per word.
-        let mut probing: Vec<Vec<usize>> = vec![Vec::new(); vocabulary.words()];
+        let mut probing: Vec<Vec<u32>> = vec![Vec::new(); vocabulary.words()];
         for (i, words) in vocabulary.nearest_words(photo, PROBES).iter().enumerate() {
-            words.iter().for_each(|&w| probing[w].push(i));
+            words.iter().for_each(|&w| probing[w].push(i as u32));
         }
         let mut best = vec![(f32::MIN, 0u32); query.len()];
         for (w, photos) in probing.iter().enumerate() {
@@ -396,12 +388,13 @@ impl CellIndex {
             // A word may hold a whole texture's landmarks: blocks of rows and columns keep
             // the similarities within VOTE_ROWS x VOTE_COLUMNS.
             for rows in photos.chunks(VOTE_ROWS) {
-                let p = gather(query, rows.iter().copied());
+                let p = gather(query, rows);
                 for (k, columns) in filed.axis_chunks_iter(Axis(0), VOTE_COLUMNS).enumerate() {
                     for (row, &i) in p.dot(&columns.t()).rows().into_iter().zip(rows) {
+                        let best = &mut best[i as usize];
                         for (j, &s) in row.iter().enumerate() {
-                            if s > best[i].0 {
-                                best[i] = (s, self.landmarks[a + k * VOTE_COLUMNS + j]);
+                            if s > best.0 {
+                                *best = (s, self.landmarks[a + k * VOTE_COLUMNS + j]);
                             }
                         }
                     }
@@ -484,32 +477,43 @@ fn heads(lists: &[Vec<u32>]) -> Vec<u32> {
 /// starts of each word's run (one more than words) and the runs.
 fn file_by_word(features: &Features, ids: &[u32], vocabulary: &Codebook) -> (Vec<u32>, Vec<u32>) {
     let words = if vocabulary.dim == features.dim {
-        let rows = gather(features, ids.iter().map(|&i| i as usize));
+        let rows = gather(features, ids);
         vocabulary.nearest_words(rows.view(), 1)
     } else {
         Vec::new()
     };
-    let mut runs: Vec<Vec<u32>> = vec![Vec::new(); vocabulary.words()];
+    let mut by_word: Vec<Vec<u32>> = vec![Vec::new(); vocabulary.words()];
     for (&id, w) in ids.iter().zip(&words) {
         if let Some(&w) = w.first() {
-            runs[w].push(id);
+            by_word[w].push(id);
         }
     }
-    let mut starts = Vec::with_capacity(runs.len() + 1);
-    let mut filed = Vec::with_capacity(ids.len());
-    for run in runs {
-        starts.push(filed.len() as u32);
-        filed.extend(run);
+    flatten(by_word)
+}
+
+/// Groups laid end to end: the start of each (one more than groups, see [`runs`]) and the
+/// whole.
+fn flatten(groups: Vec<Vec<u32>>) -> (Vec<u32>, Vec<u32>) {
+    let mut starts = Vec::with_capacity(groups.len() + 1);
+    let mut flat = Vec::with_capacity(groups.iter().map(Vec::len).sum());
+    for group in groups {
+        starts.push(flat.len() as u32);
+        flat.extend(group);
     }
-    starts.push(filed.len() as u32);
-    (starts, filed)
+    starts.push(flat.len() as u32);
+    (starts, flat)
+}
+
+/// The descriptors of the keypoints `ids` of `features`, row-major.
+pub(super) fn descriptors_of(features: &Features, ids: &[u32]) -> Vec<f32> {
+    ids.iter()
+        .flat_map(|&i| features.descriptor(i as usize).iter().copied())
+        .collect()
 }
 
 /// The descriptors of the keypoints `ids` of `features`, one row each.
-fn gather(features: &Features, ids: impl Iterator<Item = usize>) -> Array2<f32> {
-    let flat: Vec<f32> = ids
-        .flat_map(|i| features.descriptor(i).iter().copied())
-        .collect();
+fn gather(features: &Features, ids: &[u32]) -> Array2<f32> {
+    let flat = descriptors_of(features, ids);
     let dim = features.dim;
     Array2::from_shape_vec((flat.len().checked_div(dim).unwrap_or(0), dim), flat)
         .expect("whole descriptors")

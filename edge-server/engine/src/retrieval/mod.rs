@@ -119,17 +119,17 @@ impl Retrieval {
 
     /// The landmark vocabulary of `finest` ([`vocabulary_words`] words).
     fn vocabulary(finest: &Level, params: &RetrievalParams) -> Option<Codebook> {
-        let cells = CellIndex::landmarks_of(
+        let landmarks = CellIndex::landmarks_of(
             &finest.features,
             (finest.georef.width, finest.georef.height),
             params.block_px,
         );
-        let words = vocabulary_words(cells.len());
-        let descriptors: Vec<f32> = cells
-            .iter()
-            .flat_map(|&i| finest.features.descriptor(i as usize).iter().copied())
-            .collect();
-        Codebook::train(&descriptors, finest.features.dim, words, params.iterations)
+        Codebook::train(
+            &cells::descriptors_of(&finest.features, &landmarks),
+            finest.features.dim,
+            vocabulary_words(landmarks.len()),
+            params.iterations,
+        )
     }
 
     /// Whether this index describes `levels` (a cache read back must).
