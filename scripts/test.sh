@@ -9,4 +9,8 @@ cd "$(dirname "$0")/.."
 ./scripts/setup-onnxruntime.sh
 ./scripts/setup-python-tests.sh
 ./scripts/setup-system-tests.sh
+# A clean build gains nothing from incremental caches, and they were a quarter of target/.
+export CARGO_INCREMENTAL=0
+df -h --output=avail,target . | sed 's/^/disk before the build: /'
 cargo test --workspace --all-targets
+du -sh target | sed 's/^/target after the tests: /'

@@ -100,7 +100,22 @@ impl IndexParams {
                     imagery.0
                 )));
             }
-            self.levels = levels_for(imagery);
+            let mut levels = levels_for(imagery);
+            // A map too large to paint at its finest rungs starts where it fits: a 100 km²
+            // area of 0.135 m/px imagery at 0.7 m/px. The coarsest rung is kept either way,
+            // and `mosaic` names the size if even that is too large.
+            let fits = levels
+                .iter()
+                .position(|&g| map.mosaic_fits(g))
+                .unwrap_or(levels.len() - 1);
+            if fits > 0 {
+                tracing::warn!(
+                    finest = levels[fits].0,
+                    skipped = ?levels[..fits].iter().map(|g| g.0).collect::<Vec<_>>(),
+                    "the map is too large to index at its finer levels"
+                );
+            }
+            self.levels = levels.split_off(fits);
         }
         self.validate()?;
         Ok(self)
@@ -646,6 +661,46 @@ mod tests {
             };
             assert!(params.validate().is_ok(), "{imagery}");
         }
+    }
+
+    #[test]
+    fn a_map_too_large_for_its_finer_levels_is_indexed_from_the_first_that_fits() {
+        // Two 100x100 px tiles of 0.15 m/px imagery 4 km apart: a 16 km² map, 520 MP at
+        // 0.175 m/px, 130 MP at 0.35.
+        let dir = std::env::temp_dir().join(format!("wfx-large-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        image::RgbImage::new(100, 100)
+            .save(dir.join("a.png"))
+            .unwrap();
+        let tile = |lat: f64, lon: f64| Tile {
+            file: "a.png".into(),
+            top_left: LatLon::new(lat, lon).unwrap(),
+            bottom_right: LatLon::new(lat - 15.0 / 111_320.0, lon + 15.0 / 55_800.0).unwrap(),
+        };
+        let map = |tiles| Map {
+            sources: vec![Source::Tiles(TileSet {
+                dir: dir.clone(),
+                tiles,
+            })],
+        };
+        let gsds = |map: &Map| {
+            let params = IndexParams::default().for_map(map).unwrap();
+            params.levels.iter().map(|g| g.0).collect::<Vec<_>>()
+        };
+        let near = map(vec![tile(60.0, 22.0)]);
+        assert_eq!(gsds(&near), [0.175, 0.35, 0.7, 1.4, 2.8]);
+        let far = map(vec![tile(60.0, 22.0), tile(59.964, 22.072)]);
+        assert!(!far.mosaic_fits(Metres(0.175)) && far.mosaic_fits(Metres(0.35)));
+        assert_eq!(gsds(&far), [0.35, 0.7, 1.4, 2.8]);
+        // Levels asked for are kept as asked; painting the mosaic names its size.
+        let asked = IndexParams {
+            levels: vec![Metres(0.175)],
+            ..IndexParams::default()
+        };
+        assert_eq!(asked.clone().for_map(&far).unwrap(), asked);
+        let err = far.mosaic(Metres(0.175), |_| {}).unwrap_err().to_string();
+        assert!(err.contains("400 MP"), "{err}");
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]

@@ -25,6 +25,10 @@ pub use webtiles::{TileStore, WebTileSource};
 use wildfix_geo::{LatLon, Metres};
 pub use wildnav::{Tile, TileSet};
 
+/// Largest mosaic painted at once, in pixels: 1.6 GB with its coverage mask, 12 km² at
+/// 0.175 m/px and 49 km² at 0.35 m/px.
+pub const MAX_MOSAIC_PIXELS: u64 = 400_000_000;
+
 /// A position in mosaic pixels (x right/east, y down/south) at the mosaic's ground sampling distance.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct MapPx {
@@ -264,6 +268,12 @@ impl Map {
         Georef::spanning(nw, se, gsd)
     }
 
+    /// Whether the mosaic at `gsd` m/px is within [`MAX_MOSAIC_PIXELS`].
+    pub fn mosaic_fits(&self, gsd: Metres) -> bool {
+        let georef = self.georef(gsd);
+        u64::from(georef.width) * u64::from(georef.height) <= MAX_MOSAIC_PIXELS
+    }
+
     /// Paints every source into one RGB mosaic at `gsd` metres per pixel, reporting each
     /// source done. Uncovered pixels stay black and are reported by [`Mosaic::covered`].
     pub fn mosaic(
@@ -278,10 +288,14 @@ impl Map {
             )));
         }
         let georef = self.georef(gsd);
-        if u64::from(georef.width) * u64::from(georef.height) > 400_000_000 {
+        if !self.mosaic_fits(gsd) {
             return Err(EngineError::Map(format!(
-                "mosaic of {}x{} px at {} m/px is too large; use a coarser resolution",
-                georef.width, georef.height, gsd.0
+                "mosaic of {}x{} px at {} m/px is beyond the {} MP held at once; use a coarser \
+                 resolution",
+                georef.width,
+                georef.height,
+                gsd.0,
+                MAX_MOSAIC_PIXELS / 1_000_000
             )));
         }
         let mut image = RgbImage::new(georef.width, georef.height);
