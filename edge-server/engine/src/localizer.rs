@@ -6,6 +6,7 @@
 //! gives a weak answer, nearby headings are tried: the thesis' compass was off by ~15 deg.
 
 use std::borrow::Cow;
+use std::cmp::Reverse;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
@@ -783,10 +784,13 @@ impl Localizer {
     ) -> usize {
         attempts
             .iter()
-            .map(|a| {
-                let away: Vec<PointPair> = a
-                    .corr
-                    .pairs
+            .flat_map(|a| {
+                std::iter::once(&a.corr.pairs)
+                    .chain(&a.corr.rivals)
+                    .map(move |p| (a, p))
+            })
+            .map(|(a, pairs)| {
+                let away: Vec<PointPair> = pairs
                     .iter()
                     .filter(|q| (q.map - centre_map).norm() > reach_px)
                     .copied()
@@ -900,6 +904,29 @@ impl Localizer {
         Ok(Region { centre, radius_px })
     }
 
+    /// The model of `pairs` in `normalised` (whose photo centre is `centre`), and whether it is
+    /// a full homography rather than its affine part.
+    fn fit(
+        &self,
+        normalised: &NormalisedPhoto,
+        pairs: &[PointPair],
+        centre: Option<Point2<f64>>,
+    ) -> Option<(HomographyFit, bool)> {
+        let f = ransac_homography(pairs, &self.params.ransac)?;
+        // Perspective the attitude does not explain, in a rectified photo with this much
+        // support, is relief (tree tops seen from 50-60 m), not the ground's plane: the
+        // plane's affine part is the model then.
+        let full = f.inliers.len() >= self.params.homography_min_inliers
+            && centre.is_some_and(|c| {
+                perspective(normalised, &shape_at(&f.homography, c)) <= self.params.max_perspective
+            });
+        if full {
+            Some((f, true))
+        } else {
+            refit_affine(pairs, &f, self.params.ransac.threshold_px).map(|a| (a, false))
+        }
+    }
+
     /// Normalises, corresponds and fits at one heading and scale factor; `None` when that
     /// normalised photo would exceed the size matched.
     fn attempt(
@@ -917,28 +944,31 @@ impl Localizer {
         let t = Instant::now();
         let normalised = NormalisedPhoto::new(&photo.gray, warp);
         trace.times.decode += t.elapsed();
-        let corr = self.method.correspond(&normalised, photo.level, scope)?;
+        let mut corr = self.method.correspond(&normalised, photo.level, scope)?;
         trace.times.extract += corr.extract;
         trace.times.retrieve += corr.retrieve;
         trace.times.matching += corr.matching;
         let t = Instant::now();
         let centre = normalised.from_photo().apply(photo.centre());
-        let fit = ransac_homography(&corr.pairs, &self.params.ransac).and_then(|f| {
-            // Perspective the attitude does not explain, in a rectified photo with this much
-            // support, is relief (tree tops seen from 50-60 m), not the ground's plane: the
-            // plane's affine part is the model then.
-            let full = f.inliers.len() >= self.params.homography_min_inliers
-                && centre.is_some_and(|c| {
-                    perspective(&normalised, &shape_at(&f.homography, c))
-                        <= self.params.max_perspective
-                });
-            if full {
-                Some((f, true))
-            } else {
-                refit_affine(&corr.pairs, &f, self.params.ransac.threshold_px).map(|a| (a, false))
-            }
-        });
-        let (fit, full) = fit.map_or((None, false), |(f, full)| (Some(f), full));
+        let mut fits: Vec<Option<(HomographyFit, bool)>> = std::iter::once(&corr.pairs)
+            .chain(&corr.rivals)
+            .map(|pairs| self.fit(&normalised, pairs, centre))
+            .collect();
+        // The place with the most inliers is the attempt's; the others stay its rivals.
+        let best = (0..fits.len())
+            .max_by_key(|&i| {
+                (
+                    fits[i].as_ref().map_or(0, |(f, _)| f.inliers.len()),
+                    Reverse(i),
+                )
+            })
+            .unwrap_or(0);
+        if best > 0 {
+            std::mem::swap(&mut corr.pairs, &mut corr.rivals[best - 1]);
+        }
+        let (fit, full) = fits
+            .swap_remove(best)
+            .map_or((None, false), |(f, full)| (Some(f), full));
         trace.times.ransac += t.elapsed();
         tracing::debug!(
             heading = heading.degrees(),

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use nalgebra::Point2;
 
-use crate::features::Extractor;
+use crate::features::{Extractor, Features};
 use crate::geometry::PointPair;
 use crate::map::MapPx;
 use crate::map_index::MapIndex;
@@ -48,8 +48,13 @@ pub enum Scope {
 /// Point pairs between a normalised photo and the map.
 #[derive(Debug, Clone, Default)]
 pub struct Correspondences {
-    /// Photo (normalised pixels) to map (mosaic pixels) pairs with matcher weights.
+    /// Photo (normalised pixels) to map (mosaic pixels) pairs with matcher weights, of one
+    /// place: the region, the whole level or the shortlist's best.
     pub pairs: Vec<PointPair>,
+    /// The pairs of the shortlist's other places (groups of overlapping windows), each
+    /// matched on its own: pooled into one mutual-nearest-neighbour match, a look-alike's
+    /// keypoints would take the true place's nearest neighbours.
+    pub rivals: Vec<Vec<PointPair>>,
     /// How many distinctive points the photo had (to tell a textureless photo from a miss).
     pub photo_points: usize,
     /// Time spent on the photo's features.
@@ -174,6 +179,35 @@ impl Method for DeepFeatures {
         let retrieve = t.elapsed();
         let t = Instant::now();
         let size = photo.image.dimensions();
+        let map_size = (level.georef.width, level.georef.height);
+        let mut places = places(&train, &shortlist)
+            .iter()
+            .map(|place| self.pairs(&query, size, place, map_size))
+            .collect::<Result<Vec<_>, _>>()?
+            .into_iter();
+        let pairs = places.next().unwrap_or_default();
+        Ok(Correspondences {
+            pairs,
+            rivals: places.collect(),
+            photo_points: query.len(),
+            extract,
+            retrieve,
+            matching: t.elapsed(),
+            shortlist,
+        })
+    }
+}
+
+impl DeepFeatures {
+    /// Pairs between the photo's `query` keypoints (of a `size` image) and `train`, map
+    /// keypoints of a level `map_size` large.
+    fn pairs(
+        &self,
+        query: &Features,
+        size: (u32, u32),
+        train: &Features,
+        map_size: (u32, u32),
+    ) -> Result<Vec<PointPair>, EngineError> {
         let matches = match &self.learned {
             _ if train.is_empty() => Vec::new(),
             Some(learned) if train.len() <= LEARNED_MAX_TRAIN => {
@@ -187,21 +221,17 @@ impl Method for DeepFeatures {
                     .keypoints
                     .iter()
                     .fold((f32::MIN, f32::MIN), |(x, y), k| (x.max(k[0]), y.max(k[1])));
-                let mut local = train.clone().into_owned();
+                let mut local = train.clone();
                 local
                     .keypoints
                     .iter_mut()
                     .for_each(|k| *k = [k[0] - x0, k[1] - y0]);
                 let region_size = ((x1 - x0).ceil() as u32 + 1, (y1 - y0).ceil() as u32 + 1);
-                learned.match_features(&query, size, &local, region_size)?
+                learned.match_features(query, size, &local, region_size)?
             }
-            _ => {
-                let map_size = (level.georef.width, level.georef.height);
-                self.matcher
-                    .match_features(&query, size, &train, map_size)?
-            }
+            _ => self.matcher.match_features(query, size, train, map_size)?,
         };
-        let pairs = matches
+        Ok(matches
             .iter()
             .map(|m| {
                 let [px, py] = query.keypoints[m.query as usize];
@@ -212,14 +242,116 @@ impl Method for DeepFeatures {
                     weight: f64::from(m.score),
                 }
             })
-            .collect();
-        Ok(Correspondences {
-            pairs,
-            photo_points: query.len(),
-            extract,
-            retrieve,
-            matching: t.elapsed(),
-            shortlist,
-        })
+            .collect())
+    }
+}
+
+/// `train` split by place: one per group of overlapping `windows` (a group's keypoints are
+/// those in its windows), the best window's first; all of `train` as one when no windows are
+/// given. Keypoints of the shortlist outside every window form a last place.
+fn places<'a>(train: &'a Features, windows: &[WindowRect]) -> Vec<Cow<'a, Features>> {
+    if windows.is_empty() {
+        return vec![Cow::Borrowed(train)];
+    }
+    // Groups by union of overlapping windows; a group is named by its best window.
+    let mut group: Vec<usize> = (0..windows.len()).collect();
+    fn root(group: &mut [usize], mut i: usize) -> usize {
+        while group[i] != i {
+            group[i] = group[group[i]];
+            i = group[i];
+        }
+        i
+    }
+    let overlap = |a: &WindowRect, b: &WindowRect| {
+        a.x0 < b.x0 + b.side && b.x0 < a.x0 + a.side && a.y0 < b.y0 + b.side && b.y0 < a.y0 + a.side
+    };
+    for i in 0..windows.len() {
+        for j in 0..i {
+            if overlap(&windows[i], &windows[j]) {
+                let (ri, rj) = (root(&mut group, i), root(&mut group, j));
+                group[ri.max(rj)] = ri.min(rj);
+            }
+        }
+    }
+    let roots: Vec<usize> = (0..windows.len()).map(|i| root(&mut group, i)).collect();
+    let mut order = roots.clone();
+    order.sort_unstable();
+    order.dedup();
+    let mut out = vec![Features::empty(train.dim); order.len() + 1];
+    for (k, &[x, y]) in train.keypoints.iter().enumerate() {
+        let (x, y) = (f64::from(x), f64::from(y));
+        let place = windows
+            .iter()
+            .position(|w| x >= w.x0 && x < w.x0 + w.side && y >= w.y0 && y < w.y0 + w.side)
+            .map_or(order.len(), |i| order.partition_point(|&r| r < roots[i]));
+        out[place].push_from(train, k);
+    }
+    out.into_iter()
+        .filter(|f| !f.is_empty())
+        .map(Cow::Owned)
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn features(points: &[[f32; 2]]) -> Features {
+        let mut f = Features::empty(2);
+        for &p in points {
+            f.keypoints.push(p);
+            f.scores.push(1.0);
+            f.descriptors.extend_from_slice(&[1.0, 0.0]);
+        }
+        f
+    }
+
+    fn window(x0: f64, y0: f64) -> WindowRect {
+        WindowRect {
+            x0,
+            y0,
+            side: 100.0,
+        }
+    }
+
+    #[test]
+    fn overlapping_windows_are_one_place_the_best_first_and_strays_last() {
+        // Windows ranked 0..3: 0 and 2 overlap (one place), 1 is far, 3 touches 1 only at an
+        // edge (its own place).
+        let windows = [
+            window(1000.0, 0.0),
+            window(0.0, 0.0),
+            window(1050.0, 50.0),
+            window(100.0, 0.0),
+        ];
+        let train = features(&[
+            [10.0, 10.0],     // window 1
+            [1010.0, 10.0],   // window 0
+            [1140.0, 140.0],  // window 2 only: window 0's place
+            [150.0, 50.0],    // window 3
+            [5000.0, 5000.0], // in none
+        ]);
+        let found = places(&train, &windows);
+        let kps: Vec<&[[f32; 2]]> = found.iter().map(|p| p.keypoints.as_slice()).collect();
+        assert_eq!(
+            kps,
+            [
+                &[[1010.0, 10.0], [1140.0, 140.0]][..],
+                &[[10.0, 10.0]][..],
+                &[[150.0, 50.0]][..],
+                &[[5000.0, 5000.0]][..],
+            ]
+        );
+        assert_eq!(found[0].descriptors.len(), 4);
+    }
+
+    #[test]
+    fn without_windows_the_keypoints_are_one_place_borrowed() {
+        let train = features(&[[1.0, 2.0], [3.0, 4.0]]);
+        let found = places(&train, &[]);
+        assert_eq!(found.len(), 1);
+        assert!(matches!(found[0], Cow::Borrowed(_)));
+        let none = Features::empty(2);
+        assert!(places(&none, &[window(0.0, 0.0)]).is_empty());
     }
 }
