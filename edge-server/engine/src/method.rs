@@ -253,7 +253,8 @@ fn places<'a>(train: &'a Features, windows: &[WindowRect]) -> Vec<Cow<'a, Featur
     if windows.is_empty() {
         return vec![Cow::Borrowed(train)];
     }
-    // Groups by union of overlapping windows; a group is named by its best window.
+    // Groups by union of overlapping windows (union-find over a few dozen windows: too small
+    // to take a graph crate into the engine); a group is named by its best window.
     let mut group: Vec<usize> = (0..windows.len()).collect();
     fn root(group: &mut [usize], mut i: usize) -> usize {
         while group[i] != i {
@@ -262,12 +263,9 @@ fn places<'a>(train: &'a Features, windows: &[WindowRect]) -> Vec<Cow<'a, Featur
         }
         i
     }
-    let overlap = |a: &WindowRect, b: &WindowRect| {
-        a.x0 < b.x0 + b.side && b.x0 < a.x0 + a.side && a.y0 < b.y0 + b.side && b.y0 < a.y0 + a.side
-    };
     for i in 0..windows.len() {
         for j in 0..i {
-            if overlap(&windows[i], &windows[j]) {
+            if windows[i].overlaps(&windows[j]) {
                 let (ri, rj) = (root(&mut group, i), root(&mut group, j));
                 group[ri.max(rj)] = ri.min(rj);
             }
@@ -282,7 +280,7 @@ fn places<'a>(train: &'a Features, windows: &[WindowRect]) -> Vec<Cow<'a, Featur
         let (x, y) = (f64::from(x), f64::from(y));
         let place = windows
             .iter()
-            .position(|w| x >= w.x0 && x < w.x0 + w.side && y >= w.y0 && y < w.y0 + w.side)
+            .position(|w| w.contains(x, y))
             .map_or(order.len(), |i| order.partition_point(|&r| r < roots[i]));
         out[place].push_from(train, k);
     }

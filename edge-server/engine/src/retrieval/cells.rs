@@ -50,6 +50,21 @@ pub struct WindowRect {
     pub side: f64,
 }
 
+impl WindowRect {
+    /// Whether level pixel (`x`, `y`) lies inside (left and top edges in, right and bottom out).
+    pub fn contains(&self, x: f64, y: f64) -> bool {
+        (self.x0..self.x0 + self.side).contains(&x) && (self.y0..self.y0 + self.side).contains(&y)
+    }
+
+    /// Whether the two share some area (not only an edge).
+    pub fn overlaps(&self, other: &WindowRect) -> bool {
+        self.x0 < other.x0 + other.side
+            && other.x0 < self.x0 + self.side
+            && self.y0 < other.y0 + other.side
+            && other.y0 < self.y0 + self.side
+    }
+}
+
 /// The retrieval index of one pyramid level.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CellIndex {
