@@ -412,6 +412,57 @@ fn tilted_views_wrong_field_of_view_and_wrong_altitude() {
     }
 }
 
+/// From 260 m the sample map's photos are matched at its 0.7 m/px level, which is small
+/// enough to carry turned copies (`Level::turns`): there the search makes one attempt at the
+/// compass heading, so a compass 30 or 45 deg off in either direction is resolved inside that
+/// one match, or not at all.
+#[test]
+fn a_compass_off_by_up_to_45_deg_is_resolved_in_one_match_at_a_small_level() {
+    let level = localizer()
+        .index()
+        .levels
+        .iter()
+        .position(|l| (l.gsd().0 - 0.7).abs() < 1e-6)
+        .expect("a 0.7 m/px level");
+    assert_eq!(
+        localizer().index().levels[level].turns.len(),
+        6,
+        "the 0.7 m/px level carries its turned copies"
+    );
+    for (i, bias) in [30.0, -30.0, 45.0, -45.0].into_iter().enumerate() {
+        let (dir, photos) = flight(
+            &format!("compass{i}"),
+            SimConfig {
+                count: 3,
+                seed: 3 + i as u64,
+                altitude_m: 260.0,
+                altitude_jitter_m: 10.0,
+                heading_bias_deg: bias,
+                heading_noise_deg: 0.0,
+                min_localizable_share: 0.4,
+                out_of_map_fraction: 0.0,
+                ..SimConfig::default()
+            },
+        );
+        let (_, rows) = run(&dir, BatchOptions::default());
+        for (p, r) in photos.iter().zip(&rows) {
+            let fix = r
+                .outcome
+                .result
+                .as_ref()
+                .unwrap_or_else(|e| panic!("{bias}: {e}"));
+            let off = fix.position.offset_to(p.position);
+            assert!(off.east.0.hypot(off.north.0) < 10.0, "{bias}: {off:?}");
+            // The heading found is the true one, not the compass's.
+            let heading_error = fix.heading.difference(p.true_yaw).abs();
+            assert!(
+                heading_error < 5.0,
+                "{bias}: heading {heading_error} deg off"
+            );
+        }
+    }
+}
+
 /// A simulated photo of the sample map and its request (truth dropped).
 fn one_photo(name: &str, cfg: SimConfig) -> (SimPhoto, PhotoRequest) {
     let (dir, photos) = flight(name, cfg);

@@ -723,6 +723,7 @@ mod tests {
         let levels = [Level {
             georef,
             features: f,
+            turns: Vec::new(),
         }];
         let params = LocalizabilityParams::default();
         let coverage = Coverage::of(&georef, &mask, params.cell_m);
@@ -865,6 +866,7 @@ mod tests {
         let levels = [Level {
             georef: georef(),
             features: Features::empty(DIM),
+            turns: Vec::new(),
         }];
         let mask = GrayImage::new(10, 10);
         let coverage = Coverage::of(&georef(), &mask, ok.cell_m);

@@ -551,7 +551,7 @@ impl Localizer {
         // Compass headings at the metadata's scale first; then, for a photo still weak, the
         // nearest headings at scales 20% off (barometric altitude over uneven ground, an
         // unknown lens).
-        let headings = self.headings(&photo.geom, photo.known.yaw);
+        let headings = self.headings(&photo.geom, photo.known.yaw, photo.level);
         let nearest = headings.len().min(3);
         let candidates = headings.iter().map(|&h| (h, 1.0)).chain(
             self.params
@@ -608,8 +608,12 @@ impl Localizer {
             )?
         };
         let t = Instant::now();
+        // Through a level's turned copies a search attempt counts pairs of several turns; the
+        // refinement, at the heading found on the map's own keypoints, replaces it once strong.
+        let turned = !self.method.turns(photo.level).is_empty();
         let chosen = match &refined {
             Some(r) if r.inliers() >= found => r,
+            Some(r) if turned && r.inliers() >= self.params.strong_inliers => r,
             _ => &attempts[best_i],
         };
         let verdict = self.judge(&photo, chosen, found, second);
@@ -700,12 +704,15 @@ impl Localizer {
         )
     }
 
-    /// Headings to try: around the compass when one was given, else the whole circle.
-    fn headings(&self, geom: &PhotoGeometry, yaw_known: bool) -> Vec<Heading> {
+    /// Headings to try: around the compass when one was given (less the offsets the
+    /// method's match at `level` covers), else the whole circle.
+    fn headings(&self, geom: &PhotoGeometry, yaw_known: bool, level: usize) -> Vec<Heading> {
         if yaw_known {
+            let covered = self.method.turns(level);
             self.params
                 .heading_offsets_deg
                 .iter()
+                .filter(|&&o| !covered.iter().any(|&t| (t - o).abs() < 1e-6))
                 .filter_map(|o| Heading::from_degrees(geom.attitude.yaw.degrees() + o))
                 .collect()
         } else {
@@ -838,7 +845,11 @@ impl Localizer {
         if !shape.scale.is_finite() || !(0.5..2.0).contains(&shape.scale) {
             return Ok(None);
         }
-        let settled = best.inliers() >= self.params.settled_inliers
+        // A match at a level with turned copies is settled by its heading and scale alone:
+        // its support may come from the turned mosaics, resampled, where the map's own
+        // keypoints at the heading found place the photo more exactly.
+        let turned = !self.method.turns(photo.level).is_empty();
+        let settled = !turned && best.inliers() >= self.params.settled_inliers
             || heading.difference(best.photo.heading).abs() <= self.params.settled_heading_deg
                 && (shape.scale - 1.0).abs() <= self.params.settled_scale;
         if settled {
@@ -855,7 +866,7 @@ impl Localizer {
             photo,
             heading,
             best.scale_factor * shape.scale,
-            Scope::Region(region),
+            Scope::Place(region),
             trace,
         )
         .map_err(|e| NoFixReason::DegenerateGeometry(e.to_string()))

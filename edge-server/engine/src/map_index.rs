@@ -13,6 +13,7 @@
 
 use std::path::{Path, PathBuf};
 
+use image::GrayImage;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
@@ -26,8 +27,18 @@ use wildfix_geo::Metres;
 const MAGIC: &[u8; 8] = b"WFIXMAP\0";
 /// Version of the cache layout; bump on any change to [`MapIndex`]'s serialised form.
 /// 3: map sources of every kind with file stamps, and the localizability layer
-/// ([`MapIndex::localizability`]). 4: the retrieval index ([`MapIndex::retrieval`]).
-pub const FORMAT_VERSION: u32 = 5;
+/// ([`MapIndex::localizability`]). 4: the retrieval index ([`MapIndex::retrieval`]). 6: the
+/// small levels' turned copies ([`Level::turns`]).
+pub const FORMAT_VERSION: u32 = 6;
+
+/// Heading errors, degrees, that a small level's turned copies stand in for ([`Level::turns`]):
+/// the compass offsets the search would otherwise try one extraction each.
+pub const TURNS_DEG: [f64; 6] = [15.0, -15.0, 30.0, -30.0, 45.0, -45.0];
+/// Levels with at most this many keypoints carry turned copies: such a level is matched
+/// whole or nearly (the WildNav map's 1.4 and 2.8 m/px levels, ~1 000 and ~200), so seven
+/// times its keypoints is still a cheap match, where seven extractions of a photo that may
+/// be larger than the whole level are not.
+const TURNED_MAX_KEYPOINTS: usize = 2000;
 
 /// Side of the square windows the mosaic is cut into for extraction (the extractor sees
 /// images of bounded size), and their overlap, so no keypoint loses its context at a seam.
@@ -175,6 +186,20 @@ pub struct Level {
     pub georef: Georef,
     /// Keypoints in this level's mosaic pixels.
     pub features: Features,
+    /// The same map as a photo normalised at a heading off by [`TURNS_DEG`] shows it: its
+    /// mosaic turned by each, extracted, the keypoints placed back in this level's pixels.
+    /// Matched together with [`Level::features`], they resolve a compass error in one match
+    /// (XFeat's descriptors are not rotation invariant). Empty on large levels.
+    pub turns: Vec<Turn>,
+}
+
+/// One turned copy of a level's keypoints (see [`Level::turns`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Turn {
+    /// Heading error it stands in for, degrees (clockwise).
+    pub degrees: f64,
+    /// Keypoints in the level's (unturned) mosaic pixels, descriptors of the turned mosaic.
+    pub features: Features,
 }
 
 impl Level {
@@ -236,12 +261,32 @@ impl MapIndex {
             coverage.get_or_insert_with(|| {
                 Coverage::of(&mosaic.georef, &mosaic.coverage, rating.cell_m)
             });
+            let features = extract_level(&mosaic, extractor, params.keypoints_per_mpx, || {
+                done += 1;
+                progress(done, total);
+            })?;
+            let turns = if features.len() <= TURNED_MAX_KEYPOINTS {
+                TURNS_DEG
+                    .iter()
+                    .map(|&degrees| {
+                        Ok(Turn {
+                            degrees,
+                            features: extract_turned(
+                                &mosaic,
+                                degrees,
+                                extractor,
+                                params.keypoints_per_mpx,
+                            )?,
+                        })
+                    })
+                    .collect::<Result<_, EngineError>>()?
+            } else {
+                Vec::new()
+            };
             levels.push(Level {
                 georef: mosaic.georef,
-                features: extract_level(&mosaic, extractor, params.keypoints_per_mpx, || {
-                    done += 1;
-                    progress(done, total);
-                })?,
+                features,
+                turns,
             });
         }
         let coverage = coverage.expect("validated: at least one level");
@@ -389,14 +434,75 @@ fn extract_level(
     mosaic: &Mosaic,
     extractor: &dyn Extractor,
     keypoints_per_mpx: usize,
-    mut window_done: impl FnMut(),
+    window_done: impl FnMut(),
+) -> Result<Features, EngineError> {
+    let place = |px: MapPx| mosaic.covered_around(px, HOLE_MARGIN_PX).then_some(px);
+    extract_canvas(
+        &mosaic.gray(),
+        extractor,
+        keypoints_per_mpx,
+        place,
+        window_done,
+    )
+}
+
+/// The features of `mosaic` turned by `degrees` clockwise about its centre (what a photo
+/// normalised at a heading that many degrees short of its true one sees), placed back in
+/// the mosaic's pixels.
+fn extract_turned(
+    mosaic: &Mosaic,
+    degrees: f64,
+    extractor: &dyn Extractor,
+    keypoints_per_mpx: usize,
 ) -> Result<Features, EngineError> {
     let gray = mosaic.gray();
+    let (w, h) = (f64::from(gray.width()), f64::from(gray.height()));
+    let (sin, cos) = degrees.to_radians().sin_cos();
+    let size = (
+        (w * cos.abs() + h * sin.abs()).ceil(),
+        (w * sin.abs() + h * cos.abs()).ceil(),
+    );
+    // Turned point = R (point - mosaic centre) + canvas centre, R = [[cos, sin], [-sin, cos]]
+    // in pixels (y down): a bearing b from the centre becomes b - degrees.
+    let (mx, my, kx, ky) = (w / 2.0, h / 2.0, size.0 / 2.0, size.1 / 2.0);
+    let to_mosaic = nalgebra::Matrix3::new(
+        cos,
+        -sin,
+        mx - cos * kx + sin * ky,
+        sin,
+        cos,
+        my - sin * kx - cos * ky,
+        0.0,
+        0.0,
+        1.0,
+    );
+    let canvas = crate::photo::warp_image(&gray, &to_mosaic, (size.0 as u32, size.1 as u32));
+    // Keypoints sit on pixel centres at integers; the warp's continuous frame has them at +0.5.
+    let place = |px: MapPx| {
+        let p = to_mosaic * nalgebra::Vector3::new(px.x + 0.5, px.y + 0.5, 1.0);
+        let back = MapPx {
+            x: p.x - 0.5,
+            y: p.y - 0.5,
+        };
+        mosaic.covered_around(back, HOLE_MARGIN_PX).then_some(back)
+    };
+    extract_canvas(&canvas, extractor, keypoints_per_mpx, place, || {})
+}
+
+/// The features of `gray`, window by window (`window_done` after each), each keypoint put
+/// where `place` says (dropped where it says `None`: on or near no imagery).
+fn extract_canvas(
+    gray: &GrayImage,
+    extractor: &dyn Extractor,
+    keypoints_per_mpx: usize,
+    place: impl Fn(MapPx) -> Option<MapPx>,
+    mut window_done: impl FnMut(),
+) -> Result<Features, EngineError> {
     let (w, h) = gray.dimensions();
     let mut features = Features::empty(0);
     for (x0, y0) in windows(w, h) {
         let (ww, wh) = (WINDOW.min(w - x0), WINDOW.min(h - y0));
-        let crop = image::imageops::crop_imm(&gray, x0, y0, ww, wh).to_image();
+        let crop = image::imageops::crop_imm(gray, x0, y0, ww, wh).to_image();
         let k = (keypoints_per_mpx as u64 * u64::from(ww) * u64::from(wh) / 1_000_000).max(64);
         let f = extractor.extract(&crop, k as usize)?;
         if features.dim == 0 {
@@ -415,10 +521,10 @@ fn extract_level(
                 x: kx + f64::from(x0),
                 y: ky + f64::from(y0),
             };
-            if (lo_x..hi_x).contains(&kx)
-                && (lo_y..hi_y).contains(&ky)
-                && mosaic.covered_around(px, HOLE_MARGIN_PX)
-            {
+            if !((lo_x..hi_x).contains(&kx) && (lo_y..hi_y).contains(&ky)) {
+                continue;
+            }
+            if let Some(px) = place(px) {
                 features.keypoints.push([px.x as f32, px.y as f32]);
                 features.scores.push(f.scores[j]);
                 features.descriptors.extend_from_slice(f.descriptor(j));
@@ -525,7 +631,11 @@ mod tests {
             features.scores.push(i as f32);
             features.descriptors.extend_from_slice(&[1.0, 0.0]);
         }
-        let levels = vec![Level { georef, features }];
+        let levels = vec![Level {
+            georef,
+            features,
+            turns: Vec::new(),
+        }];
         let mask = image::GrayImage::from_pixel(georef.width, georef.height, image::Luma([255]));
         let rating = LocalizabilityParams::default();
         let coverage = Coverage::of(&georef, &mask, rating.cell_m);

@@ -34,8 +34,11 @@ pub struct Region {
 /// Which keypoints of a level a photo is matched against.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Scope {
-    /// Those within a region (around a prior, or a place found).
+    /// Those within a region (around a prior).
     Region(Region),
+    /// Those within the region of a place found, at the heading found there: the map's own
+    /// keypoints only, without the level's turned copies (the refinement's).
+    Place(Region),
     /// Those of the windows the map's retrieval index finds most like the photo, about
     /// `keypoints` of them; all of the level when it has no more than that, or when the map
     /// has no retrieval index. A method without features of its own searches all of it.
@@ -73,6 +76,12 @@ pub trait Method: Send + Sync {
     fn name(&self) -> String;
     /// How many levels of the map's pyramid (finest first) the method can match at.
     fn levels(&self) -> usize;
+    /// Heading errors, degrees, that one match at `level` covers besides none (the map's
+    /// turned copies there, [`crate::map_index::Level::turns`]): the search need not try
+    /// those offsets from the compass as attempts of their own.
+    fn turns(&self, _level: usize) -> Vec<f64> {
+        Vec::new()
+    }
     /// Pairs between `photo` and pyramid level `level` of the map within `scope`; map
     /// points are in that level's pixels.
     fn correspond(
@@ -142,6 +151,13 @@ impl Method for DeepFeatures {
         self.index.levels.len()
     }
 
+    fn turns(&self, level: usize) -> Vec<f64> {
+        self.index
+            .levels
+            .get(level)
+            .map_or_else(Vec::new, |l| l.turns.iter().map(|t| t.degrees).collect())
+    }
+
     fn correspond(
         &self,
         photo: &NormalisedPhoto,
@@ -162,7 +178,7 @@ impl Method for DeepFeatures {
         let t = Instant::now();
         // A whole level is borrowed; only a region or a shortlist is copied out.
         let (train, shortlist) = match scope {
-            Scope::Region(r) => (
+            Scope::Region(r) | Scope::Place(r) => (
                 Cow::Owned(self.index.within(level_i, r.centre, r.radius_px)),
                 Vec::new(),
             ),
@@ -175,6 +191,32 @@ impl Method for DeepFeatures {
                 Some(list) => (Cow::Owned(list.features), list.windows),
                 None => (Cow::Borrowed(&level.features), Vec::new()),
             },
+        };
+        // The level's turned copies within the same scope join the match.
+        let train = if level.turns.is_empty() || matches!(scope, Scope::Place(_)) {
+            train
+        } else {
+            let keep = |x: f32, y: f32| match scope {
+                Scope::Region(r) | Scope::Place(r) => {
+                    (f64::from(x) - r.centre.x).hypot(f64::from(y) - r.centre.y) <= r.radius_px
+                }
+                Scope::Shortlist { .. } => {
+                    shortlist.is_empty()
+                        || shortlist
+                            .iter()
+                            .any(|w| w.contains(f64::from(x), f64::from(y)))
+                }
+            };
+            let mut all = train.into_owned();
+            for turn in &level.turns {
+                let f = &turn.features;
+                for (i, &[x, y]) in f.keypoints.iter().enumerate() {
+                    if keep(x, y) {
+                        all.push_from(f, i);
+                    }
+                }
+            }
+            Cow::Owned(all)
         };
         let retrieve = t.elapsed();
         let t = Instant::now();

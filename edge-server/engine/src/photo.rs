@@ -336,7 +336,7 @@ fn span(values: impl Iterator<Item = f64>) -> (f64, f64) {
 
 /// The canvas filled from `source` through `canvas_to_source`, sampled bilinearly at pixel
 /// centres; pixels that see no photo stay 0.
-fn warp_image(
+pub(crate) fn warp_image(
     source: &GrayImage,
     canvas_to_source: &Matrix3<f64>,
     (w, h): (u32, u32),

@@ -169,7 +169,7 @@ impl Method for TemplateMatching {
         let s = PATCH as usize;
         let window = match scope {
             Scope::Shortlist { .. } => (0, 0, cw.saturating_sub(s), ch.saturating_sub(s)),
-            Scope::Region(r) => {
+            Scope::Region(r) | Scope::Place(r) => {
                 let (cx, cy, rr) = (r.centre.x / f, r.centre.y / f, r.radius_px / f);
                 let clamp = |v: f64, hi: usize| (v.max(0.0) as usize).min(hi.saturating_sub(s));
                 (
