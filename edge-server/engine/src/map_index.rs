@@ -27,8 +27,8 @@ use wildfix_geo::Metres;
 const MAGIC: &[u8; 8] = b"WFIXMAP\0";
 /// Version of the cache layout; bump on any change to [`MapIndex`]'s serialised form.
 /// 3: map sources of every kind with file stamps, and the localizability layer
-/// ([`MapIndex::localizability`]). 4: the retrieval index ([`MapIndex::retrieval`]). 6: the
-/// small levels' turned copies ([`Level::turns`]).
+/// ([`MapIndex::localizability`]). 4: the retrieval index ([`MapIndex::retrieval`]). 5: its
+/// inverted file of landmarks. 6: the small levels' turned copies ([`Level::turns`]).
 pub const FORMAT_VERSION: u32 = 6;
 
 /// Heading errors, degrees, that a small level's turned copies stand in for ([`Level::turns`]):
@@ -39,6 +39,10 @@ pub const TURNS_DEG: [f64; 6] = [15.0, -15.0, 30.0, -30.0, 45.0, -45.0];
 /// times its keypoints is still a cheap match, where seven extractions of a photo that may
 /// be larger than the whole level are not.
 const TURNED_MAX_KEYPOINTS: usize = 2000;
+/// ... and whose mosaic is at most this large: a wide map with little imagery can have few
+/// keypoints at a level yet a mosaic whose turned canvases (up to twice its pixels) would
+/// take gigabytes and minutes to extract.
+const TURNED_MAX_PIXELS: u64 = 16_000_000;
 
 /// Side of the square windows the mosaic is cut into for extraction (the extractor sees
 /// images of bounded size), and their overlap, so no keypoint loses its context at a seam.
@@ -261,11 +265,14 @@ impl MapIndex {
             coverage.get_or_insert_with(|| {
                 Coverage::of(&mosaic.georef, &mosaic.coverage, rating.cell_m)
             });
-            let features = extract_level(&mosaic, extractor, params.keypoints_per_mpx, || {
-                done += 1;
-                progress(done, total);
-            })?;
-            let turns = if features.len() <= TURNED_MAX_KEYPOINTS {
+            let gray = mosaic.gray();
+            let features =
+                extract_level(&mosaic, &gray, extractor, params.keypoints_per_mpx, || {
+                    done += 1;
+                    progress(done, total);
+                })?;
+            let pixels = u64::from(gray.width()) * u64::from(gray.height());
+            let turns = if features.len() <= TURNED_MAX_KEYPOINTS && pixels <= TURNED_MAX_PIXELS {
                 TURNS_DEG
                     .iter()
                     .map(|&degrees| {
@@ -273,6 +280,7 @@ impl MapIndex {
                             degrees,
                             features: extract_turned(
                                 &mosaic,
+                                &gray,
                                 degrees,
                                 extractor,
                                 params.keypoints_per_mpx,
@@ -429,33 +437,29 @@ fn windows(w: u32, h: u32) -> Vec<(u32, u32)> {
         .collect()
 }
 
-/// The features of one mosaic, window by window (`window_done` after each).
+/// The features of one mosaic (`gray`: its imagery in grayscale), window by window
+/// (`window_done` after each).
 fn extract_level(
     mosaic: &Mosaic,
+    gray: &GrayImage,
     extractor: &dyn Extractor,
     keypoints_per_mpx: usize,
     window_done: impl FnMut(),
 ) -> Result<Features, EngineError> {
     let place = |px: MapPx| mosaic.covered_around(px, HOLE_MARGIN_PX).then_some(px);
-    extract_canvas(
-        &mosaic.gray(),
-        extractor,
-        keypoints_per_mpx,
-        place,
-        window_done,
-    )
+    extract_canvas(gray, extractor, keypoints_per_mpx, place, window_done)
 }
 
-/// The features of `mosaic` turned by `degrees` clockwise about its centre (what a photo
-/// normalised at a heading that many degrees short of its true one sees), placed back in
-/// the mosaic's pixels.
+/// The features of `mosaic` (`gray`: its imagery in grayscale) turned about its centre so
+/// that every bearing from there is `degrees` less (what a photo normalised at a heading
+/// that many degrees short of its true one sees), placed back in the mosaic's pixels.
 fn extract_turned(
     mosaic: &Mosaic,
+    gray: &GrayImage,
     degrees: f64,
     extractor: &dyn Extractor,
     keypoints_per_mpx: usize,
 ) -> Result<Features, EngineError> {
-    let gray = mosaic.gray();
     let (w, h) = (f64::from(gray.width()), f64::from(gray.height()));
     let (sin, cos) = degrees.to_radians().sin_cos();
     let size = (
@@ -476,7 +480,7 @@ fn extract_turned(
         0.0,
         1.0,
     );
-    let canvas = crate::photo::warp_image(&gray, &to_mosaic, (size.0 as u32, size.1 as u32));
+    let canvas = crate::photo::warp_image(gray, &to_mosaic, (size.0 as u32, size.1 as u32));
     // Keypoints sit on pixel centres at integers; the warp's continuous frame has them at +0.5.
     let place = |px: MapPx| {
         let p = to_mosaic * nalgebra::Vector3::new(px.x + 0.5, px.y + 0.5, 1.0);
