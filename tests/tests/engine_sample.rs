@@ -463,6 +463,59 @@ fn a_compass_off_by_up_to_45_deg_is_resolved_in_one_match_at_a_small_level() {
     }
 }
 
+/// Without a compass, a small level's turned copies (+-45 deg) make headings 90 deg apart
+/// enough: whatever way the drone faces, one try is within 45 deg of it.
+#[test]
+fn without_a_compass_a_photo_at_a_small_level_is_found_whatever_its_heading() {
+    let (dir, photos) = flight(
+        "no-compass",
+        SimConfig {
+            count: 6,
+            seed: 21,
+            altitude_m: 260.0,
+            altitude_jitter_m: 10.0,
+            min_localizable_share: 0.4,
+            out_of_map_fraction: 0.0,
+            ..SimConfig::default()
+        },
+    );
+    // Among them a drone facing 41 deg from its nearest try.
+    let widest = photos
+        .iter()
+        .map(|p| {
+            let d = p.true_yaw.degrees().rem_euclid(90.0);
+            d.min(90.0 - d)
+        })
+        .fold(0.0, f64::max);
+    assert!(
+        widest > 30.0,
+        "the flight tests a heading {widest:.0} deg from a try at most"
+    );
+    let metas = read_photo_metadata(&dir.join(METADATA_FILE)).unwrap();
+    for (p, meta) in photos.iter().zip(&metas) {
+        let bytes = std::fs::read(dir.join(&meta.filename)).unwrap();
+        let request = PhotoRequest {
+            yaw_deg: None,
+            ..PhotoRequest::from_meta(meta, bytes)
+        };
+        let yaw = p.true_yaw.degrees();
+        let fix = localizer()
+            .localize(&request)
+            .result
+            .unwrap_or_else(|e| panic!("heading {yaw:.0}: {e}"));
+        let off = fix.position.offset_to(p.position);
+        assert!(
+            off.east.0.hypot(off.north.0) < 10.0,
+            "heading {yaw:.0}: {off:?}"
+        );
+        let heading_error = fix.heading.difference(p.true_yaw).abs();
+        assert!(
+            heading_error < 5.0,
+            "heading {yaw:.0}: {heading_error} deg off"
+        );
+    }
+}
+
 /// A simulated photo of the sample map and its request (truth dropped).
 fn one_photo(name: &str, cfg: SimConfig) -> (SimPhoto, PhotoRequest) {
     let (dir, photos) = flight(name, cfg);

@@ -116,7 +116,8 @@ pub struct LocalizerParams {
     pub default_hfov_deg: f64,
     /// Offsets from the compass heading tried in order while the answer is weak.
     pub heading_offsets_deg: Vec<f64>,
-    /// Headings tried when the compass heading is unknown.
+    /// Step of the headings tried when the compass heading is unknown (twice the widest
+    /// turn at a level with turned copies, when that is wider).
     pub unknown_heading_step_deg: f64,
     /// Inliers at which an attempt is accepted without trying further headings.
     pub strong_inliers: usize,
@@ -705,7 +706,8 @@ impl Localizer {
     }
 
     /// Headings to try: around the compass when one was given (less the offsets the
-    /// method's match at `level` covers), else the whole circle.
+    /// method's match at `level` covers), else the whole circle, in steps that match's turns
+    /// widen.
     fn headings(&self, geom: &PhotoGeometry, yaw_known: bool, level: usize) -> Vec<Heading> {
         if yaw_known {
             let covered = self.method.turns(level);
@@ -716,7 +718,18 @@ impl Localizer {
                 .filter_map(|o| Heading::from_degrees(geom.attitude.yaw.degrees() + o))
                 .collect()
         } else {
-            let step = self.params.unknown_heading_step_deg.max(5.0);
+            // A try covers the headings its level's turned copies stand in for (15 deg apart,
+            // each as wide as a compass offset's try): 4 tries instead of 12 with +-45.
+            let turned = self
+                .method
+                .turns(level)
+                .iter()
+                .fold(0.0_f64, |widest, t| widest.max(t.abs()));
+            let step = self
+                .params
+                .unknown_heading_step_deg
+                .max(2.0 * turned)
+                .max(5.0);
             (0..(360.0 / step).ceil() as usize)
                 .filter_map(|i| Heading::from_degrees(i as f64 * step))
                 .collect()
