@@ -343,41 +343,66 @@ pub(crate) fn warp_image(
 ) -> GrayImage {
     let mut out = GrayImage::new(w, h);
     let m = canvas_to_source;
-    for (y, row) in out.rows_mut().enumerate() {
+    let sampler = Bilinear::new(source);
+    for (y, row) in out.chunks_exact_mut(w.max(1) as usize).enumerate() {
         let cy = y as f64 + 0.5;
-        for (x, px) in row.enumerate() {
-            let cx = x as f64 + 0.5;
-            let d = m[(2, 0)] * cx + m[(2, 1)] * cy + m[(2, 2)];
-            if d <= 0.0 {
-                continue;
+        // Along a row the homogeneous coordinates are affine in x: stepped, not recomputed
+        // (a third of the warp's time went to them).
+        let mut nx = m[(0, 0)] * 0.5 + m[(0, 1)] * cy + m[(0, 2)];
+        let mut ny = m[(1, 0)] * 0.5 + m[(1, 1)] * cy + m[(1, 2)];
+        let mut d = m[(2, 0)] * 0.5 + m[(2, 1)] * cy + m[(2, 2)];
+        for px in row {
+            if d > 0.0 {
+                let r = 1.0 / d;
+                if let Some(v) = sampler.at(nx * r, ny * r) {
+                    *px = v;
+                }
             }
-            let sx = (m[(0, 0)] * cx + m[(0, 1)] * cy + m[(0, 2)]) / d;
-            let sy = (m[(1, 0)] * cx + m[(1, 1)] * cy + m[(1, 2)]) / d;
-            if let Some(v) = bilinear(source, sx, sy) {
-                px[0] = v;
-            }
+            nx += m[(0, 0)];
+            ny += m[(1, 0)];
+            d += m[(2, 0)];
         }
     }
     out
 }
 
-/// Bilinear sample at continuous coordinates (pixel centres at `i + 0.5`); `None` outside.
-fn bilinear(img: &GrayImage, x: f64, y: f64) -> Option<u8> {
-    let (w, h) = img.dimensions();
-    if !(x >= 0.0 && y >= 0.0 && x <= f64::from(w) && y <= f64::from(h)) {
-        return None;
+/// Bilinear samples of an image at continuous coordinates (pixel centres at `i + 0.5`).
+struct Bilinear<'a> {
+    raw: &'a [u8],
+    w: u32,
+    h: u32,
+}
+
+impl<'a> Bilinear<'a> {
+    fn new(img: &'a GrayImage) -> Self {
+        let (w, h) = img.dimensions();
+        Self {
+            raw: img.as_raw(),
+            w,
+            h,
+        }
     }
-    let (fx, fy) = ((x - 0.5).max(0.0), (y - 0.5).max(0.0));
-    let (x0, y0) = ((fx as u32).min(w - 1), (fy as u32).min(h - 1));
-    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
-    let (ax, ay) = (fx - fx.floor(), fy - fy.floor());
-    let raw = img.as_raw();
-    let g = |x: u32, y: u32| f64::from(raw[y as usize * w as usize + x as usize]);
-    let v = (1.0 - ax) * (1.0 - ay) * g(x0, y0)
-        + ax * (1.0 - ay) * g(x1, y0)
-        + (1.0 - ax) * ay * g(x0, y1)
-        + ax * ay * g(x1, y1);
-    Some(v.round() as u8)
+
+    /// The sample at (`x`, `y`); `None` outside the image.
+    fn at(&self, x: f64, y: f64) -> Option<u8> {
+        let (w, h) = (self.w, self.h);
+        if !(x >= 0.0 && y >= 0.0 && x <= f64::from(w) && y <= f64::from(h)) {
+            return None;
+        }
+        // Non-negative, so truncation is the floor (`floor` and `round` are library calls on
+        // x86-64 without SSE4.1, per pixel).
+        let (fx, fy) = ((x - 0.5).max(0.0), (y - 0.5).max(0.0));
+        let (xi, yi) = (fx as u32, fy as u32);
+        let (ax, ay) = (fx - f64::from(xi), fy - f64::from(yi));
+        let (x0, y0) = (xi.min(w - 1), yi.min(h - 1));
+        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+        let g = |x: u32, y: u32| f64::from(self.raw[y as usize * w as usize + x as usize]);
+        let v = (1.0 - ax) * (1.0 - ay) * g(x0, y0)
+            + ax * (1.0 - ay) * g(x1, y0)
+            + (1.0 - ax) * ay * g(x0, y1)
+            + ax * ay * g(x1, y1);
+        Some((v + 0.5) as u8)
+    }
 }
 
 #[cfg(test)]
