@@ -346,8 +346,8 @@ pub(crate) fn warp_image(
     let sampler = Bilinear::new(source);
     for (y, row) in out.chunks_exact_mut(w.max(1) as usize).enumerate() {
         let cy = y as f64 + 0.5;
-        // Along a row the homogeneous coordinates are affine in x: stepped, not recomputed
-        // (a third of the warp's time went to them).
+        // Along a row the homogeneous coordinates are affine in x: stepped, not recomputed,
+        // and divided by once per pixel (the warp took twice as long without).
         let mut nx = m[(0, 0)] * 0.5 + m[(0, 1)] * cy + m[(0, 2)];
         let mut ny = m[(1, 0)] * 0.5 + m[(1, 1)] * cy + m[(1, 2)];
         let mut d = m[(2, 0)] * 0.5 + m[(2, 1)] * cy + m[(2, 2)];
