@@ -214,11 +214,17 @@ impl Level {
 
     /// The keypoints within `radius_px` of `centre`, in order.
     pub fn within(&self, centre: MapPx, radius_px: f64) -> Features {
-        let r2 = (radius_px * radius_px) as f32;
-        let (cx, cy) = (centre.x as f32, centre.y as f32);
-        self.features
-            .filter(|_, [x, y]| (x - cx).powi(2) + (y - cy).powi(2) <= r2)
+        let inside = in_circle(centre, radius_px);
+        self.features.filter(|_, p| inside(p))
     }
+}
+
+/// Whether a keypoint (a level's pixels) lies within `radius_px` of `centre`: the one test
+/// every region of a level selects its keypoints by.
+pub fn in_circle(centre: MapPx, radius_px: f64) -> impl Fn([f32; 2]) -> bool {
+    let r2 = (radius_px * radius_px) as f32;
+    let (cx, cy) = (centre.x as f32, centre.y as f32);
+    move |[x, y]| (x - cx).powi(2) + (y - cy).powi(2) <= r2
 }
 
 /// Map keypoints of every pyramid level, with the georeference of each.

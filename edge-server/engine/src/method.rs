@@ -12,7 +12,7 @@ use nalgebra::Point2;
 use crate::features::{Extractor, Features};
 use crate::geometry::PointPair;
 use crate::map::MapPx;
-use crate::map_index::MapIndex;
+use crate::map_index::{in_circle, MapIndex};
 use crate::matching::Matcher;
 use crate::photo::NormalisedPhoto;
 use crate::retrieval::WindowRect;
@@ -196,11 +196,13 @@ impl Method for DeepFeatures {
         let train = if level.turns.is_empty() || matches!(scope, Scope::Place(_)) {
             train
         } else {
-            let keep = |x: f32, y: f32| match scope {
-                Scope::Region(r) | Scope::Place(r) => {
-                    (f64::from(x) - r.centre.x).hypot(f64::from(y) - r.centre.y) <= r.radius_px
-                }
-                Scope::Shortlist { .. } => {
+            let in_region = match scope {
+                Scope::Region(r) | Scope::Place(r) => Some(in_circle(r.centre, r.radius_px)),
+                Scope::Shortlist { .. } => None,
+            };
+            let keep = |p @ [x, y]: [f32; 2]| match &in_region {
+                Some(inside) => inside(p),
+                None => {
                     shortlist.is_empty()
                         || shortlist
                             .iter()
@@ -210,8 +212,8 @@ impl Method for DeepFeatures {
             let mut all = train.into_owned();
             for turn in &level.turns {
                 let f = &turn.features;
-                for (i, &[x, y]) in f.keypoints.iter().enumerate() {
-                    if keep(x, y) {
+                for (i, &p) in f.keypoints.iter().enumerate() {
+                    if keep(p) {
                         all.push_from(f, i);
                     }
                 }

@@ -338,14 +338,12 @@ impl CellIndex {
             let hi = (((c + radius_px) / side).floor() as i64).min(i64::from(n) - 1);
             lo..=hi
         };
-        let r2 = (radius_px * radius_px) as f32;
-        let (cx, cy) = (centre.x as f32, centre.y as f32);
+        let inside = crate::map_index::in_circle(centre, radius_px);
         let mut out = Features::empty(features.dim);
         for r in span(centre.y, self.rows) {
             for c in span(centre.x, self.cols) {
                 for &i in self.block((r * i64::from(self.cols) + c) as usize) {
-                    let [x, y] = features.keypoints[i as usize];
-                    if (x - cx).powi(2) + (y - cy).powi(2) <= r2 {
+                    if inside(features.keypoints[i as usize]) {
                         out.push_from(features, i as usize);
                     }
                 }
