@@ -167,41 +167,6 @@ impl Camera {
         Homography::new(to_ground * camera_to_world(attitude).matrix() * intrinsics)
     }
 
-    /// The focal length, in pixels, that makes `to_plane` (photo pixel -> flat ground in any
-    /// similarity frame, such as map pixels) a view of a plane by this camera's image size
-    /// and centred principal point: Zhang's two constraints on the plane's axes seen through
-    /// the camera (orthogonal, equally long), solved together in least squares for 1/f².
-    /// Both vanish for a straight-down view, so the estimate is only as good as the tilt is
-    /// large; `None` when they do not give a real focal length.
-    pub fn focal_from_plane(&self, to_plane: &Homography) -> Option<f64> {
-        let centre = Matrix3::new(
-            1.0,
-            0.0,
-            f64::from(self.width) / 2.0,
-            0.0,
-            1.0,
-            f64::from(self.height) / 2.0,
-            0.0,
-            0.0,
-            1.0,
-        );
-        // Plane -> centred pixel, proportional to diag(f, f, 1) [r1 r2 t].
-        let m = (to_plane.matrix() * centre).try_inverse()?;
-        let (m1, m2) = (m.column(0), m.column(1));
-        // Each constraint reads a / f² + b = 0.
-        let constraints = [
-            (m1[0] * m2[0] + m1[1] * m2[1], m1[2] * m2[2]),
-            (
-                m1[0] * m1[0] + m1[1] * m1[1] - m2[0] * m2[0] - m2[1] * m2[1],
-                m1[2] * m1[2] - m2[2] * m2[2],
-            ),
-        ];
-        let aa: f64 = constraints.iter().map(|(a, _)| a * a).sum();
-        let ab: f64 = constraints.iter().map(|(a, b)| a * b).sum();
-        let inv_f2 = -ab / aa;
-        (inv_f2.is_finite() && inv_f2 > 0.0).then(|| 1.0 / inv_f2.sqrt())
-    }
-
     /// The pixel straight below the camera: where the drone itself is in the photo.
     pub fn nadir_pixel(&self, attitude: &Attitude, altitude: Metres) -> Option<PhotoPx> {
         self.ground_to_pixel(EastNorth::default(), attitude, altitude)
@@ -266,29 +231,6 @@ mod tests {
         // Rolled right: the point below is to the left.
         let p = CAM.nadir_pixel(&att(30.0, -90.0, 5.0), h).unwrap();
         assert!(p.x < 400.0);
-    }
-
-    #[test]
-    fn focal_length_from_a_tilted_view_of_the_ground() {
-        let a = att(237.0, -78.0, 4.0);
-        let to_ground = CAM.ground_homography(&a, 118.0);
-        // The ground frame may be any similarity of it (map pixels at some resolution).
-        let to_map = Homography::new(
-            Matrix3::new(0.5, -0.2, 300.0, 0.2, 0.5, 40.0, 0.0, 0.0, 1.0) * to_ground.matrix(),
-        );
-        let f = CAM.focal_from_plane(&to_map).unwrap();
-        assert!((f / CAM.focal_px() - 1.0).abs() < 1e-9, "{f}");
-        // The same homography read with another lens's focal is told apart: it is the
-        // homography, not the camera's field of view, that decides.
-        let wide = Camera {
-            hfov_deg: 95.0,
-            ..CAM
-        };
-        assert!((wide.focal_from_plane(&to_map).unwrap() / CAM.focal_px() - 1.0).abs() < 1e-9);
-        // Straight down there is nothing to measure.
-        assert!(CAM
-            .focal_from_plane(&CAM.ground_homography(&att(10.0, -90.0, 0.0), 100.0))
-            .is_none());
     }
 
     #[test]

@@ -13,6 +13,7 @@ use std::time::Instant;
 
 use nalgebra::Point2;
 
+use crate::calibration;
 use crate::camera::GroundSlope;
 use crate::geometry::{
     ransac_homography, refit_affine, shape_at, Homography, HomographyFit, HomographyShape,
@@ -145,6 +146,13 @@ pub struct LocalizerParams {
     pub max_heading_error_deg: f64,
     /// Uncertainty of the gimbal attitude, degrees, for the error estimate.
     pub attitude_sigma_deg: f64,
+    /// Relative uncertainty (standard deviation) of a reported altitude above the ground:
+    /// how far a photo without a field of view trusts the focal length its altitude and
+    /// measured scale give, against the one its keystone measures ([`crate::calibration`]).
+    pub altitude_sigma: f64,
+    /// Relative uncertainty of [`LocalizerParams::default_hfov_deg`]'s focal length for a
+    /// photo whose field of view was not given (the other prior of that measurement).
+    pub unknown_lens_sigma: f64,
     /// Accuracy of the map's georeference against GNSS, metres, for the error estimate
     /// (satellite mosaics are typically registered to a few metres).
     pub map_sigma_m: f64,
@@ -204,6 +212,11 @@ impl Default for LocalizerParams {
             max_perspective: 0.35,
             max_heading_error_deg: 75.0,
             attitude_sigma_deg: 0.5,
+            // Barometric or rangefinder heights over uneven ground, and the hard sets'
+            // uniform errors of up to 15% (a standard deviation of 8.7%).
+            altitude_sigma: 0.1,
+            // Drone cameras of 66-82 deg within one standard deviation of the default 73.7.
+            unknown_lens_sigma: 0.15,
             map_sigma_m: 3.0,
             cell_error_factors: (1.25, 2.0),
             homography_min_inliers: 100,
@@ -231,10 +244,6 @@ impl LocalizerParams {
         }
     }
 }
-
-/// Below this tilt of the optical axis a homography's perspective says too little about the
-/// focal length to measure it.
-const MIN_CALIBRATION_TILT_DEG: f64 = 10.0;
 
 /// Photos are decoded at this multiple of the size their normalisation needs: room for the
 /// scale retries and the refinement, which may enlarge it.
@@ -381,8 +390,6 @@ struct Attempt {
     scale_factor: f64,
     corr: Correspondences,
     fit: Option<HomographyFit>,
-    /// Whether `fit` is a full homography rather than its affine part.
-    full: bool,
 }
 
 impl Attempt {
@@ -928,14 +935,14 @@ impl Localizer {
         Ok(Region { centre, radius_px })
     }
 
-    /// The model of `pairs` in `normalised` (whose photo centre is `centre`), and whether it is
-    /// a full homography rather than its affine part.
+    /// The model of `pairs` in `normalised` (whose photo centre is `centre`): a full homography
+    /// or its affine part.
     fn fit(
         &self,
         normalised: &NormalisedPhoto,
         pairs: &[PointPair],
         centre: Option<Point2<f64>>,
-    ) -> Option<(HomographyFit, bool)> {
+    ) -> Option<HomographyFit> {
         let f = ransac_homography(pairs, &self.params.ransac)?;
         // Perspective the attitude does not explain, in a rectified photo with this much
         // support, is relief (tree tops seen from 50-60 m), not the ground's plane: the
@@ -945,9 +952,9 @@ impl Localizer {
                 perspective(normalised, &shape_at(&f.homography, c)) <= self.params.max_perspective
             });
         if full {
-            Some((f, true))
+            Some(f)
         } else {
-            refit_affine(pairs, &f, self.params.ransac.threshold_px).map(|a| (a, false))
+            refit_affine(pairs, &f, self.params.ransac.threshold_px)
         }
     }
 
@@ -974,25 +981,18 @@ impl Localizer {
         trace.times.matching += corr.matching;
         let t = Instant::now();
         let centre = normalised.from_photo().apply(photo.centre());
-        let mut fits: Vec<Option<(HomographyFit, bool)>> = std::iter::once(&corr.pairs)
+        let mut fits: Vec<Option<HomographyFit>> = std::iter::once(&corr.pairs)
             .chain(&corr.rivals)
             .map(|pairs| self.fit(&normalised, pairs, centre))
             .collect();
         // The place with the most inliers is the attempt's; the others stay its rivals.
         let best = (0..fits.len())
-            .max_by_key(|&i| {
-                (
-                    fits[i].as_ref().map_or(0, |(f, _)| f.inliers.len()),
-                    Reverse(i),
-                )
-            })
+            .max_by_key(|&i| (fits[i].as_ref().map_or(0, |f| f.inliers.len()), Reverse(i)))
             .unwrap_or(0);
         if best > 0 {
             std::mem::swap(&mut corr.pairs, &mut corr.rivals[best - 1]);
         }
-        let (fit, full) = fits
-            .swap_remove(best)
-            .map_or((None, false), |(f, full)| (Some(f), full));
+        let fit = fits.swap_remove(best);
         trace.times.ransac += t.elapsed();
         tracing::debug!(
             heading = heading.degrees(),
@@ -1009,7 +1009,6 @@ impl Localizer {
             scale_factor: factor,
             corr,
             fit,
-            full,
         }))
     }
 
@@ -1046,7 +1045,7 @@ impl Localizer {
         let photo_to_map = photo_to_map(best);
         let heading = self.checked_heading(photo, &photo_to_map)?;
         let scale = shape.scale * best.scale_factor;
-        let position = self.nadir_position(photo, scale, &photo_to_map, best.full)?;
+        let position = self.nadir_position(photo, best, fit, scale, &photo_to_map)?;
         let (error_estimate, confidence) = self.quality(photo, fit, found, second, position)?;
         Ok(Fix {
             position,
@@ -1105,31 +1104,65 @@ impl Localizer {
 
     /// Where the drone is: above the nadir pixel (from the gimbal pitch and roll), taken
     /// through the photo-to-map model and the level's georeference. `scale` is the model's
-    /// scale against the one altitude and field of view predicted.
+    /// scale against the one altitude and field of view predicted. A photo whose field of
+    /// view was guessed has its focal length measured from `fit`'s inliers first
+    /// ([`calibration`]), so that neither the guess nor the altitude's error moves its nadir
+    /// along its tilt.
     fn nadir_position(
         &self,
         photo: &Photo,
+        best: &Attempt,
+        fit: &HomographyFit,
         scale: f64,
         photo_to_map: &Homography,
-        full_homography: bool,
     ) -> Result<LatLon, NoFixReason> {
         let geom = &photo.geom;
-        let camera = if photo.known.hfov {
-            geom.camera
+        let nadir_map = if photo.known.hfov {
+            None
         } else {
-            let focal_px = self.measured_focal(photo, scale, photo_to_map, full_homography);
-            let w = f64::from(geom.camera.width);
-            crate::camera::Camera {
-                hfov_deg: 2.0 * (w / 2.0 / focal_px).atan().to_degrees(),
-                ..geom.camera
+            // The default lens's focal length, and the one the reported altitude and the
+            // measured ground resolution give.
+            let prior = calibration::FocalPrior {
+                focal_px: geom.camera.focal_px(),
+                sigma: self.params.unknown_lens_sigma,
+            }
+            .and(calibration::FocalPrior {
+                focal_px: geom.camera.focal_px() / scale,
+                sigma: self.params.altitude_sigma,
+            });
+            let pose = calibration::CameraPose {
+                camera: geom.camera,
+                attitude: geom.attitude,
+                slope: photo.slope,
+            };
+            let pairs: Vec<_> = fit
+                .inliers
+                .iter()
+                .filter_map(|&i| {
+                    let pair = best.corr.pairs.get(i)?;
+                    Some((best.photo.to_photo().apply(pair.photo)?, pair.map))
+                })
+                .collect();
+            let measured = calibration::calibrate(&pose, &pairs, prior);
+            tracing::debug!(?prior, ?measured, "focal length");
+            measured.map(|c| c.nadir_map)
+        };
+        let nadir_map = match nadir_map {
+            Some(at) => at,
+            None => {
+                let nadir = geom
+                    .camera
+                    .nadir_pixel(&geom.attitude, geom.altitude)
+                    .ok_or_else(|| {
+                        NoFixReason::DegenerateGeometry("no ground below the camera".into())
+                    })?;
+                photo_to_map
+                    .apply(Point2::new(nadir.x, nadir.y))
+                    .ok_or_else(|| {
+                        NoFixReason::DegenerateGeometry("nadir maps to infinity".into())
+                    })?
             }
         };
-        let nadir = camera
-            .nadir_pixel(&geom.attitude, geom.altitude)
-            .ok_or_else(|| NoFixReason::DegenerateGeometry("no ground below the camera".into()))?;
-        let nadir_map = photo_to_map
-            .apply(Point2::new(nadir.x, nadir.y))
-            .ok_or_else(|| NoFixReason::DegenerateGeometry("nadir maps to infinity".into()))?;
         self.index.levels[photo.level]
             .georef
             .to_latlon(crate::map::MapPx {
@@ -1137,32 +1170,6 @@ impl Localizer {
                 y: nadir_map.y,
             })
             .ok_or(NoFixReason::OutOfMap)
-    }
-
-    /// The focal length of a photo whose field of view was guessed, so the guess does not
-    /// shift the nadir. A tilted view fitted with a full homography shows it in its
-    /// perspective, whatever the altitude error; otherwise the measured scale gives it (the
-    /// ground per pixel is altitude / focal), with the altitude error folded in.
-    fn measured_focal(
-        &self,
-        photo: &Photo,
-        scale: f64,
-        photo_to_map: &Homography,
-        full_homography: bool,
-    ) -> f64 {
-        let camera = &photo.geom.camera;
-        let from_scale = camera.focal_px() / scale;
-        let axis = crate::camera::camera_to_world(&photo.geom.attitude) * nalgebra::Vector3::z();
-        let tilt_deg = (-axis.z).clamp(-1.0, 1.0).acos().to_degrees();
-        if !full_homography || tilt_deg < MIN_CALIBRATION_TILT_DEG {
-            return from_scale;
-        }
-        // Lenses of 40-130 deg; anything else is the noise of a weak perspective.
-        let plausible = 0.6 * from_scale..1.6 * from_scale;
-        match camera.focal_from_plane(photo_to_map) {
-            Some(f) if plausible.contains(&f) => f,
-            _ => from_scale,
-        }
     }
 
     /// The error estimate (match residuals, attitude, map georeference, the localizability of

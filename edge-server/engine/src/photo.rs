@@ -295,6 +295,11 @@ impl NormalisedPhoto {
         &self.from_photo
     }
 
+    /// Normalised pixel -> photo pixel.
+    pub fn to_photo(&self) -> &Homography {
+        &self.to_photo
+    }
+
     /// The normalised position of a photo pixel (`None` beyond the horizon).
     pub fn to_normalised(&self, p: PhotoPx) -> Option<Point2<f64>> {
         self.from_photo.apply(Point2::new(p.x, p.y))
