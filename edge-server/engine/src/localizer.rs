@@ -226,7 +226,7 @@ impl Default for LocalizerParams {
             max_normalised_pixels: 1.2e6,
             shortlist_footprints: 4.0,
             max_search_pixels: 6.0e6,
-            settled_inliers: 200,
+            settled_inliers: 150,
             settled_heading_deg: 4.0,
             settled_scale: 0.05,
             ransac: RansacParams::default(),
