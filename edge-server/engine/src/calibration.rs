@@ -32,8 +32,9 @@ const LOG_STEP: f64 = 0.01;
 const MIN_PAIRS: usize = 8;
 
 /// How many pairs' residuals count as one independent measurement of the keystone. On the
-/// hard sets with 25 m trees (docs/BENCHMARKS.md) independent residuals (1) let the canopy's
-/// relief pull the focal length by up to 30%; 10-100 gave the same errors within 5%.
+/// hard sets with 25 m trees (docs/BENCHMARKS.md), counted as independent (1) they let the
+/// canopy's relief pull a photo's focal length 13% past the truth; 1 in 10, 30 or 100 gave
+/// mean errors within 8% of one another over six seeds.
 const CORRELATED_PAIRS: f64 = 30.0;
 
 /// Prior knowledge of a focal length: its value and the standard deviation of its natural
@@ -120,7 +121,8 @@ pub fn calibrate(
         .min_by(|a, b| cost(a.1 .0, a.1 .1.rss).total_cmp(&cost(b.1 .0, b.1 .1.rss)))?;
     // The minimum between the grid's points, through the parabola of its neighbours.
     let s = match (i.checked_sub(1).and_then(|j| fits.get(j)), fits.get(i + 1)) {
-        (Some(lo), Some(hi)) => {
+        // Neighbours on the grid (a focal length whose rays miss the ground leaves a gap).
+        (Some(lo), Some(hi)) if (hi.0 - lo.0 - 2.0 * LOG_STEP).abs() < LOG_STEP / 2.0 => {
             let (c0, c1, c2) = (
                 cost(lo.0, lo.1.rss),
                 cost(s, fits[i].1.rss),
@@ -167,22 +169,19 @@ fn fit_at(
         .iter()
         .map(|(photo, _)| to_ground.apply(*photo))
         .collect::<Option<Vec<_>>>()?;
-    similarity(&ground, pairs.iter().map(|(_, map)| *map))
+    let map: Vec<Point2<f64>> = pairs.iter().map(|(_, map)| *map).collect();
+    similarity(&ground, &map)
 }
 
 /// The least-squares fit of `to` by two similarities of `from` that share their shift (the
 /// point below the camera): the ground's and the canopy's, whose tops a camera sees
 /// farther out from below itself than where the map has them. Each point is in the layer
 /// that fits it better, starting from the side of a single similarity it falls on.
-fn similarity(
-    from: &[Point2<f64>],
-    to: impl Iterator<Item = Point2<f64>> + Clone,
-) -> Option<Similarity> {
-    let to: Vec<Point2<f64>> = to.collect();
-    let single = layered(from, &to, &vec![false; from.len()])?;
+fn similarity(from: &[Point2<f64>], to: &[Point2<f64>]) -> Option<Similarity> {
+    let single = layered(from, to, &vec![false; from.len()])?;
     let mut canopy: Vec<bool> = from
         .iter()
-        .zip(&to)
+        .zip(to)
         .map(|(p, q)| {
             let predicted = single.0[0] * p.coords;
             (q.coords - (predicted + single.1.shift)).dot(&predicted) < 0.0
@@ -190,13 +189,13 @@ fn similarity(
         .collect();
     let mut best = single.1;
     for _ in 0..4 {
-        let Some((turns, fit)) = layered(from, &to, &canopy) else {
+        let Some((turns, fit)) = layered(from, to, &canopy) else {
             break;
         };
         best = fit;
         let next: Vec<bool> = from
             .iter()
-            .zip(&to)
+            .zip(to)
             .map(|(p, q)| {
                 let e = |t: &Matrix2<f64>| (q.coords - (t * p.coords + best.shift)).norm_squared();
                 e(&turns[1]) < e(&turns[0])
@@ -218,8 +217,20 @@ fn layered(
     to: &[Point2<f64>],
     canopy: &[bool],
 ) -> Option<([Matrix2<f64>; 2], Similarity)> {
+    let layer = |upper: bool| {
+        from.iter()
+            .zip(canopy)
+            .filter(move |&(_, &c)| c == upper)
+            .map(|(p, _)| p)
+    };
     let upper = canopy.iter().filter(|&&c| c).count();
-    let two = upper >= 3 && from.len() - upper >= 3;
+    let two = upper >= 3
+        && from.len() - upper >= 3
+        && spread_out(layer(true))
+        && spread_out(layer(false));
+    if !two && !spread_out(from.iter()) {
+        return None;
+    }
     let mut normal = nalgebra::SMatrix::<f64, 6, 6>::zeros();
     let mut rhs = nalgebra::SVector::<f64, 6>::zeros();
     for ((p, q), &c) in from.iter().zip(to).zip(canopy) {
@@ -254,6 +265,16 @@ fn layered(
         .sum();
     rss.is_finite()
         .then_some((turns, Similarity { shift, rss }))
+}
+
+/// Whether `points` lie apart enough to fix a similarity's scale and rotation.
+fn spread_out<'a>(points: impl Iterator<Item = &'a Point2<f64>> + Clone) -> bool {
+    let n = points.clone().count() as f64;
+    let mean = points.clone().map(|p| p.coords).sum::<Vector2<f64>>() / n;
+    points
+        .map(|p| (p.coords - mean).norm_squared())
+        .sum::<f64>()
+        > 1e-12 * n
 }
 
 #[cfg(test)]
