@@ -65,7 +65,7 @@ pub struct Calibration {
     pub focal_px: f64,
     /// The point below the camera, in the pixels the pairs' map points are in.
     pub nadir_map: Point2<f64>,
-    /// Root-mean-square residual of the pairs about the similarity, map pixels.
+    /// Root-mean-square residual of the pairs about the fit, map pixels.
     pub rms_px: f64,
 }
 
@@ -97,10 +97,11 @@ pub fn calibrate(
         return None;
     }
     let steps = (LOG_RANGE / LOG_STEP).round() as i32;
-    let fits: Vec<(f64, Similarity)> = (-steps..=steps)
+    let (photo, map): (Vec<_>, Vec<_>) = pairs.iter().copied().unzip();
+    let fits: Vec<(f64, LayeredFit)> = (-steps..=steps)
         .filter_map(|i| {
             let s = f64::from(i) * LOG_STEP;
-            Some((s, fit_at(pose, pairs, prior_focal_px * s.exp())?))
+            Some((s, fit_at(pose, &photo, &map, prior_focal_px * s.exp())?))
         })
         .collect();
     let least = fits
@@ -138,7 +139,7 @@ pub fn calibrate(
         _ => s,
     };
     let focal_px = prior_focal_px * s.exp();
-    let fit = fit_at(pose, pairs, focal_px)?;
+    let fit = fit_at(pose, &photo, &map, focal_px)?;
     Some(Calibration {
         focal_px,
         nadir_map: Point2::from(fit.shift),
@@ -146,48 +147,49 @@ pub fn calibrate(
     })
 }
 
-/// A least-squares fit `map = scale·rotation·ground + shift`, and its residual.
-struct Similarity {
+/// A least-squares fit of the map points by the ground's (see [`fit_layers`]): the point
+/// below the camera, and the residual.
+struct LayeredFit {
     shift: Vector2<f64>,
     rss: f64,
 }
 
 /// The ground (in units of the altitude, origin below the camera) that focal length
-/// `focal_px` sees at each pair's photo pixel, fitted to the map points by [`similarity`].
+/// `focal_px` sees at each photo pixel, fitted to the map points by [`fit_layers`].
 fn fit_at(
     pose: &CameraPose,
-    pairs: &[(Point2<f64>, Point2<f64>)],
+    photo: &[Point2<f64>],
+    map: &[Point2<f64>],
     focal_px: f64,
-) -> Option<Similarity> {
+) -> Option<LayeredFit> {
     let width = f64::from(pose.camera.width);
     let camera = Camera {
         hfov_deg: 2.0 * (width / 2.0 / focal_px).atan().to_degrees(),
         ..pose.camera
     };
     let to_ground = camera.ground_homography_on(&pose.attitude, 1.0, pose.slope);
-    let ground = pairs
+    let ground = photo
         .iter()
-        .map(|(photo, _)| to_ground.apply(*photo))
+        .map(|p| to_ground.apply(*p))
         .collect::<Option<Vec<_>>>()?;
-    let map: Vec<Point2<f64>> = pairs.iter().map(|(_, map)| *map).collect();
-    similarity(&ground, &map)
+    fit_layers(&ground, map)
 }
 
 /// The least-squares fit of `to` by two similarities of `from` that share their shift (the
 /// point below the camera): the ground's and the canopy's, whose tops a camera sees
 /// farther out from below itself than where the map has them. Each point is in the layer
 /// that fits it better, starting from the side of a single similarity it falls on.
-fn similarity(from: &[Point2<f64>], to: &[Point2<f64>]) -> Option<Similarity> {
-    let single = layered(from, to, &vec![false; from.len()])?;
+fn fit_layers(from: &[Point2<f64>], to: &[Point2<f64>]) -> Option<LayeredFit> {
+    let (single_turns, single) = layered(from, to, &vec![false; from.len()])?;
     let mut canopy: Vec<bool> = from
         .iter()
         .zip(to)
         .map(|(p, q)| {
-            let predicted = single.0[0] * p.coords;
-            (q.coords - (predicted + single.1.shift)).dot(&predicted) < 0.0
+            let predicted = single_turns[0] * p.coords;
+            (q.coords - (predicted + single.shift)).dot(&predicted) < 0.0
         })
         .collect();
-    let mut best = single.1;
+    let mut best = single;
     for _ in 0..4 {
         let Some((turns, fit)) = layered(from, to, &canopy) else {
             break;
@@ -209,14 +211,38 @@ fn similarity(from: &[Point2<f64>], to: &[Point2<f64>]) -> Option<Similarity> {
     Some(best)
 }
 
+/// One layer's sums for the normal equations of `to = [[c, -s], [s, c]]·from + t`.
+#[derive(Default)]
+struct Sums {
+    n: f64,
+    /// Σ from, Σ to.
+    from: Vector2<f64>,
+    to: Vector2<f64>,
+    /// Σ |from|², Σ from·to, Σ from×to.
+    norm: f64,
+    dot: f64,
+    cross: f64,
+}
+
+impl Sums {
+    fn add(&mut self, p: &Point2<f64>, q: &Point2<f64>) {
+        self.n += 1.0;
+        self.from += p.coords;
+        self.to += q.coords;
+        self.norm += p.coords.norm_squared();
+        self.dot += p.coords.dot(&q.coords);
+        self.cross += p.x * q.y - p.y * q.x;
+    }
+}
+
 /// The two layers' scale·rotation matrices and their common shift, by linear least squares
-/// in (c0, s0, c1, s1, tx, ty): `to = [[c, -s], [s, c]]·from + t` per layer; a layer of
-/// fewer than 3 points joins the other.
+/// in (c0, s0, c1, s1, tx, ty); a layer of fewer than 3 points, or of points bunched in one
+/// place, joins the other.
 fn layered(
     from: &[Point2<f64>],
     to: &[Point2<f64>],
     canopy: &[bool],
-) -> Option<([Matrix2<f64>; 2], Similarity)> {
+) -> Option<([Matrix2<f64>; 2], LayeredFit)> {
     let layer = |upper: bool| {
         from.iter()
             .zip(canopy)
@@ -231,20 +257,33 @@ fn layered(
     if !two && !spread_out(from.iter()) {
         return None;
     }
+    let mut sums = [Sums::default(), Sums::default()];
+    for ((p, q), &c) in from.iter().zip(to).zip(canopy) {
+        sums[usize::from(two && c)].add(p, q);
+    }
+    // Rows (c, -s, 1, 0)·from = to.x and (s, c, 0, 1)·from = to.y, summed per layer.
     let mut normal = nalgebra::SMatrix::<f64, 6, 6>::zeros();
     let mut rhs = nalgebra::SVector::<f64, 6>::zeros();
-    for ((p, q), &c) in from.iter().zip(to).zip(canopy) {
-        let k = if two && c { 2 } else { 0 };
-        for (row, value) in [([p.x, -p.y, 1.0, 0.0], q.x), ([p.y, p.x, 0.0, 1.0], q.y)] {
-            let mut a = nalgebra::SVector::<f64, 6>::zeros();
-            a[k] = row[0];
-            a[k + 1] = row[1];
-            a[4] = row[2];
-            a[5] = row[3];
-            normal += a * a.transpose();
-            rhs += a * value;
+    for (k, l) in [(0, &sums[0]), (2, &sums[1])] {
+        normal[(k, k)] = l.norm;
+        normal[(k + 1, k + 1)] = l.norm;
+        for (i, j, v) in [
+            (k, 4, l.from.x),
+            (k, 5, l.from.y),
+            (k + 1, 4, -l.from.y),
+            (k + 1, 5, l.from.x),
+        ] {
+            normal[(i, j)] = v;
+            normal[(j, i)] = v;
         }
+        rhs[k] = l.dot;
+        rhs[k + 1] = l.cross;
     }
+    normal[(4, 4)] = from.len() as f64;
+    normal[(5, 5)] = from.len() as f64;
+    let total = sums[0].to + sums[1].to;
+    rhs[4] = total.x;
+    rhs[5] = total.y;
     if !two {
         // The unused layer's unknowns: any value, as long as the system stays solvable.
         normal[(2, 2)] = 1.0;
@@ -264,7 +303,7 @@ fn layered(
         })
         .sum();
     rss.is_finite()
-        .then_some((turns, Similarity { shift, rss }))
+        .then_some((turns, LayeredFit { shift, rss }))
 }
 
 /// Whether `points` lie apart enough to fix a similarity's scale and rotation.

@@ -10,8 +10,9 @@
 //! [`method`] (photo-to-map point pairs: [`features`] on ONNX Runtime via [`onnx`], matched by
 //! [`matching`] against the [`map_index`] built once; or the [`template`] baseline) ->
 //! [`geometry`] (RANSAC homography, shape checks) -> [`localizer`] (checks, point below the
-//! drone through [`camera`], or through [`calibration`] when the field of view was guessed, lat/lon through [`map`]'s georeference, error and confidence
-//! with the [`localizability`] of the map there, ending in an [`outcome`]) -> [`tracking`]
+//! drone through [`camera`], or through [`calibration`] when the field of view was guessed,
+//! lat/lon through [`map`]'s georeference, error and confidence with the [`localizability`]
+//! of the map there, ending in an [`outcome`]) -> [`tracking`]
 //! (previous fix as the next prior). [`terrain`] gives the ground height under a photo when
 //! altitudes are above take-off or sea level.
 //! [`batch`] runs a dataset through it. Photo metadata and the results schema are
