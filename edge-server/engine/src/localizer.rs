@@ -1192,7 +1192,11 @@ impl Localizer {
         // Only the estimate: the confidence bar decides fix or no-fix, and a poor cell's
         // photo that passes it is still a fix, just a less certain one.
         let error = error * p.cell_error_factor(self.index.localizability.class_at(position));
-        let support = 1.0 / (1.0 + (-(found as f64 - p.half_confidence_inliers) / 6.0).exp());
+        // Support counts the judged model's inliers when its refinement (the photo
+        // re-normalised at the heading and scale found, matched around the place) found more
+        // than the search: chance inliers there are as few as a prior's region gives.
+        let supported = n.max(found);
+        let support = 1.0 / (1.0 + (-(supported as f64 - p.half_confidence_inliers) / 6.0).exp());
         let distinct = 1.0 - second as f64 / found as f64;
         let confidence = support * distinct;
         if confidence < p.min_confidence {

@@ -96,6 +96,12 @@ pub trait Method: Send + Sync {
 /// the cheap matcher searches and the learned one only works on the refinement region.
 const LEARNED_MAX_TRAIN: usize = 3000;
 
+/// A photo matched within a place (the refinement's region, a few thousand map keypoints)
+/// keeps this many times its keypoints: the extra, weaker ones add true pairs there without
+/// a shortlist's look-alikes to take their nearest neighbours, at the cost of one small
+/// match (hard sets of 7 seeds: one fix more, easy set unchanged, docs/BENCHMARKS.md).
+const PLACE_KEYPOINTS_FACTOR: usize = 2;
+
 /// Deep local features matched against the prebuilt map index.
 pub struct DeepFeatures {
     extractor: Box<dyn Extractor>,
@@ -106,9 +112,9 @@ pub struct DeepFeatures {
 }
 
 impl DeepFeatures {
-    /// Uses `extractor` on photos (at most `max_keypoints` each) and `matcher` against `index`,
-    /// which must have been built with the same extractor. A `learned` matcher, when given,
-    /// replaces `matcher` on regions small enough for it.
+    /// Uses `extractor` on photos (at most `max_keypoints` each, more within a place) and
+    /// `matcher` against `index`, which must have been built with the same extractor. A
+    /// `learned` matcher, when given, replaces `matcher` on regions small enough for it.
     pub fn new(
         extractor: Box<dyn Extractor>,
         matcher: Box<dyn Matcher>,
@@ -166,7 +172,11 @@ impl Method for DeepFeatures {
     ) -> Result<Correspondences, EngineError> {
         let level = &self.index.levels[level_i];
         let t = Instant::now();
-        let raw = self.extractor.extract(&photo.image, self.max_keypoints)?;
+        let budget = match scope {
+            Scope::Place(_) => PLACE_KEYPOINTS_FACTOR * self.max_keypoints,
+            _ => self.max_keypoints,
+        };
+        let raw = self.extractor.extract(&photo.image, budget)?;
         let query = raw.filter(|_, [x, y]| {
             photo.on_photo(
                 Point2::new(f64::from(x), f64::from(y)),
