@@ -16,8 +16,7 @@ use wildfix_geo::{EastNorth, Heading, LatLon, Metres};
 pub struct TrackerParams {
     /// Prior radius right after a fix, metres.
     pub base_radius_m: f64,
-    /// Speed bound used before a velocity is known, m/s; a fix further from the last than
-    /// this speed (and the two fixes' errors) allows is a jump, which restarts the track.
+    /// Speed bound used before a velocity is known, m/s.
     pub max_speed_mps: f64,
     /// Unmodelled acceleration once a velocity is known, m/s^2.
     pub max_accel_mps2: f64,
@@ -117,16 +116,19 @@ impl Tracker {
         })
     }
 
+    /// Forgets the last fix and the velocity (not the compass bias): the next fix starts a
+    /// new track.
+    fn restart(&mut self) {
+        self.last = None;
+        self.velocity = None;
+    }
+
     /// Takes in the fix of the photo taken at `t`; no-fixes leave the track to widen.
     pub fn update(&mut self, t: f64, fix: &Fix) {
         if let Some(last) = self.last {
             let dt = t - last.t;
-            let d = last.position.offset_to(fix.position);
-            let beyond = d.east.0.hypot(d.north.0) - last.error.0 - fix.error_estimate.0;
-            // A jump (a relocalization elsewhere, after the prior failed) is no motion: averaged
-            // into the velocity it would throw the next priors hundreds of metres off.
-            let jumped = beyond > self.params.max_speed_mps * dt;
-            if dt > 0.0 && dt <= self.params.max_gap_s && !jumped {
+            if dt > 0.0 && dt <= self.params.max_gap_s {
+                let d = last.position.offset_to(fix.position);
                 let v = EastNorth {
                     east: Metres(d.east.0 / dt),
                     north: Metres(d.north.0 / dt),
@@ -170,6 +172,11 @@ impl Tracker {
         };
         if outcome.result.is_err() && prior.is_some() && request.prior.is_none() {
             let global = localizer.localize(request);
+            if global.result.is_ok() {
+                // Found beyond the prior's reach: a new track starts there. The jump averaged
+                // into the velocity would throw the next priors hundreds of metres off.
+                self.restart();
+            }
             let mut times = outcome.times;
             times += global.times;
             outcome = Outcome {
@@ -230,7 +237,7 @@ mod tests {
     }
 
     #[test]
-    fn a_jump_restarts_the_track_at_the_new_fix() {
+    fn a_restarted_track_starts_at_its_next_fix() {
         let mut tr = Tracker::new(TrackerParams::default());
         let a = LatLon::new(60.40, 22.46).unwrap();
         let east = |m| {
@@ -242,14 +249,14 @@ mod tests {
         };
         tr.update(0.0, &fix(a));
         tr.update(1.0, &fix(east(10.0)));
-        // Relocalized 500 m on, a second later: no drone flies at 500 m/s.
+        // Relocalized 500 m on: without the restart the velocity would average in 500 m/s.
+        tr.restart();
         let far = east(510.0);
         tr.update(2.0, &fix(far));
         assert!(tr.velocity().is_none());
         let p = tr.prior(3.0).unwrap();
         assert_eq!(p.centre, far);
         assert!((p.radius.0 - (30.0 + 6.0 + 20.0)).abs() < 1e-9);
-        // The track goes on from there.
         tr.update(3.0, &fix(east(520.0)));
         assert!((tr.velocity().unwrap().east.0 - 10.0).abs() < 1e-6);
     }
