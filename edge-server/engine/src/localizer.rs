@@ -124,7 +124,8 @@ pub struct LocalizerParams {
     pub strong_inliers: usize,
     /// Fewer inliers than this is a no-fix.
     pub min_inliers: usize,
-    /// Inliers at which the inlier part of the confidence reaches 0.5.
+    /// Inliers (the search's, or its refinement's when more) at which the inlier part of the
+    /// confidence reaches 0.5.
     pub half_confidence_inliers: f64,
     /// Fixes below this confidence are reported as no-fix.
     pub min_confidence: f64,

@@ -1,9 +1,10 @@
 //! Tracking along a flight: the previous fix and the velocity between fixes predict where the
 //! next photo was taken, so it is matched against a small region (faster, and a far-away
-//! look-alike cannot win). When the prior fails, the whole map is searched again. The
-//! headings the fixes recover also calibrate the compass: its bias (often 15-30 deg, steady
-//! over a flight) is taken out of the next photo's heading, so the first attempt is usually
-//! the right one and no refinement is needed.
+//! look-alike cannot win). When the prior fails, the map is searched again without it (through
+//! retrieval), and a fix found so starts a new track. The headings the fixes recover also
+//! calibrate the compass: its bias (often 15-30 deg, steady over a flight) is taken out of the
+//! next photo's heading, so the first attempt is usually the right one and no refinement is
+//! needed.
 
 use crate::localizer::{Localizer, PhotoRequest};
 use crate::outcome::Outcome;
@@ -153,7 +154,8 @@ impl Tracker {
     }
 
     /// Localizes the photo taken at `t` with the track's prior (unless the request has its
-    /// own), falling back to the whole map when the prior gives no fix.
+    /// own), falling back to a search without it when the prior gives no fix; a fix that
+    /// search finds restarts the track.
     pub fn localize(&mut self, localizer: &Localizer, request: &PhotoRequest, t: f64) -> Outcome {
         let prior = request.prior.or_else(|| self.prior(t));
         let reported_yaw = request.yaw_deg;
