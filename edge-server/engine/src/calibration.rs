@@ -16,7 +16,7 @@
 //! height over the camera's: a stand of trees on one side of a tilted photo mimics a
 //! keystone. The ground and the canopy are fitted as two layers that share the point below
 //! the camera, and neighbouring pairs' residuals (one stand's relief, one stretch of the
-//! map's registration) are counted as [`CORRELATED_PAIRS`] to one.
+//! map's registration) are counted as `CORRELATED_PAIRS` to one.
 
 use nalgebra::{Matrix2, Point2, Vector2};
 use wildfix_geo::Attitude;
@@ -82,7 +82,7 @@ pub struct CameraPose {
 
 /// The focal length that makes `pairs` (photo pixel, map pixel in a north-up frame of square
 /// pixels, y down) the best fit of the ground `pose` sees, given `prior`; `None` for fewer
-/// than [`MIN_PAIRS`] pairs, pairs no similarity fits (all in one point) or a prior that is
+/// than `MIN_PAIRS` pairs, pairs no similarity fits (all in one point) or a prior that is
 /// not a positive focal length.
 pub fn calibrate(
     pose: &CameraPose,

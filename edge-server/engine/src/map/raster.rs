@@ -4,7 +4,7 @@
 //! The mosaic stays linear in lat/lon (one [`Georef`] for the whole map); a raster in UTM or
 //! Web Mercator is painted into it by inverse mapping: mosaic pixel -> lat/lon -> source CRS ->
 //! source pixel (through the inverse of the affine geotransform, rotation terms included),
-//! sampled bilinearly. The exact projection is evaluated on a grid every [`GRID`] mosaic pixels
+//! sampled bilinearly. The exact projection is evaluated on a grid every `GRID` mosaic pixels
 //! and interpolated in between: over 16 pixels at < 3 m/px the projections' curvature is far
 //! below a millimetre.
 
@@ -83,7 +83,7 @@ impl RasterGeoref {
         crs.to_latlon(x, y)
     }
 
-    /// The raster's outline in lat/lon, [`FOOTPRINT_STEPS`] points per side, clockwise from
+    /// The raster's outline in lat/lon, `FOOTPRINT_STEPS` points per side, clockwise from
     /// the top-left corner.
     pub fn footprint(&self, crs: &Crs) -> Result<Vec<LatLon>, EngineError> {
         let (w, h) = (f64::from(self.width), f64::from(self.height));

@@ -187,7 +187,7 @@ impl CellIndex {
 
     /// Whether this index describes `features` with `codebook` and files its landmarks by
     /// `vocabulary` (a cache read back must): every list in range, the windows in order,
-    /// and the landmarks exactly each block's first [`LANDMARKS`], once each.
+    /// and the landmarks exactly each block's first `LANDMARKS`, once each.
     pub fn fits(&self, features: &Features, codebook: &Codebook, vocabulary: &Codebook) -> bool {
         let blocks = self.cols.checked_mul(self.rows).map(|n| n as usize);
         codebook.dim > 0
@@ -243,7 +243,7 @@ impl CellIndex {
     ///
     /// Windows are ranked by the photo keypoints that find a close match among their blocks'
     /// landmarks *and agree on where the photo lies* (a coarse Hough vote,
-    /// [`consistent_votes`]), then by the similarity of their VLAD vector to the photo's.
+    /// `consistent_votes`), then by the similarity of their VLAD vector to the photo's.
     /// VLAD alone, orderless, ranks look-alike textures (the same fields, a mirror image) close
     /// to the true place; the votes tell them apart. Counting every vote a window got let a
     /// look-alike's scattered chance votes outnumber a hard view's few true ones.

@@ -52,7 +52,7 @@ const LANDMARKS_PER_WORD: usize = 64;
 const MAX_VOCABULARY: usize = 4096;
 
 /// Words of the landmark vocabulary for a finest level of `landmarks` landmarks: a power of
-/// two, about [`LANDMARKS_PER_WORD`] landmarks each, within 64..=[`MAX_VOCABULARY`] (and no
+/// two, about `LANDMARKS_PER_WORD` landmarks each, within 64..=`MAX_VOCABULARY` (and no
 /// more than the landmarks).
 pub fn vocabulary_words(landmarks: usize) -> usize {
     (landmarks / LANDMARKS_PER_WORD)
