@@ -177,6 +177,19 @@ pub struct LocalizerParams {
     /// at the map's density, so its cost does not grow with the map's area. Infinite: the
     /// whole map.
     pub shortlist_footprints: f64,
+    /// When no attempt of a search without a prior found `min_inliers`, its first this many
+    /// headings are tried again over the whole level, place by place ([`Scope::Sweep`]):
+    /// retrieval ranks a hazy, clouded or season-shifted photo's true place low, and a match
+    /// against the whole level at once loses its true pairs to look-alikes elsewhere, but
+    /// within its own place they stand out, as within a prior's region.
+    pub sweep_headings: usize,
+    /// ... and then the compass heading at the first this many of `scale_factors`.
+    pub sweep_scales: usize,
+    /// ... on a level of at most this many keypoints (~4 km² of imagery at 0.175 m/px): a
+    /// sweep's attempt matches the whole level, ~0.15 s on the WildNav map's finest level
+    /// and about a second at the bound on 2 cores, each cut short only between attempts
+    /// (deadline, cancel); on larger maps the search ends with retrieval.
+    pub sweep_max_keypoints: usize,
     /// Normalised pixels one photo's search may extract over all its attempts: the retries
     /// stop there, so a photo's time is bounded whatever its metadata claims.
     pub max_search_pixels: f64,
@@ -226,6 +239,11 @@ impl Default for LocalizerParams {
             // pixel) to ~250 MB and a search's extraction to about 20 such attempts.
             max_normalised_pixels: 1.2e6,
             shortlist_footprints: 4.0,
+            // The compass and 15 deg either side: the heading of the photos the sweep fixes.
+            sweep_headings: 3,
+            // A reported altitude 15% low with a lens 10 deg wider than the default's.
+            sweep_scales: 1,
+            sweep_max_keypoints: 500_000,
             max_search_pixels: 6.0e6,
             settled_inliers: 150,
             settled_heading_deg: 4.0,
@@ -568,7 +586,25 @@ impl Localizer {
                 .iter()
                 .flat_map(|&f| headings[..nearest].iter().map(move |&h| (h, f))),
         );
-        let Search { attempts, cut } = self.search(&photo, candidates, scope, req, trace)?;
+        let mut attempts = Vec::new();
+        let mut cut = self.search(&photo, candidates, scope, req, trace, &mut attempts)?;
+        // Nothing near a fit: the last resort, the whole level place by place.
+        if cut.is_none() && self.sweeps(&photo, scope, &attempts) {
+            let again = headings.iter().take(self.params.sweep_headings);
+            let scales = self
+                .params
+                .scale_factors
+                .iter()
+                .take(self.params.sweep_scales);
+            let compass = headings.first().copied();
+            let swept = again.map(|&h| (h, 1.0)).chain(
+                compass
+                    .into_iter()
+                    .flat_map(|h| scales.clone().map(move |&f| (h, f))),
+            );
+            let sweep = Scope::Sweep { block_px: reach_px };
+            cut = self.search(&photo, swept, sweep, req, trace, &mut attempts)?;
+        }
         let best = (0..attempts.len()).max_by_key(|&i| attempts[i].inliers());
         let found = best.map_or(0, |i| attempts[i].inliers());
         if let Some(i) = best.filter(|&i| !attempts[i].corr.shortlist.is_empty()) {
@@ -744,10 +780,22 @@ impl Localizer {
         }
     }
 
-    /// One attempt per `(heading, scale factor)` candidate, in order, until one is strong or
-    /// the request ended (deadline or cancel: then the search is cut, and says why), its work
-    /// budget is spent, or the scale retries are due for a photo no heading matched at all.
-    /// Candidates whose normalised photo would exceed the size matched are skipped.
+    /// Whether a search in `scope` whose `attempts` all stayed under `min_inliers` sweeps
+    /// the level ([`LocalizerParams::sweep_headings`]): without a prior, on a level small
+    /// enough.
+    fn sweeps(&self, photo: &Photo, scope: Scope, attempts: &[Attempt]) -> bool {
+        matches!(scope, Scope::Shortlist { .. })
+            && attempts
+                .iter()
+                .all(|a| a.inliers() < self.params.min_inliers)
+            && self.index.levels[photo.level].features.len() <= self.params.sweep_max_keypoints
+    }
+
+    /// One attempt per `(heading, scale factor)` candidate, in order, added to `attempts`,
+    /// until one is strong or the request ended (deadline or cancel: then the search is cut,
+    /// and says why), its work budget is spent, or the scale retries are due for a photo no
+    /// heading matched at all. Candidates whose normalised photo would exceed the size
+    /// matched are skipped.
     fn search(
         &self,
         photo: &Photo,
@@ -755,8 +803,8 @@ impl Localizer {
         scope: Scope,
         req: &PhotoRequest,
         trace: &mut Trace,
-    ) -> Result<Search, NoFixReason> {
-        let mut attempts: Vec<Attempt> = Vec::new();
+        attempts: &mut Vec<Attempt>,
+    ) -> Result<Option<NoFixReason>, NoFixReason> {
         let mut work = 0.0;
         for (heading, factor) in candidates {
             let best = attempts.iter().map(Attempt::inliers).max().unwrap_or(0);
@@ -765,10 +813,7 @@ impl Localizer {
                 break;
             }
             if let Some(ended) = req.ended(attempts.len()) {
-                return Ok(Search {
-                    attempts,
-                    cut: Some(ended),
-                });
+                return Ok(Some(ended));
             }
             let Some(attempt) =
                 self.attempt(photo, heading, factor, scope, trace)
@@ -785,17 +830,13 @@ impl Localizer {
                 });
             }
             let strong = attempt.inliers() >= self.params.strong_inliers;
-            let (w, h) = attempt.photo.image.dimensions();
-            work += f64::from(w) * f64::from(h);
+            work += pixels(&attempt.photo);
             attempts.push(attempt);
             if strong {
                 break;
             }
         }
-        Ok(Search {
-            attempts,
-            cut: None,
-        })
+        Ok(None)
     }
 
     /// Inliers of the best model among pairs away from `centre_map`, over every attempt,
@@ -1215,10 +1256,10 @@ struct Trace {
     shortlist: Vec<Area>,
 }
 
-/// The attempts a search made, and why it was cut short, if it was.
-struct Search {
-    attempts: Vec<Attempt>,
-    cut: Option<NoFixReason>,
+/// Pixels of a normalised photo: what its extraction costs.
+fn pixels(photo: &NormalisedPhoto) -> f64 {
+    let (w, h) = photo.image.dimensions();
+    f64::from(w) * f64::from(h)
 }
 
 /// The ground resolution a photo's pyramid level is chosen by: its own at the nadir, or

@@ -4,6 +4,7 @@
 //! [`Method`], so they run through the same geometry, checks and report.
 
 use std::borrow::Cow;
+use std::cmp::Reverse;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -13,8 +14,9 @@ use crate::features::{Extractor, Features};
 use crate::geometry::PointPair;
 use crate::map::MapPx;
 use crate::map_index::{in_circle, MapIndex};
-use crate::matching::Matcher;
+use crate::matching::{Match, Matcher, Places};
 use crate::photo::NormalisedPhoto;
+use crate::retrieval::cells::{consistent_votes, offset_bin};
 use crate::retrieval::WindowRect;
 use crate::EngineError;
 
@@ -45,6 +47,15 @@ pub enum Scope {
     Shortlist {
         /// Map keypoints matched at most (a window's more).
         keypoints: usize,
+    },
+    /// All of the level, place by place: the level is cut into square blocks `block_px` on
+    /// a side (about a photo's reach), each block with its neighbours is a place, and the
+    /// photo is matched within each place on its own, as a prior's region would be; the
+    /// places whose pairs agree most on one placement are fitted. A search's last resort,
+    /// when retrieval shortlisted no place a fit could be found in.
+    Sweep {
+        /// Side of a block, level pixels.
+        block_px: f64,
     },
 }
 
@@ -95,6 +106,11 @@ pub trait Method: Send + Sync {
 /// Above this many map keypoints in the region a learned matcher costs seconds on a CPU;
 /// the cheap matcher searches and the learned one only works on the refinement region.
 const LEARNED_MAX_TRAIN: usize = 3000;
+
+/// Places of a sweep ([`Scope::Sweep`]) fitted: those whose pairs agree most on one offset
+/// (with 8 a hard photo whose true place ranked lower was lost; fitting all ~100 places of
+/// the WildNav map's finest level cost 100-200 ms more a photo for none).
+const SWEEP_FITTED: usize = 24;
 
 /// A photo matched within a place (the refinement's region, a few thousand map keypoints)
 /// keeps this many times its keypoints: the extra, weaker ones add true pairs there without
@@ -192,6 +208,7 @@ impl Method for DeepFeatures {
                 Cow::Owned(self.index.within(level_i, r.centre, r.radius_px)),
                 Vec::new(),
             ),
+            Scope::Sweep { .. } => (Cow::Borrowed(&level.features), Vec::new()),
             Scope::Shortlist { keypoints } => match self
                 .index
                 .retrieval
@@ -202,13 +219,15 @@ impl Method for DeepFeatures {
                 None => (Cow::Borrowed(&level.features), Vec::new()),
             },
         };
-        // The level's turned copies within the same scope join the match.
-        let train = if level.turns.is_empty() || matches!(scope, Scope::Place(_)) {
+        // The level's turned copies within the same scope join the match; a place's own
+        // keypoints only for the refinement and a sweep, which look at the heading tried.
+        let own_only = matches!(scope, Scope::Place(_) | Scope::Sweep { .. });
+        let train = if level.turns.is_empty() || own_only {
             train
         } else {
             let in_region = match scope {
                 Scope::Region(r) | Scope::Place(r) => Some(in_circle(r.centre, r.radius_px)),
-                Scope::Shortlist { .. } => None,
+                Scope::Shortlist { .. } | Scope::Sweep { .. } => None,
             };
             let keep = |p @ [x, y]: [f32; 2]| match &in_region {
                 Some(inside) => inside(p),
@@ -234,11 +253,14 @@ impl Method for DeepFeatures {
         let t = Instant::now();
         let size = photo.image.dimensions();
         let map_size = (level.georef.width, level.georef.height);
-        let mut places = places(&train, &shortlist)
-            .iter()
-            .map(|place| self.pairs(&query, size, place, map_size))
-            .collect::<Result<Vec<_>, _>>()?
-            .into_iter();
+        let mut places = match scope {
+            Scope::Sweep { block_px } => self.sweep(&query, size, &train, map_size, block_px)?,
+            _ => places(&train, &shortlist)
+                .iter()
+                .map(|place| self.pairs(&query, size, place, map_size))
+                .collect::<Result<Vec<_>, _>>()?,
+        }
+        .into_iter();
         let pairs = places.next().unwrap_or_default();
         Ok(Correspondences {
             pairs,
@@ -253,6 +275,41 @@ impl Method for DeepFeatures {
 }
 
 impl DeepFeatures {
+    /// The pairs of a sweep's places ([`Scope::Sweep`]) of `train`, a whole level
+    /// `map_size` large, the most consistent first, at most [`SWEEP_FITTED`] of them.
+    fn sweep(
+        &self,
+        query: &Features,
+        size: (u32, u32),
+        train: &Features,
+        map_size: (u32, u32),
+        block_px: f64,
+    ) -> Result<Vec<Vec<PointPair>>, EngineError> {
+        let places = sweep_places(train, map_size, block_px);
+        let matched = self
+            .matcher
+            .match_places(query, size, train, map_size, &places)?;
+        let mut ranked: Vec<(usize, Vec<Match>)> = matched
+            .into_iter()
+            .map(|m| {
+                let agree = consistent_votes(m.iter().map(|m| {
+                    offset_bin(
+                        train.keypoints[m.train as usize],
+                        query.keypoints[m.query as usize],
+                    )
+                }));
+                (agree, m)
+            })
+            .collect();
+        // Stable: equally consistent places stay in block order.
+        ranked.sort_by_key(|(agree, _)| Reverse(*agree));
+        Ok(ranked
+            .into_iter()
+            .take(SWEEP_FITTED)
+            .map(|(_, m)| to_pairs(&m, query, train))
+            .collect())
+    }
+
     /// Pairs between the photo's `query` keypoints (of a `size` image) and `train`, map
     /// keypoints of a level `map_size` large.
     fn pairs(
@@ -285,18 +342,56 @@ impl DeepFeatures {
             }
             _ => self.matcher.match_features(query, size, train, map_size)?,
         };
-        Ok(matches
-            .iter()
-            .map(|m| {
-                let [px, py] = query.keypoints[m.query as usize];
-                let [mx, my] = train.keypoints[m.train as usize];
-                PointPair {
-                    photo: Point2::new(f64::from(px), f64::from(py)),
-                    map: Point2::new(f64::from(mx), f64::from(my)),
-                    weight: f64::from(m.score),
-                }
-            })
-            .collect())
+        Ok(to_pairs(&matches, query, train))
+    }
+}
+
+/// `matches` of `query` in `train` as point pairs weighted by the matcher's score.
+fn to_pairs(matches: &[Match], query: &Features, train: &Features) -> Vec<PointPair> {
+    matches
+        .iter()
+        .map(|m| {
+            let [px, py] = query.keypoints[m.query as usize];
+            let [mx, my] = train.keypoints[m.train as usize];
+            PointPair {
+                photo: Point2::new(f64::from(px), f64::from(py)),
+                map: Point2::new(f64::from(mx), f64::from(my)),
+                weight: f64::from(m.score),
+            }
+        })
+        .collect()
+}
+
+/// A level's keypoints `train` (of a `map_size` level) in square blocks `block_px` on a side,
+/// and a place for each block holding keypoints: it with its 8 neighbours, so that a
+/// footprint up to two blocks across lies whole within some place.
+fn sweep_places(train: &Features, map_size: (u32, u32), block_px: f64) -> Places {
+    let block = block_px.max(1.0);
+    let cols = (f64::from(map_size.0) / block).ceil().max(1.0) as usize;
+    let rows = (f64::from(map_size.1) / block).ceil().max(1.0) as usize;
+    let cell = |v: f32, n: usize| ((f64::from(v) / block).floor().max(0.0) as usize).min(n - 1);
+    let group_of: Vec<u32> = train
+        .keypoints
+        .iter()
+        .map(|&[x, y]| (cell(y, rows) * cols + cell(x, cols)) as u32)
+        .collect();
+    let mut held = vec![false; cols * rows];
+    group_of.iter().for_each(|&g| held[g as usize] = true);
+    let places = (0..cols * rows)
+        .filter(|&b| held[b])
+        .map(|b| {
+            let (c, r) = (b % cols, b / cols);
+            (r.saturating_sub(1)..(r + 2).min(rows))
+                .flat_map(|y| (c.saturating_sub(1)..(c + 2).min(cols)).map(move |x| y * cols + x))
+                .filter(|&g| held[g])
+                .map(|g| g as u32)
+                .collect()
+        })
+        .collect();
+    Places {
+        group_of,
+        groups: cols * rows,
+        places,
     }
 }
 
@@ -395,6 +490,50 @@ mod tests {
             ]
         );
         assert_eq!(found[0].descriptors.len(), 4);
+    }
+
+    #[test]
+    fn a_sweep_holds_every_footprint_two_blocks_wide_whole_in_some_place() {
+        // A 1000 x 700 level of 100-px blocks, a keypoint every 25 px but for an empty
+        // band of blocks (x 400-500), which makes no place of its own.
+        let points: Vec<[f32; 2]> = (0..40)
+            .flat_map(|i| (0..28).map(move |j| [i as f32 * 25.0 + 3.0, j as f32 * 25.0 + 3.0]))
+            .filter(|p| !(400.0..500.0).contains(&p[0]))
+            .collect();
+        let train = features(&points);
+        let places = sweep_places(&train, (1000, 700), 100.0);
+        assert_eq!(places.groups, 70);
+        assert_eq!(places.places.len(), 63);
+        assert!(places.places.iter().all(|p| (4..=9).contains(&p.len())));
+        for (k, &[x, y]) in train.keypoints.iter().enumerate() {
+            let g = places.group_of[k] as usize;
+            assert_eq!(
+                (g % 10, g / 10),
+                ((x / 100.0) as usize, (y / 100.0) as usize)
+            );
+        }
+        // A footprint of radius 100 px anywhere: all its keypoints share a place.
+        for (cx, cy) in [
+            (150.0, 150.0),
+            (333.0, 420.0),
+            (890.0, 90.0),
+            (620.0, 600.0),
+        ] {
+            let inside: Vec<u32> = train
+                .keypoints
+                .iter()
+                .enumerate()
+                .filter(|(_, p)| (p[0] - cx).hypot(p[1] - cy) <= 100.0)
+                .map(|(k, _)| places.group_of[k])
+                .collect();
+            assert!(
+                places
+                    .places
+                    .iter()
+                    .any(|p| inside.iter().all(|g| p.contains(g))),
+                "{cx},{cy}"
+            );
+        }
     }
 
     #[test]

@@ -168,7 +168,9 @@ impl Method for TemplateMatching {
         let (cw, ch) = (self.coarse.width() as usize, self.coarse.height() as usize);
         let s = PATCH as usize;
         let window = match scope {
-            Scope::Shortlist { .. } => (0, 0, cw.saturating_sub(s), ch.saturating_sub(s)),
+            Scope::Shortlist { .. } | Scope::Sweep { .. } => {
+                (0, 0, cw.saturating_sub(s), ch.saturating_sub(s))
+            }
             Scope::Region(r) | Scope::Place(r) => {
                 let (cx, cy, rr) = (r.centre.x / f, r.centre.y / f, r.radius_px / f);
                 let clamp = |v: f64, hi: usize| (v.max(0.0) as usize).min(hi.saturating_sub(s));

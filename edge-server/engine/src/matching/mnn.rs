@@ -8,7 +8,7 @@
 
 use ndarray::{Array2, ArrayView2};
 
-use super::{ImageSize, Match, Matcher};
+use super::{ImageSize, Match, Matcher, Places};
 use crate::features::Features;
 use crate::EngineError;
 
@@ -64,23 +64,41 @@ impl RowBest {
             self.second = s;
         }
     }
+
+    /// The best two of `self` and `other` (the bests of two disjoint sets of train rows).
+    #[inline]
+    fn merge(self, other: Self) -> Self {
+        let (hi, lo) = if other.best > self.best {
+            (other, self)
+        } else {
+            (self, other)
+        };
+        Self {
+            best: hi.best,
+            second: hi.second.max(lo.best),
+            index: hi.index,
+        }
+    }
 }
 
-/// Scans queries `q0..q1` against all of `train`: each query's [`RowBest`] and, per train row,
-/// the best similarity and query index among these queries. Similarities come a block of
-/// train rows at a time from one matrix product (ndarray's, which picks the CPU's widest
-/// vector instructions at run time), so only `q1 - q0` x [`TRAIN_BLOCK`] of them exist at once.
+/// Scans queries `q0..q1` against all of `train`: each query's [`RowBest`] within each of
+/// `groups` groups of train rows (`group(j)` is row `j`'s; row-major, a query's groups
+/// together) and, per train row, the best similarity and query index among these queries.
+/// Similarities come a block of train rows at a time from one matrix product (ndarray's,
+/// which picks the CPU's widest vector instructions at run time), so only `q1 - q0` x
+/// [`TRAIN_BLOCK`] of them exist at once.
 fn scan(
     query: &Features,
     train: &Features,
-    q0: usize,
-    q1: usize,
+    (q0, q1): (usize, usize),
+    groups: usize,
+    group: impl Fn(usize) -> usize,
 ) -> (Vec<RowBest>, Vec<(f32, u32)>) {
     let d = query.dim;
     let n = q1 - q0;
     let q = ArrayView2::from_shape((n, d), &query.descriptors[q0 * d..q1 * d])
         .expect("descriptor rows of the stated length");
-    let mut rows = vec![RowBest::NONE; n];
+    let mut rows = vec![RowBest::NONE; n * groups];
     let mut cols = vec![(f32::NEG_INFINITY, u32::MAX); train.len()];
     let mut sims = Array2::<f32>::zeros((n, TRAIN_BLOCK.min(train.len())));
     for (b, block) in train.descriptors.chunks(TRAIN_BLOCK * d).enumerate() {
@@ -91,9 +109,9 @@ fn scan(
         ndarray::linalg::general_mat_mul(1.0, &q, &t.t(), 0.0, &mut s);
         let j0 = b * TRAIN_BLOCK;
         for (i, row) in s.rows().into_iter().enumerate() {
-            let best = &mut rows[i];
+            let bests = &mut rows[i * groups..(i + 1) * groups];
             for (k, (&v, col)) in row.iter().zip(&mut cols[j0..j0 + m]).enumerate() {
-                best.offer(v, (j0 + k) as u32);
+                bests[group(j0 + k)].offer(v, (j0 + k) as u32);
                 // Strict > keeps the lowest query index on ties.
                 if v > col.0 {
                     *col = (v, (q0 + i) as u32);
@@ -104,11 +122,63 @@ fn scan(
     (rows, cols)
 }
 
+/// Each query's best train rows within each group of them, and each train row's best query:
+/// the mutual nearest neighbours within any union of groups follow from them.
+struct Bests {
+    groups: usize,
+    rows: Vec<RowBest>,
+    cols: Vec<(f32, u32)>,
+}
+
 impl MutualNearest {
     /// Mutual nearest neighbours of `query` in `train` (descriptors of equal length).
     pub fn matches(&self, query: &Features, train: &Features) -> Result<Vec<Match>, EngineError> {
+        let bests = self.bests(query, train, 1, |_| 0)?;
+        Ok(self.mutual(&bests, [0]))
+    }
+
+    /// Mutual nearest neighbours of `query` within each place of `train` on its own: one
+    /// pass over the similarities whatever the places' overlap.
+    pub fn matches_by_place(
+        &self,
+        query: &Features,
+        train: &Features,
+        places: &Places,
+    ) -> Result<Vec<Vec<Match>>, EngineError> {
+        if places.group_of.len() != train.len()
+            || places.group_of.iter().any(|&g| g as usize >= places.groups)
+            || places
+                .places
+                .iter()
+                .flatten()
+                .any(|&g| g as usize >= places.groups)
+        {
+            return Err(EngineError::Invalid(
+                "places name groups beyond those of the train rows".into(),
+            ));
+        }
+        let bests = self.bests(query, train, places.groups, |j| places.group_of[j] as usize)?;
+        Ok(places
+            .places
+            .iter()
+            .map(|p| self.mutual(&bests, p.iter().map(|&g| g as usize)))
+            .collect())
+    }
+
+    /// The [`Bests`] of `query` against `train` with its rows in `groups` groups.
+    fn bests(
+        &self,
+        query: &Features,
+        train: &Features,
+        groups: usize,
+        group: impl Fn(usize) -> usize + Copy + Send,
+    ) -> Result<Bests, EngineError> {
         if query.is_empty() || train.is_empty() {
-            return Ok(Vec::new());
+            return Ok(Bests {
+                groups,
+                rows: Vec::new(),
+                cols: Vec::new(),
+            });
         }
         if query.dim != train.dim || query.dim == 0 {
             return Err(EngineError::Invalid(format!(
@@ -135,17 +205,21 @@ impl MutualNearest {
                 .min(n.div_ceil(ROWS))
         };
         let (rows, cols) = if threads <= 1 {
-            scan(query, train, 0, n)
+            scan(query, train, (0, n), groups, group)
         } else {
             let chunk = n.div_ceil(threads).next_multiple_of(ROWS);
             let parts: Vec<_> = std::thread::scope(|s| {
                 let handles: Vec<_> = (0..n)
                     .step_by(chunk)
-                    .map(|q0| s.spawn(move || scan(query, train, q0, (q0 + chunk).min(n))))
+                    .map(|q0| {
+                        s.spawn(move || {
+                            scan(query, train, (q0, (q0 + chunk).min(n)), groups, group)
+                        })
+                    })
                     .collect();
                 handles.into_iter().map(|h| h.join()).collect()
             });
-            let mut rows = Vec::with_capacity(n);
+            let mut rows = Vec::with_capacity(n * groups);
             let mut cols = vec![(f32::NEG_INFINITY, u32::MAX); m];
             for part in parts {
                 let (r, c) =
@@ -160,14 +234,23 @@ impl MutualNearest {
             }
             (rows, cols)
         };
+        Ok(Bests { groups, rows, cols })
+    }
 
+    /// The mutual nearest neighbours within the union of `groups`.
+    fn mutual(&self, bests: &Bests, groups: impl IntoIterator<Item = usize> + Clone) -> Vec<Match> {
         let ratio2 = self.max_ratio * self.max_ratio;
-        Ok(rows
-            .iter()
+        bests
+            .rows
+            .chunks_exact(bests.groups.max(1))
             .enumerate()
-            .filter_map(|(i, r)| {
+            .filter_map(|(i, row)| {
+                let r = groups
+                    .clone()
+                    .into_iter()
+                    .fold(RowBest::NONE, |acc, g| acc.merge(row[g]));
                 let j = r.index as usize;
-                let mutual = j < m && cols[j].1 as usize == i;
+                let mutual = j < bests.cols.len() && bests.cols[j].1 as usize == i;
                 // distances of unit vectors: |a - b|^2 = 2 - 2 s
                 let ratio_ok =
                     self.max_ratio >= 1.0 || (2.0 - 2.0 * r.best) < ratio2 * (2.0 - 2.0 * r.second);
@@ -177,7 +260,7 @@ impl MutualNearest {
                     score: r.best.clamp(0.0, 1.0),
                 })
             })
-            .collect())
+            .collect()
     }
 }
 
@@ -194,6 +277,17 @@ impl Matcher for MutualNearest {
         _train_size: ImageSize,
     ) -> Result<Vec<Match>, EngineError> {
         self.matches(query, train)
+    }
+
+    fn match_places(
+        &self,
+        query: &Features,
+        _query_size: ImageSize,
+        train: &Features,
+        _train_size: ImageSize,
+        places: &Places,
+    ) -> Result<Vec<Vec<Match>>, EngineError> {
+        self.matches_by_place(query, train, places)
     }
 }
 
@@ -283,6 +377,68 @@ mod tests {
                 .collect();
             assert_eq!(got, brute(&q, &t, -1.0), "{n}x{m}x{dim}");
         }
+    }
+
+    /// MNN through the trait's own [`Matcher::match_places`]: each place's rows matched alone.
+    struct PlaceByPlace(MutualNearest);
+
+    impl Matcher for PlaceByPlace {
+        fn name(&self) -> &'static str {
+            "mnn, place by place"
+        }
+
+        fn match_features(
+            &self,
+            query: &Features,
+            _: ImageSize,
+            train: &Features,
+            _: ImageSize,
+        ) -> Result<Vec<Match>, EngineError> {
+            self.0.matches(query, train)
+        }
+    }
+
+    #[test]
+    fn each_place_matches_as_its_rows_alone_would() {
+        let mut rng = SmallRng::seed_from_u64(11);
+        let q = random_features(300, 16, &mut rng);
+        let t = random_features(900, 16, &mut rng);
+        let places = Places {
+            group_of: (0..900).map(|j| (j * 7 % 6) as u32).collect(),
+            groups: 6,
+            // Overlapping, one group alone, all of them.
+            places: vec![vec![0, 1, 2], vec![2, 3], vec![5], (0..6).collect()],
+        };
+        let pairs = |m: Vec<Vec<Match>>| -> Vec<Vec<(u32, u32)>> {
+            m.iter()
+                .map(|p| p.iter().map(|m| (m.query, m.train)).collect())
+                .collect()
+        };
+        for mnn in [
+            MutualNearest {
+                min_similarity: -1.0,
+                max_ratio: 1.0,
+            },
+            MutualNearest {
+                min_similarity: 0.2,
+                max_ratio: 0.95,
+            },
+        ] {
+            let size = (100, 100);
+            let one_pass = mnn.match_places(&q, size, &t, size, &places).unwrap();
+            let alone = PlaceByPlace(mnn)
+                .match_places(&q, size, &t, size, &places)
+                .unwrap();
+            assert!(one_pass.iter().all(|p| !p.is_empty()));
+            assert_eq!(pairs(one_pass), pairs(alone));
+        }
+        let beyond = Places {
+            places: vec![vec![6]],
+            ..places
+        };
+        assert!(MutualNearest::default()
+            .matches_by_place(&q, &t, &beyond)
+            .is_err());
     }
 
     #[test]

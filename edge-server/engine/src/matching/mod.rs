@@ -36,4 +36,48 @@ pub trait Matcher: Send + Sync {
         train: &Features,
         train_size: ImageSize,
     ) -> Result<Vec<Match>, EngineError>;
+
+    /// Matches `query` against each place of `train` on its own, as
+    /// [`Matcher::match_features`] would against that place's rows alone (indices stay
+    /// `train`'s): a look-alike elsewhere on the map cannot take a keypoint's nearest
+    /// neighbour from the true place.
+    fn match_places(
+        &self,
+        query: &Features,
+        query_size: ImageSize,
+        train: &Features,
+        train_size: ImageSize,
+        places: &Places,
+    ) -> Result<Vec<Vec<Match>>, EngineError> {
+        places
+            .places
+            .iter()
+            .map(|groups| {
+                let rows: Vec<usize> = (0..train.len())
+                    .filter(|&j| places.group_of.get(j).is_some_and(|g| groups.contains(g)))
+                    .collect();
+                let mut subset = Features::empty(train.dim);
+                rows.iter().for_each(|&j| subset.push_from(train, j));
+                Ok(self
+                    .match_features(query, query_size, &subset, train_size)?
+                    .into_iter()
+                    .map(|m| Match {
+                        train: rows[m.train as usize] as u32,
+                        ..m
+                    })
+                    .collect())
+            })
+            .collect()
+    }
+}
+
+/// Train rows in groups (a level's blocks) and places made of groups, which may overlap.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Places {
+    /// The group of each train row.
+    pub group_of: Vec<u32>,
+    /// How many groups there are.
+    pub groups: usize,
+    /// The groups of each place.
+    pub places: Vec<Vec<u32>>,
 }

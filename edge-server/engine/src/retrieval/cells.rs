@@ -536,14 +536,14 @@ fn gather(features: &Features, ids: &[u32]) -> Array2<f32> {
 /// keypoint it resembles. The photo is normalised to the level's scale and the heading tried,
 /// so its true pairs share one offset, give or take what a wrong heading, scale or tilt
 /// shifts; chance pairs scatter.
-fn offset_bin(map: [f32; 2], photo: [f32; 2]) -> (i32, i32) {
+pub(crate) fn offset_bin(map: [f32; 2], photo: [f32; 2]) -> (i32, i32) {
     let bin = |m: f32, p: f32| ((m - p) / OFFSET_BIN_PX).floor() as i32;
     (bin(map[0], photo[0]), bin(map[1], photo[1]))
 }
 
 /// The most votes whose offset bins fall within one 2 x 2 group of bins: the placement most
 /// of them agree on (a group, so that a bin boundary does not split a cluster).
-fn consistent_votes(bins: impl Iterator<Item = (i32, i32)>) -> usize {
+pub(crate) fn consistent_votes(bins: impl Iterator<Item = (i32, i32)>) -> usize {
     let mut groups: HashMap<(i32, i32), usize> = HashMap::new();
     for (x, y) in bins {
         for group in [(x, y), (x - 1, y), (x, y - 1), (x - 1, y - 1)] {
