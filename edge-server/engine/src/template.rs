@@ -87,6 +87,9 @@ impl TemplateMatching {
             min_inliers: 8,
             strong_inliers: 16,
             half_confidence_inliers: 9.0,
+            // Its search is already the whole mosaic: a sweep would repeat it.
+            sweep_headings: 0,
+            sweep_scales: 0,
             ..Default::default()
         };
         p.ransac.min_inliers = 8;
