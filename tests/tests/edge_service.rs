@@ -705,9 +705,11 @@ fn an_engine_job_over_the_watchdog_withdraws_the_token_until_it_ends() {
     let _serial = serial();
     let fx = fixture();
     let endpoint = free_loopback_endpoint().expect("port");
-    // A new drone's first frame searches the whole map: seconds, far over 50 ms.
+    // A new drone's first frame searches the map: tens of milliseconds even in an optimised
+    // build, so a watchdog of 1 ms (checked every 10 ms) sees it over. At 50 ms a first
+    // attempt strong enough to end the search could finish between two checks.
     let server = start_configured(&ServiceConfig {
-        watchdog_ms: 50,
+        watchdog_ms: 1,
         ..edge_config(&endpoint, "edge-w")
     });
     let session = raw_session(&endpoint);
