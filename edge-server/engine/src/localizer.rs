@@ -185,10 +185,10 @@ pub struct LocalizerParams {
     pub sweep_headings: usize,
     /// ... and then the compass heading at the first this many of `scale_factors`.
     pub sweep_scales: usize,
-    /// ... on a level of at most this many keypoints (~4 km² of imagery at 0.175 m/px): a
+    /// ... on a level of at most this many keypoints (~2 km² of imagery at 0.175 m/px): a
     /// sweep's attempt matches the whole level, ~0.15 s on the WildNav map's finest level
-    /// and about a second at the bound on 2 cores, each cut short only between attempts
-    /// (deadline, cancel); on larger maps the search ends with retrieval.
+    /// and about half a second at the bound on 2 cores, and the deadline and cancel end a
+    /// sweep only between attempts; on larger levels the search ends with retrieval.
     pub sweep_max_keypoints: usize,
     /// Normalised pixels one photo's search may extract over all its attempts: the retries
     /// stop there, so a photo's time is bounded whatever its metadata claims.
@@ -243,7 +243,7 @@ impl Default for LocalizerParams {
             sweep_headings: 3,
             // A reported altitude 15% low with a lens 10 deg wider than the default's.
             sweep_scales: 1,
-            sweep_max_keypoints: 500_000,
+            sweep_max_keypoints: 250_000,
             max_search_pixels: 6.0e6,
             settled_inliers: 150,
             settled_heading_deg: 4.0,
