@@ -183,7 +183,10 @@ pub struct LocalizerParams {
     /// against the whole level at once loses its true pairs to look-alikes elsewhere, but
     /// within its own place they stand out, as within a prior's region.
     pub sweep_headings: usize,
-    /// ... and then the compass heading at the first this many of `scale_factors`.
+    /// ... and then the compass heading at the first this many of `scale_factors` (unless
+    /// no attempt reached `scale_retry_min_inliers`, as in the search; its footprint may
+    /// stick out of a place by a quarter of a block). At a level with turned copies the
+    /// headings are the compass's alone, and a sweep matches the map's own keypoints.
     pub sweep_scales: usize,
     /// ... on a level of at most this many keypoints (~2 km² of imagery at 0.175 m/px): a
     /// sweep's attempt matches the whole level, ~0.15 s on the WildNav map's finest level
@@ -191,7 +194,8 @@ pub struct LocalizerParams {
     /// sweep only between attempts; on larger levels the search ends with retrieval.
     pub sweep_max_keypoints: usize,
     /// Normalised pixels one photo's search may extract over all its attempts: the retries
-    /// stop there, so a photo's time is bounded whatever its metadata claims.
+    /// stop there, so a photo's time is bounded whatever its metadata claims (a sweep, at
+    /// most `sweep_headings + sweep_scales` attempts more, has a budget of its own).
     pub max_search_pixels: f64,
     /// The refinement is skipped when the match has this many inliers (its model is already
     /// well determined) ...
@@ -781,10 +785,14 @@ impl Localizer {
     }
 
     /// Whether a search in `scope` whose `attempts` all stayed under `min_inliers` sweeps
-    /// the level ([`LocalizerParams::sweep_headings`]): without a prior, on a level small
-    /// enough.
+    /// the level ([`LocalizerParams::sweep_headings`]): without a prior, with a compass, on
+    /// a level small enough.
     fn sweeps(&self, photo: &Photo, scope: Scope, attempts: &[Attempt]) -> bool {
+        // Without a compass the first headings are 0, 30 and 60 deg: a sixth of the circle
+        // for the dearest attempts there are.
         matches!(scope, Scope::Shortlist { .. })
+            && photo.known.yaw
+            && self.params.sweep_headings + self.params.sweep_scales > 0
             && attempts
                 .iter()
                 .all(|a| a.inliers() < self.params.min_inliers)

@@ -377,6 +377,8 @@ fn sweep_places(train: &Features, map_size: (u32, u32), block_px: f64) -> Places
         .collect();
     let mut held = vec![false; cols * rows];
     group_of.iter().for_each(|&g| held[g as usize] = true);
+    // On a level three blocks across or less every block's place is the same: one is fitted.
+    let mut seen = std::collections::HashSet::new();
     let places = (0..cols * rows)
         .filter(|&b| held[b])
         .map(|b| {
@@ -385,8 +387,9 @@ fn sweep_places(train: &Features, map_size: (u32, u32), block_px: f64) -> Places
                 .flat_map(|y| (c.saturating_sub(1)..(c + 2).min(cols)).map(move |x| y * cols + x))
                 .filter(|&g| held[g])
                 .map(|g| g as u32)
-                .collect()
+                .collect::<Vec<u32>>()
         })
+        .filter(|p| seen.insert(p.clone()))
         .collect();
     Places {
         group_of,

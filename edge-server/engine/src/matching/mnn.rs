@@ -154,7 +154,7 @@ impl MutualNearest {
                 .any(|&g| g as usize >= places.groups)
         {
             return Err(EngineError::Invalid(
-                "places name groups beyond those of the train rows".into(),
+                "places do not fit the train rows (a group for each, places within them)".into(),
             ));
         }
         let bests = self.bests(query, train, places.groups, |j| places.group_of[j] as usize)?;

@@ -40,7 +40,8 @@ pub trait Matcher: Send + Sync {
     /// Matches `query` against each place of `train` on its own, as
     /// [`Matcher::match_features`] would against that place's rows alone (indices stay
     /// `train`'s): a look-alike elsewhere on the map cannot take a keypoint's nearest
-    /// neighbour from the true place.
+    /// neighbour from the true place. This default matches each place's rows as a set of its
+    /// own, at the whole level's `train_size` (the engine sweeps with [`mnn`]'s one pass).
     fn match_places(
         &self,
         query: &Features,
@@ -78,6 +79,6 @@ pub struct Places {
     pub group_of: Vec<u32>,
     /// How many groups there are.
     pub groups: usize,
-    /// The groups of each place.
+    /// The groups of each place, each group once.
     pub places: Vec<Vec<u32>>,
 }
